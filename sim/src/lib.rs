@@ -1,0 +1,10 @@
+//! h2r-sim: the handover domain. Scenes (objects, the human hand, A.1.1 trajectories), and
+//! later the robot, physics, camera, rules and planners. No I/O: callers bring bytes.
+
+pub mod geometry;
+pub mod hand;
+pub mod import;
+pub mod math;
+pub mod mesh;
+pub mod objects;
+pub mod rng;
