@@ -438,8 +438,7 @@ mod tests {
         // Right thumb on +x.
         let thumb_tip = r
             .iter()
-            .filter(|c| matches!(c.part, Part::Finger { finger: 0, .. }))
-            .last()
+            .rfind(|c| matches!(c.part, Part::Finger { finger: 0, .. }))
             .unwrap();
         assert!(thumb_tip.b.x > 0.0);
     }

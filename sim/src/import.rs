@@ -194,7 +194,7 @@ mod tests {
             [0.0, 1.0, 0.0],
             [0.0, 0.0, 1.0],
         );
-        let tris = vec![tri(o, y, x), tri(o, x, z), tri(o, z, y), tri(x, y, z)];
+        let tris = [tri(o, y, x), tri(o, x, z), tri(o, z, y), tri(x, y, z)];
         let mut bytes = Vec::new();
         stl_io::write_stl(&mut bytes, tris.iter()).unwrap();
         let s = parse("tet.STL", &bytes).unwrap();

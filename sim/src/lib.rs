@@ -8,3 +8,4 @@ pub mod math;
 pub mod mesh;
 pub mod objects;
 pub mod rng;
+pub mod scene;

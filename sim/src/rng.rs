@@ -58,8 +58,6 @@ mod tests {
     fn stream_values_are_pinned() {
         // Guards the derivation itself: changing it silently changes every dataset.
         let v: u64 = stream("h2r", &[0]).random();
-        assert_eq!(v, stream("h2r", &[0]).random::<u64>());
-        let w: u64 = stream("h2r", &[]).random();
-        assert_ne!(v, w);
+        assert_eq!(v, 9_613_703_673_006_041_143);
     }
 }

@@ -1,0 +1,244 @@
+use nalgebra::Point3;
+use proptest::prelude::*;
+
+use super::*;
+use crate::objects::ObjectSource;
+
+fn t0() -> Preset {
+    Preset::by_name("t0").unwrap()
+}
+
+fn inside(p: &Point3<f64>, lo: [f64; 3], hi: [f64; 3]) -> bool {
+    (0..3).all(|i| p[i] >= lo[i] - 1e-12 && p[i] <= hi[i] + 1e-12)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    #[test]
+    fn trajectories_respect_every_bound_of_a11(id in 0u64..2_000_000) {
+        let preset = t0();
+        let p = &preset.trajectory;
+        let idx = SceneIndex::of(&preset, id).unwrap();
+        let tr = synthesize_trajectory(&preset, &idx);
+        prop_assert_eq!(tr.segments.len(), p.endpoints);
+        prop_assert!(inside(&tr.segments[0].start, p.start_lo, p.start_hi));
+        let mut t = 0.0;
+        for (i, s) in tr.segments.iter().enumerate() {
+            prop_assert!(inside(&s.end, p.activity_lo, p.activity_hi));
+            prop_assert!((p.speed.0..=p.speed.1).contains(&s.speed));
+            prop_assert!((p.angular_speed.0..=p.angular_speed.1).contains(&s.angular_speed));
+            prop_assert!((s.axis.norm() - 1.0).abs() < 1e-12);
+            prop_assert!((s.start_time - t).abs() < 1e-12);
+            prop_assert!((s.end_time - s.start_time - s.length / s.speed).abs() < 1e-9);
+            if i > 0 {
+                // Segments join: position and orientation are continuous.
+                let prev = &tr.segments[i - 1];
+                prop_assert!((prev.end - s.start).norm() < 1e-12);
+                let q_end = prev.pose_at(prev.end_time - prev.start_time).rotation;
+                prop_assert!(q_end.angle_to(&s.start_orientation) < 1e-9);
+            }
+            t = s.end_time;
+        }
+        prop_assert!((tr.object_pose(0.0).translation.vector - tr.segments[0].start.coords).norm() < 1e-9);
+        prop_assert!((tr.object_pose(tr.duration() + 1.0).translation.vector - tr.segments.last().unwrap().end.coords).norm() < 1e-9);
+    }
+
+    #[test]
+    fn arc_speed_is_constant_within_one_percent(id in 0u64..2_000_000) {
+        let preset = t0();
+        let tr = synthesize_trajectory(&preset, &SceneIndex::of(&preset, id).unwrap());
+        let dt = 1e-3;
+        for s in &tr.segments {
+            let n = ((s.end_time - s.start_time) / dt) as usize;
+            for k in (0..n.saturating_sub(1)).step_by(7) {
+                let a = s.pose_at(k as f64 * dt).translation.vector;
+                let b = s.pose_at((k + 1) as f64 * dt).translation.vector;
+                let v = (b - a).norm() / dt;
+                // The chord under-measures the arc by O(dt^2 kappa^2); 1 % leaves room.
+                prop_assert!((v - s.speed).abs() <= 0.01 * s.speed, "speed {} vs {}", v, s.speed);
+            }
+        }
+    }
+
+    #[test]
+    fn rotation_turns_about_the_axis_at_the_angular_speed(id in 0u64..2_000_000) {
+        let preset = t0();
+        let tr = synthesize_trajectory(&preset, &SceneIndex::of(&preset, id).unwrap());
+        for s in &tr.segments {
+            let tau = 0.37f64.min(s.end_time - s.start_time);
+            let q0 = s.pose_at(0.0).rotation;
+            let q1 = s.pose_at(tau).rotation;
+            let rel = q1 * q0.inverse();
+            prop_assert!((rel.angle() - s.angular_speed * tau).abs() < 1e-9);
+            if let Some(axis) = rel.axis() {
+                prop_assert!((axis.into_inner() - s.axis).norm() < 1e-6);
+            }
+        }
+    }
+}
+
+#[test]
+fn key_points_scatter_with_sigma_point_two() {
+    let preset = t0();
+    let mut sum = 0.0;
+    let mut sum2 = 0.0;
+    let mut n = 0.0;
+    for id in 0..3000 {
+        let tr = synthesize_trajectory(&preset, &SceneIndex::of(&preset, id * 613).unwrap());
+        for s in &tr.segments {
+            let d = s.key - nalgebra::center(&s.start, &s.end);
+            for i in 0..3 {
+                sum += d[i];
+                sum2 += d[i] * d[i];
+                n += 1.0;
+            }
+        }
+    }
+    let mean = sum / n;
+    let sd = (sum2 / n - mean * mean).sqrt();
+    assert!(mean.abs() < 0.01, "mean {mean}");
+    assert!((sd - 0.2).abs() < 0.01, "sd {sd}");
+}
+
+#[test]
+fn trajectories_last_about_eight_seconds() {
+    let preset = t0();
+    let n = 2000;
+    let total: f64 = (0..n)
+        .map(|id| {
+            synthesize_trajectory(&preset, &SceneIndex::of(&preset, id * 997).unwrap()).duration()
+        })
+        .sum();
+    let mean = total / n as f64;
+    eprintln!("mean duration {mean:.2} s");
+    assert!((6.5..9.5).contains(&mean), "mean duration {mean}");
+}
+
+#[test]
+fn scene_ids_and_splits() {
+    let preset = t0();
+    assert!(preset.num_scenes() > 1_000_000);
+    let i = SceneIndex::of(&preset, 20 * 9 + 3).unwrap();
+    assert_eq!(
+        (i.object_index, i.trajectory_index, i.split),
+        (9, 3, Split::Test)
+    );
+    assert_eq!(SceneIndex::of(&preset, 20 * 18).unwrap().split, Split::Val);
+    assert_eq!(SceneIndex::of(&preset, 0).unwrap().split, Split::Train);
+    let err = SceneIndex::of(&preset, preset.num_scenes()).unwrap_err();
+    assert!(err.to_string().contains("outside preset 't0'"), "{err}");
+    assert!(
+        Preset::by_name("t9")
+            .unwrap_err()
+            .to_string()
+            .contains("unknown benchmark preset 't9'")
+    );
+}
+
+#[test]
+fn hand_follows_the_object_and_holds_it() {
+    let preset = t0();
+    for id in [0u64, 41, 1_234_567] {
+        let scene = synthesize(&preset, id, &ObjectSource::Procedural).unwrap();
+        let field = crate::hand::DistanceField::new(&scene.object);
+        let caps = scene.hand.capsules_in_object();
+        assert!(field.min_over(&caps) >= -crate::hand::PENETRATION_TOLERANCE - 1e-6);
+        assert!(scene.hand.contacts.iter().filter(|c| **c).count() >= 2);
+        let mut t = 0.0;
+        while t <= scene.trajectory.duration() {
+            let o = scene.object_pose(t);
+            let h = scene.hand_pose_for(&o);
+            // hand = object * T_object^hand, checked through a point.
+            let p = Point3::new(0.01, -0.02, 0.03);
+            let expect = o * (scene.hand.object_to_hand * p);
+            assert!((h * p - expect).norm() < 1e-12);
+            t += 0.05;
+        }
+    }
+}
+
+#[test]
+fn synthesis_is_deterministic_and_seeds_differ() {
+    let preset = t0();
+    let a = synthesize(&preset, 77, &ObjectSource::Procedural).unwrap();
+    let b = synthesize(&preset, 77, &ObjectSource::Procedural).unwrap();
+    let c = synthesize(&preset, 78, &ObjectSource::Procedural).unwrap();
+    let ser = |s: &Scene| serde_json::to_string(&(&s.trajectory, &s.hand, &s.object.mesh)).unwrap();
+    assert_eq!(ser(&a), ser(&b));
+    assert_ne!(ser(&a), ser(&c));
+    // Same object (77 and 78 are trajectories 17 and 18 of object 3), different motion.
+    assert_eq!(a.object.mesh, c.object.mesh);
+}
+
+#[test]
+fn presets_share_scenes_and_differ_in_behaviour() {
+    let t0 = synthesize(&t0(), 5, &ObjectSource::Procedural).unwrap();
+    let seq = synthesize(
+        &Preset::by_name("sequential").unwrap(),
+        5,
+        &ObjectSource::Procedural,
+    )
+    .unwrap();
+    assert_eq!(t0.trajectory.duration(), seq.trajectory.duration());
+    assert_eq!(t0.robot_start_time(), 0.0);
+    assert_eq!(seq.robot_start_time(), seq.trajectory.duration());
+}
+
+#[test]
+fn reactive_human_stops_for_good_when_the_tip_comes_close() {
+    let scene = synthesize(&t0(), 11, &ObjectSource::Procedural).unwrap();
+    let mut pb = Playback::new(&scene);
+    let far = Point3::new(5.0, 5.0, 5.0);
+    let dt = 0.13;
+    let mut t = 0.0;
+    while t < 1.0 {
+        pb.update(&scene, t, Some(&far));
+        t += dt;
+    }
+    assert!(pb.stopped_at().is_none());
+    // Put the tip 0.09 from a surface point (outside the object, along the point's normal-ish
+    // direction from the centre): within 0.1, so the human stops at this motion time.
+    let o = scene.object_pose(t);
+    let sp = scene.object.surface_points(512)[0];
+    let dir = sp.coords.normalize();
+    let tip = o * Point3::from(sp.coords + dir * 0.09);
+    let tau = pb.update(&scene, t, Some(&tip));
+    assert_eq!(pb.stopped_at(), Some(tau));
+    // The tip leaves; the human stays stopped.
+    for k in 1..20 {
+        let later = pb.update(&scene, t + k as f64 * dt, Some(&far));
+        assert_eq!(later, tau);
+    }
+    assert!((pb.object_pose(&scene).translation.vector - o.translation.vector).norm() < 1e-12);
+}
+
+#[test]
+fn tip_just_beyond_the_stop_distance_does_not_stop() {
+    let scene = synthesize(&t0(), 12, &ObjectSource::Procedural).unwrap();
+    let mut pb = Playback::new(&scene);
+    let o = scene.object_pose(0.0);
+    // 0.1 + bounding radius + margin from the centre is beyond 0.1 of every surface point.
+    let r = scene.object.bounding_radius();
+    let tip = o * Point3::new(r + 0.101, 0.0, 0.0);
+    pb.update(&scene, 0.0, Some(&tip));
+    assert!(pb.stopped_at().is_none());
+}
+
+#[test]
+fn simultaneous_and_sequential_never_stop() {
+    for name in ["simultaneous", "sequential"] {
+        let scene = synthesize(
+            &Preset::by_name(name).unwrap(),
+            11,
+            &ObjectSource::Procedural,
+        )
+        .unwrap();
+        let mut pb = Playback::new(&scene);
+        let on_object = scene.object_pose(0.5).translation.vector.into();
+        pb.update(&scene, 0.5, Some(&on_object));
+        assert!(pb.stopped_at().is_none());
+        let end = scene.trajectory.duration();
+        assert_eq!(pb.update(&scene, end + 3.0, Some(&on_object)), end);
+    }
+}

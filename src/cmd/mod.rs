@@ -1,0 +1,54 @@
+//! The `h2r` subcommands (the contract of ARCHITECTURE.md).
+
+mod bench;
+mod scene;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "h2r",
+    version,
+    about = "Human-to-robot handover demonstrations at scale (GenH2R)"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print a synthesized scene: object, hand grasp, segments, sampled poses.
+    Scene(scene::Args),
+    /// Benchmarks measured on this machine.
+    #[command(subcommand)]
+    Bench(bench::Bench),
+}
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Scene(a) => scene::run(a),
+        Command::Bench(b) => bench::run(b),
+    }
+}
+
+/// Object-source flags shared by every command that builds scenes.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ObjectArgs {
+    /// A directory of OBJ/STL meshes to use instead of the procedural library.
+    #[arg(long, value_name = "DIR")]
+    pub objects: Option<std::path::PathBuf>,
+    /// Size range (largest extent, metres) that imported meshes are scaled to.
+    #[arg(long, value_name = "MIN,MAX", default_value = "0.08,0.2")]
+    pub object_size: String,
+}
+
+impl ObjectArgs {
+    pub fn source(&self) -> anyhow::Result<h2r_sim::objects::ObjectSource> {
+        let size = crate::mesh_dir::parse_size(&self.object_size)?;
+        match &self.objects {
+            None => Ok(h2r_sim::objects::ObjectSource::Procedural),
+            Some(dir) => crate::mesh_dir::load(dir, size),
+        }
+    }
+}
