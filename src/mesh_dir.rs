@@ -9,8 +9,8 @@ use h2r_sim::objects::{ObjectSource, SizeRange};
 /// stable; a file that does not parse fails the whole load with its name.
 pub fn load(dir: &Path, size: SizeRange) -> anyhow::Result<ObjectSource> {
     let mut names = Vec::new();
-    for entry in std::fs::read_dir(dir)
-        .with_context(|| format!("reading mesh directory {}", dir.display()))?
+    for entry in
+        std::fs::read_dir(dir).with_context(|| format!("reading mesh directory {}", dir.display()))?
     {
         let entry = entry.with_context(|| format!("reading mesh directory {}", dir.display()))?;
         let name = entry.file_name().to_string_lossy().into_owned();
@@ -20,10 +20,7 @@ pub fn load(dir: &Path, size: SizeRange) -> anyhow::Result<ObjectSource> {
     }
     names.sort();
     if names.is_empty() {
-        bail!(
-            "mesh directory {} holds no .obj or .stl files",
-            dir.display()
-        );
+        bail!("mesh directory {} holds no .obj or .stl files", dir.display());
     }
     let mut meshes = Vec::with_capacity(names.len());
     for name in names {
@@ -41,14 +38,8 @@ pub fn parse_size(s: &str) -> anyhow::Result<SizeRange> {
     let [a, b] = parts.as_slice() else {
         bail!("--object-size '{s}': expected MIN,MAX in metres");
     };
-    let min: f64 = a
-        .trim()
-        .parse()
-        .with_context(|| format!("--object-size '{s}': '{a}' is not a number"))?;
-    let max: f64 = b
-        .trim()
-        .parse()
-        .with_context(|| format!("--object-size '{s}': '{b}' is not a number"))?;
+    let min: f64 = a.trim().parse().with_context(|| format!("--object-size '{s}': '{a}' is not a number"))?;
+    let max: f64 = b.trim().parse().with_context(|| format!("--object-size '{s}': '{b}' is not a number"))?;
     if !(min.is_finite() && max.is_finite() && min > 0.0 && max >= min) {
         bail!("--object-size '{s}': need 0 < MIN <= MAX");
     }

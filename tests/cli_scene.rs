@@ -3,45 +3,24 @@
 use std::process::Command;
 
 fn h2r(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_h2r"))
-        .args(args)
-        .output()
-        .expect("run h2r")
+    Command::new(env!("CARGO_BIN_EXE_h2r")).args(args).output().expect("run h2r")
 }
 
 fn json(args: &[&str]) -> serde_json::Value {
     let out = h2r(args);
-    assert!(
-        out.status.success(),
-        "h2r {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "h2r {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).expect("one JSON document")
 }
 
 #[test]
 fn scene_json_has_the_contract_keys() {
     let v = json(&["scene", "--seed", "4242", "--format", "json"]);
-    for k in [
-        "seed",
-        "benchmark",
-        "split",
-        "object",
-        "hand",
-        "segments",
-        "samples",
-    ] {
+    for k in ["seed", "benchmark", "split", "object", "hand", "segments", "samples"] {
         assert!(v.get(k).is_some(), "missing {k}");
     }
     assert_eq!(v["seed"], 4242);
     assert_eq!(v["benchmark"], "t0");
-    for k in [
-        "index",
-        "family",
-        "dimensions",
-        "mesh_vertices",
-        "mesh_triangles",
-    ] {
+    for k in ["index", "family", "dimensions", "mesh_vertices", "mesh_triangles"] {
         assert!(v["object"].get(k).is_some(), "object.{k}");
     }
     assert_eq!(v["hand"]["object_to_hand"].as_array().unwrap().len(), 7);
@@ -80,31 +59,14 @@ fn same_seed_same_bytes_other_seed_other_bytes() {
 #[test]
 fn split_follows_the_object_index() {
     // 20 trajectories per object in t0: seed 20 * 9 is object 9, a test object.
-    assert_eq!(
-        json(&["scene", "--seed", "180", "--format", "json"])["split"],
-        "test"
-    );
-    assert_eq!(
-        json(&["scene", "--seed", "160", "--format", "json"])["split"],
-        "val"
-    );
-    assert_eq!(
-        json(&["scene", "--seed", "0", "--format", "json"])["split"],
-        "train"
-    );
+    assert_eq!(json(&["scene", "--seed", "180", "--format", "json"])["split"], "test");
+    assert_eq!(json(&["scene", "--seed", "160", "--format", "json"])["split"], "val");
+    assert_eq!(json(&["scene", "--seed", "0", "--format", "json"])["split"], "train");
 }
 
 #[test]
 fn bad_input_is_a_clear_error() {
-    let out = h2r(&[
-        "scene",
-        "--seed",
-        "1",
-        "--benchmark",
-        "t9",
-        "--format",
-        "json",
-    ]);
+    let out = h2r(&["scene", "--seed", "1", "--benchmark", "t9", "--format", "json"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("unknown benchmark preset 't9'"));
     assert!(out.stdout.is_empty());
@@ -138,10 +100,7 @@ fn user_meshes_become_objects_and_broken_ones_are_named() {
     ]);
     assert_eq!(v["object"]["family"], "imported");
     let d = v["object"]["dimensions"].as_array().unwrap();
-    assert!(
-        d.iter().all(|x| (x.as_f64().unwrap() - 0.1).abs() < 1e-9),
-        "{d:?}"
-    );
+    assert!(d.iter().all(|x| (x.as_f64().unwrap() - 0.1).abs() < 1e-9), "{d:?}");
     std::fs::write(dir.join("zz_broken.obj"), "v 0 0 0\nf 1 2 3\n").unwrap();
     let out = h2r(&["scene", "--seed", "3", "--objects", dir.to_str().unwrap()]);
     assert!(!out.status.success());

@@ -47,13 +47,7 @@ pub fn convex_parts(parts: &[ConvexPart]) -> Vec<ConvexPolyhedron> {
 
 /// The parts as one compound shape in the object frame.
 pub fn compound(parts: &[ConvexPart]) -> Option<Compound> {
-    let shapes: Vec<(PPose, SharedShape)> = convex_parts(parts)
-        .into_iter()
-        .map(|c| (PPose::IDENTITY, SharedShape::new(c)))
-        .collect();
-    if shapes.is_empty() {
-        None
-    } else {
-        Some(Compound::new(shapes))
-    }
+    let shapes: Vec<(PPose, SharedShape)> =
+        convex_parts(parts).into_iter().map(|c| (PPose::IDENTITY, SharedShape::new(c))).collect();
+    if shapes.is_empty() { None } else { Some(Compound::new(shapes)) }
 }

@@ -59,12 +59,8 @@ const PALM_X: [f64; 4] = [0.027, 0.009, -0.009, -0.027];
 const PALM_Y: (f64, f64) = (-0.040, 0.035);
 const PALM_R: f64 = 0.011;
 const FINGER_BASE_Y: f64 = 0.045;
-const FINGER_LEN: [[f64; 3]; 4] = [
-    [0.040, 0.024, 0.020],
-    [0.044, 0.027, 0.021],
-    [0.041, 0.026, 0.020],
-    [0.032, 0.020, 0.018],
-];
+const FINGER_LEN: [[f64; 3]; 4] =
+    [[0.040, 0.024, 0.020], [0.044, 0.027, 0.021], [0.041, 0.026, 0.020], [0.032, 0.020, 0.018]];
 const FINGER_R: [f64; 4] = [0.0085, 0.0082, 0.0078, 0.0072];
 const FINGER_SPREAD: [f64; 4] = [0.08, 0.0, -0.08, -0.16];
 const FINGER_FLEX: [f64; 3] = [1.4, 1.7, 1.1];
@@ -143,15 +139,7 @@ fn chain(
         // Flexion is a rotation about the bone frame's x axis, bending +y towards +z.
         r *= Rotation3::from_axis_angle(&Vector3::x_axis(), flex[k] * curl);
         let q = p + r * Vector3::new(0.0, len[k], 0.0);
-        out.push(HandCapsule {
-            a: p,
-            b: q,
-            radius: rad[k],
-            part: Part::Finger {
-                finger,
-                phalanx: k as u8,
-            },
-        });
+        out.push(HandCapsule { a: p, b: q, radius: rad[k], part: Part::Finger { finger, phalanx: k as u8 } });
         p = q;
     }
 }
@@ -174,9 +162,8 @@ pub fn capsule_mesh(caps: &[HandCapsule]) -> Mesh {
         }
         profile.push((0.0, half + r));
         let mut m = Mesh::lathe(&profile, 10);
-        let rot = Rotation3::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| {
-            Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
-        });
+        let rot = Rotation3::rotation_between(&Vector3::z(), &axis)
+            .unwrap_or_else(|| Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
         let centre = nalgebra::center(&c.a, &c.b);
         for v in &mut m.vertices {
             *v = centre + rot * v.coords;
@@ -215,13 +202,7 @@ impl HandGrasp {
 }
 
 pub fn transform(caps: &[HandCapsule], pose: &Pose) -> Vec<HandCapsule> {
-    caps.iter()
-        .map(|c| HandCapsule {
-            a: pose * c.a,
-            b: pose * c.b,
-            ..*c
-        })
-        .collect()
+    caps.iter().map(|c| HandCapsule { a: pose * c.a, b: pose * c.b, ..*c }).collect()
 }
 
 /// Tolerances of the holding grasp.
@@ -238,21 +219,13 @@ pub struct DistanceField {
 
 impl DistanceField {
     pub fn new(object: &Object) -> Self {
-        let compound =
-            geometry::compound(&object.parts).expect("an object always has convex parts");
-        DistanceField {
-            compound,
-            prediction: 0.05,
-        }
+        let compound = geometry::compound(&object.parts).expect("an object always has convex parts");
+        DistanceField { compound, prediction: 0.05 }
     }
 
     /// Signed distance of a capsule (object frame) to the object, capped at the prediction.
     pub fn capsule(&self, c: &HandCapsule) -> f64 {
-        let cap = Capsule::new(
-            geometry::point(&c.a),
-            geometry::point(&c.b),
-            c.radius as f32,
-        );
+        let cap = Capsule::new(geometry::point(&c.a), geometry::point(&c.b), c.radius as f32);
         let id = parry3d::math::Pose::IDENTITY;
         match parry3d::query::contact(&id, &cap, &id, &self.compound, self.prediction as f32) {
             Ok(Some(ct)) => ct.dist as f64,
@@ -261,9 +234,7 @@ impl DistanceField {
     }
 
     pub fn min_over(&self, caps: &[HandCapsule]) -> f64 {
-        caps.iter()
-            .map(|c| self.capsule(c))
-            .fold(f64::INFINITY, f64::min)
+        caps.iter().map(|c| self.capsule(c)).fold(f64::INFINITY, f64::min)
     }
 }
 
@@ -273,11 +244,7 @@ impl DistanceField {
 /// free cone are rejected; the best attempt is returned if none passes every check.
 pub fn sample_grasp<R: Rng>(object: &Object, rng: &mut R) -> HandGrasp {
     let field = DistanceField::new(object);
-    let side = if rng.random_bool(0.5) {
-        Side::Right
-    } else {
-        Side::Left
-    };
+    let side = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
     let mut best: Option<(i32, HandGrasp)> = None;
     for _ in 0..48 {
         let g = attempt(object, &field, side, rng);
@@ -318,11 +285,7 @@ fn attempt<R: Rng>(object: &Object, field: &DistanceField, side: Side, rng: &mut
     let roll = rng.random_range(0.0..std::f64::consts::TAU);
     let y = Rotation3::from_axis_angle(&Unit::new_unchecked(d), roll) * roll_y;
     let rot = math::rotation_from_zy(&(-d), &y);
-    let offset = Vector3::new(
-        rng.random_range(-0.012..=0.012),
-        rng.random_range(-0.03..=0.0),
-        0.0,
-    );
+    let offset = Vector3::new(rng.random_range(-0.012..=0.012), rng.random_range(-0.03..=0.0), 0.0);
     let gap = rng.random_range(0.0005..=0.004);
     let mut curls = [0.0; 5];
     let open = capsules(side, scale, &curls);
@@ -420,12 +383,7 @@ mod tests {
     fn model_has_palm_and_fifteen_phalanges() {
         let caps = capsules(Side::Right, 1.0, &[0.0; 5]);
         assert_eq!(caps.iter().filter(|c| c.part == Part::Palm).count(), 4);
-        assert_eq!(
-            caps.iter()
-                .filter(|c| matches!(c.part, Part::Finger { .. }))
-                .count(),
-            15
-        );
+        assert_eq!(caps.iter().filter(|c| matches!(c.part, Part::Finger { .. })).count(), 15);
     }
 
     #[test]
@@ -436,10 +394,7 @@ mod tests {
             assert!((a.a.x + b.a.x).abs() < 1e-12 && (a.a.y - b.a.y).abs() < 1e-12);
         }
         // Right thumb on +x.
-        let thumb_tip = r
-            .iter()
-            .rfind(|c| matches!(c.part, Part::Finger { finger: 0, .. }))
-            .unwrap();
+        let thumb_tip = r.iter().rfind(|c| matches!(c.part, Part::Finger { finger: 0, .. })).unwrap();
         assert!(thumb_tip.b.x > 0.0);
     }
 
@@ -449,15 +404,7 @@ mod tests {
         let shut = capsules(Side::Right, 1.0, &[0.8; 5]);
         let tip = |c: &[HandCapsule]| {
             c.iter()
-                .filter(|k| {
-                    matches!(
-                        k.part,
-                        Part::Finger {
-                            finger: 2,
-                            phalanx: 2
-                        }
-                    )
-                })
+                .filter(|k| matches!(k.part, Part::Finger { finger: 2, phalanx: 2 }))
                 .map(|k| k.b)
                 .next()
                 .unwrap()
@@ -478,11 +425,7 @@ mod tests {
             let field = DistanceField::new(&o);
             let caps = g.capsules_in_object();
             let min = field.min_over(&caps);
-            assert!(
-                min >= -PENETRATION_TOLERANCE - 1e-6,
-                "{}: penetration {min}",
-                o.name
-            );
+            assert!(min >= -PENETRATION_TOLERANCE - 1e-6, "{}: penetration {min}", o.name);
             let touching: Vec<bool> = (0..5u8)
                 .map(|f| {
                     caps.iter()
@@ -491,17 +434,12 @@ mod tests {
                 })
                 .collect();
             assert_eq!(touching, g.contacts.to_vec());
-            if g.contacts[0]
-                && touching.iter().filter(|t| **t).count() >= 2
-                && g.free_direction.norm() > 0.5
+            if g.contacts[0] && touching.iter().filter(|t| **t).count() >= 2 && g.free_direction.norm() > 0.5
             {
                 assert!(cone_is_free(&caps, &g.free_direction, FREE_CONE_HALF_ANGLE));
                 passed += 1;
             }
         }
-        assert!(
-            passed as f64 >= 0.95 * n as f64,
-            "only {passed}/{n} grasps hold properly"
-        );
+        assert!(passed as f64 >= 0.95 * n as f64, "only {passed}/{n} grasps hold properly");
     }
 }

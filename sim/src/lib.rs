@@ -2,10 +2,12 @@
 //! later the robot, physics, camera, rules and planners. No I/O: callers bring bytes.
 
 pub mod geometry;
+pub mod grasps;
 pub mod hand;
 pub mod import;
 pub mod math;
 pub mod mesh;
 pub mod objects;
 pub mod rng;
+pub mod robot;
 pub mod scene;

@@ -26,12 +26,7 @@ pub fn random_rotation<R: Rng + ?Sized>(rng: &mut R) -> UnitQuaternion<f64> {
     let u3: f64 = rng.random::<f64>() * std::f64::consts::TAU;
     let a = (1.0 - u1).sqrt();
     let b = u1.sqrt();
-    UnitQuaternion::from_quaternion(Quaternion::new(
-        b * u3.cos(),
-        a * u2.sin(),
-        a * u2.cos(),
-        b * u3.sin(),
-    ))
+    UnitQuaternion::from_quaternion(Quaternion::new(b * u3.cos(), a * u2.sin(), a * u2.cos(), b * u3.sin()))
 }
 
 /// A uniformly distributed unit vector.
@@ -53,11 +48,7 @@ pub fn uniform_in_box<R: Rng + ?Sized>(rng: &mut R, lo: [f64; 3], hi: [f64; 3]) 
 
 /// Any unit vector perpendicular to `v`.
 pub fn any_perpendicular(v: &Vector3<f64>) -> Unit<Vector3<f64>> {
-    let other = if v.x.abs() < 0.9 {
-        Vector3::x()
-    } else {
-        Vector3::y()
-    };
+    let other = if v.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
     Unit::new_normalize(v.cross(&other))
 }
 

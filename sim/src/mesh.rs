@@ -33,12 +33,7 @@ impl Mesh {
     pub fn append(&mut self, other: &Mesh) {
         let base = self.vertices.len() as u32;
         self.vertices.extend_from_slice(&other.vertices);
-        self.triangles.extend(
-            other
-                .triangles
-                .iter()
-                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
-        );
+        self.triangles.extend(other.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
     }
 
     pub fn translate(&mut self, d: &Vector3<f64>) {
@@ -66,28 +61,14 @@ impl Mesh {
             c += (a + b + d) * v6;
         }
         let volume = vol / 6.0;
-        let centroid = if vol.abs() > 1e-18 {
-            Point3::from(c / (4.0 * vol))
-        } else {
-            self.vertex_mean()
-        };
+        let centroid = if vol.abs() > 1e-18 { Point3::from(c / (4.0 * vol)) } else { self.vertex_mean() };
         let (aabb_min, aabb_max) = self.bounds();
-        MeshProperties {
-            volume,
-            centroid,
-            aabb_min,
-            aabb_max,
-        }
+        MeshProperties { volume, centroid, aabb_min, aabb_max }
     }
 
     fn vertex_mean(&self) -> Point3<f64> {
         let n = self.vertices.len().max(1) as f64;
-        Point3::from(
-            self.vertices
-                .iter()
-                .fold(Vector3::zeros(), |a, v| a + v.coords)
-                / n,
-        )
+        Point3::from(self.vertices.iter().fold(Vector3::zeros(), |a, v| a + v.coords) / n)
     }
 
     pub fn bounds(&self) -> (Point3<f64>, Point3<f64>) {
@@ -126,10 +107,7 @@ impl Mesh {
             [1, 3, 7],
             [1, 7, 5], // +x
         ];
-        Mesh {
-            vertices,
-            triangles,
-        }
+        Mesh { vertices, triangles }
     }
 
     /// A surface of revolution about z from a profile of `(radius, z)` pairs with increasing
@@ -209,8 +187,7 @@ impl Mesh {
         let north = m.vertices.len() as u32 - 1;
         let ring = |i: usize| 1 + (i as u32) * s;
         for j in 0..s {
-            m.triangles
-                .push([south, ring(0) + (j + 1) % s, ring(0) + j]);
+            m.triangles.push([south, ring(0) + (j + 1) % s, ring(0) + j]);
         }
         for i in 0..stacks.saturating_sub(2) {
             let (a, b) = (ring(i), ring(i + 1));
@@ -251,8 +228,7 @@ impl Mesh {
             let binormal = tangent.cross(&normal);
             for k in 0..segments {
                 let a = std::f64::consts::TAU * k as f64 / segments as f64;
-                m.vertices
-                    .push(path[i] + (normal * a.cos() + binormal * a.sin()) * r);
+                m.vertices.push(path[i] + (normal * a.cos() + binormal * a.sin()) * r);
             }
         }
         for i in 0..(n as u32 - 1) {
@@ -314,9 +290,7 @@ mod tests {
 
     #[test]
     fn tube_volume() {
-        let path: Vec<_> = (0..5)
-            .map(|i| Point3::new(0.0, 0.0, 0.01 * i as f64))
-            .collect();
+        let path: Vec<_> = (0..5).map(|i| Point3::new(0.0, 0.0, 0.01 * i as f64)).collect();
         let m = Mesh::tube(&path, 0.005, 128);
         let exact = std::f64::consts::PI * 0.005f64.powi(2) * 0.04;
         let got = m.properties().volume;

@@ -50,10 +50,7 @@ impl Family {
     }
 
     pub fn parse(s: &str) -> Option<Family> {
-        Family::PROCEDURAL
-            .into_iter()
-            .chain([Family::Imported])
-            .find(|f| f.name() == s)
+        Family::PROCEDURAL.into_iter().chain([Family::Imported]).find(|f| f.name() == s)
     }
 }
 
@@ -79,11 +76,7 @@ impl Object {
 
     /// The radius of the smallest origin-centred ball that holds the mesh.
     pub fn bounding_radius(&self) -> f64 {
-        self.mesh
-            .vertices
-            .iter()
-            .map(|v| v.coords.norm())
-            .fold(0.0, f64::max)
+        self.mesh.vertices.iter().map(|v| v.coords.norm()).fold(0.0, f64::max)
     }
 
     /// Up to `n` surface points, spread evenly over the vertex list (deterministic).
@@ -128,9 +121,7 @@ pub fn procedural(index: u64) -> Object {
                 r.random_range(0.025..=0.10),
             );
             let m = Mesh::cuboid(h);
-            let p = vec![ConvexPart {
-                points: m.vertices.clone(),
-            }];
+            let p = vec![ConvexPart { points: m.vertices.clone() }];
             (m, p)
         }
         Family::Cylinder => {
@@ -145,15 +136,9 @@ pub fn procedural(index: u64) -> Object {
                 r.random_range(0.025..=0.08),
             );
             let m = Mesh::parametric(16, 24, |u, v| {
-                Point3::new(
-                    a.x * u.sin() * v.cos(),
-                    a.y * u.sin() * v.sin(),
-                    -a.z * u.cos(),
-                )
+                Point3::new(a.x * u.sin() * v.cos(), a.y * u.sin() * v.sin(), -a.z * u.cos())
             });
-            let p = vec![ConvexPart {
-                points: m.vertices.clone(),
-            }];
+            let p = vec![ConvexPart { points: m.vertices.clone() }];
             (m, p)
         }
         Family::Capsule => {
@@ -170,9 +155,7 @@ pub fn procedural(index: u64) -> Object {
             }
             profile.push((0.0, hh + rad));
             let m = Mesh::lathe(&profile, 24);
-            let p = vec![ConvexPart {
-                points: m.vertices.clone(),
-            }];
+            let p = vec![ConvexPart { points: m.vertices.clone() }];
             (m, p)
         }
         Family::Bottle => {
@@ -182,15 +165,10 @@ pub fn procedural(index: u64) -> Object {
             let neck_h = r.random_range(0.025..=0.06);
             let shoulder = r.random_range(0.02..=0.04);
             let z0 = -(body_h + shoulder + neck_h) / 2.0;
-            let mut profile = vec![
-                (body_r * 0.92, z0),
-                (body_r, z0 + 0.006),
-                (body_r, z0 + body_h),
-            ];
+            let mut profile = vec![(body_r * 0.92, z0), (body_r, z0 + 0.006), (body_r, z0 + body_h)];
             for k in 1..=4 {
                 let s = k as f64 / 4.0;
-                let rad =
-                    body_r + (neck_r - body_r) * (0.5 - 0.5 * (std::f64::consts::PI * s).cos());
+                let rad = body_r + (neck_r - body_r) * (0.5 - 0.5 * (std::f64::consts::PI * s).cos());
                 profile.push((rad, z0 + body_h + shoulder * s));
             }
             profile.push((neck_r, z0 + body_h + shoulder + neck_h));
@@ -216,9 +194,7 @@ pub fn procedural(index: u64) -> Object {
                 )
             });
             // Exponents below 2 keep the superquadric convex: one part.
-            let p = vec![ConvexPart {
-                points: m.vertices.clone(),
-            }];
+            let p = vec![ConvexPart { points: m.vertices.clone() }];
             (m, p)
         }
         Family::ConvexHull => {
@@ -236,9 +212,7 @@ pub fn procedural(index: u64) -> Object {
                 })
                 .collect();
             let m = hull_mesh(&pts);
-            let p = vec![ConvexPart {
-                points: m.vertices.clone(),
-            }];
+            let p = vec![ConvexPart { points: m.vertices.clone() }];
             (m, p)
         }
         Family::Imported => unreachable!("not a procedural family"),
@@ -312,10 +286,7 @@ pub fn hull_mesh(points: &[Point3<f64>]) -> Mesh {
     let pts: Vec<_> = points.iter().map(crate::geometry::point).collect();
     let (v, t) = parry3d::transformation::convex_hull(&pts);
     Mesh {
-        vertices: v
-            .into_iter()
-            .map(|p| Point3::new(p.x as f64, p.y as f64, p.z as f64))
-            .collect(),
+        vertices: v.into_iter().map(|p| Point3::new(p.x as f64, p.y as f64, p.z as f64)).collect(),
         triangles: t,
     }
 }
@@ -329,10 +300,7 @@ pub struct SizeRange {
 
 impl Default for SizeRange {
     fn default() -> Self {
-        SizeRange {
-            min: 0.08,
-            max: 0.2,
-        }
+        SizeRange { min: 0.08, max: 0.2 }
     }
 }
 
@@ -348,10 +316,7 @@ pub struct SourceMesh {
 #[derive(Clone, Debug)]
 pub enum ObjectSource {
     Procedural,
-    Meshes {
-        meshes: Vec<SourceMesh>,
-        size: SizeRange,
-    },
+    Meshes { meshes: Vec<SourceMesh>, size: SizeRange },
 }
 
 impl ObjectSource {
@@ -370,9 +335,7 @@ impl ObjectSource {
                 let parts = src
                     .parts
                     .iter()
-                    .map(|p| ConvexPart {
-                        points: p.points.iter().map(|q| q * s).collect(),
-                    })
+                    .map(|p| ConvexPart { points: p.points.iter().map(|q| q * s).collect() })
                     .collect();
                 Object {
                     index,
@@ -400,21 +363,12 @@ mod tests {
         for i in 0..400 {
             let o = procedural(i);
             seen.insert(o.family);
-            assert!(
-                o.min_width() < MAX_GRASP_WIDTH,
-                "{} too wide: {:?}",
-                o.name,
-                o.dimensions
-            );
+            assert!(o.min_width() < MAX_GRASP_WIDTH, "{} too wide: {:?}", o.name, o.dimensions);
             assert!(o.mass > 0.0 && o.mass <= 1.2);
             assert!((0.5..=1.0).contains(&o.friction));
             let p = o.mesh.properties();
             assert!(p.volume > 0.0, "{} has inward-facing triangles", o.name);
-            assert!(
-                p.centroid.coords.norm() < 1e-9,
-                "{} frame not at its centroid",
-                o.name
-            );
+            assert!(p.centroid.coords.norm() < 1e-9, "{} frame not at its centroid", o.name);
             assert!(!o.parts.is_empty());
         }
         assert_eq!(seen.len(), Family::PROCEDURAL.len());
@@ -446,18 +400,10 @@ mod tests {
         let src = SourceMesh {
             name: "cube.obj".into(),
             mesh: Mesh::cuboid(Vector3::new(1.0, 2.0, 3.0)),
-            parts: vec![ConvexPart {
-                points: Mesh::cuboid(Vector3::new(1.0, 2.0, 3.0)).vertices,
-            }],
+            parts: vec![ConvexPart { points: Mesh::cuboid(Vector3::new(1.0, 2.0, 3.0)).vertices }],
         };
-        let size = SizeRange {
-            min: 0.1,
-            max: 0.15,
-        };
-        let set = ObjectSource::Meshes {
-            meshes: vec![src],
-            size,
-        };
+        let size = SizeRange { min: 0.1, max: 0.15 };
+        let set = ObjectSource::Meshes { meshes: vec![src], size };
         for i in 0..20 {
             let o = set.object(i);
             let m = o.dimensions.max();

@@ -14,6 +14,122 @@ use crate::output::{Format, print_json};
 pub enum Bench {
     /// Scene synthesis: trajectories alone, with sampled poses, and with object and hand.
     Scene(SceneArgs),
+    /// The Panda model: FK, IK success and latency, grasp-set generation.
+    Robot(RobotArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct RobotArgs {
+    /// Random reachable IK targets (from uniformly random joint configurations).
+    #[arg(long, default_value_t = 5000)]
+    ik_targets: u64,
+    /// Objects for the grasp-set measurement.
+    #[arg(long, default_value_t = 50)]
+    objects: u64,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(Serialize)]
+struct Percentiles {
+    p50: f64,
+    p99: f64,
+    mean: f64,
+}
+
+fn percentiles(mut v: Vec<f64>) -> Percentiles {
+    v.sort_by(f64::total_cmp);
+    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    Percentiles { p50: at(0.5), p99: at(0.99), mean: v.iter().sum::<f64>() / v.len() as f64 }
+}
+
+#[derive(Serialize)]
+struct RobotBench {
+    fk_all_links_ns: f64,
+    jacobian_ns: f64,
+    ik_targets: u64,
+    ik_success_rate: f64,
+    ik_us: Percentiles,
+    grasp_objects: u64,
+    grasp_set_ms: Percentiles,
+    grasps_per_object: Percentiles,
+    objects_with_100_grasps: u64,
+}
+
+fn robot_bench(a: RobotArgs) -> anyhow::Result<()> {
+    use h2r_sim::robot::{self, IkOptions, LOWER, Link, READY, UPPER};
+    use rand::{Rng, SeedableRng};
+    let reps = 200_000;
+    let t = Instant::now();
+    for i in 0..reps {
+        let mut q = READY;
+        q[0] = (i % 100) as f64 * 1e-3;
+        black_box(robot::fk(black_box(&q), 0.04));
+    }
+    let fk_all_links_ns = t.elapsed().as_secs_f64() * 1e9 / reps as f64;
+    let t = Instant::now();
+    for i in 0..reps {
+        let mut q = READY;
+        q[0] = (i % 100) as f64 * 1e-3;
+        black_box(robot::jacobian(black_box(&q), Link::Hand));
+    }
+    let jacobian_ns = t.elapsed().as_secs_f64() * 1e9 / reps as f64;
+    let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(42);
+    let mut ok = 0u64;
+    let mut times = Vec::with_capacity(a.ik_targets as usize);
+    for k in 0..a.ik_targets {
+        let q: [f64; 7] = std::array::from_fn(|i| r.random_range(LOWER[i]..=UPPER[i]));
+        let target = robot::fk_link(&q, Link::Hand, 0.0);
+        let t = Instant::now();
+        let s = robot::solve_ik(&target, &READY, &IkOptions { seed: k, ..Default::default() });
+        times.push(t.elapsed().as_secs_f64() * 1e6);
+        ok += u64::from(s.converged);
+    }
+    let mut gms = Vec::new();
+    let mut counts = Vec::new();
+    for i in 0..a.objects {
+        let o = ObjectSource::Procedural.object(i);
+        let t = Instant::now();
+        let set = h2r_sim::grasps::grasp_set(&o);
+        gms.push(t.elapsed().as_secs_f64() * 1e3);
+        counts.push(set.grasps.len() as f64);
+    }
+    let rich = counts.iter().filter(|c| **c >= 100.0).count() as u64;
+    let rep = RobotBench {
+        fk_all_links_ns,
+        jacobian_ns,
+        ik_targets: a.ik_targets,
+        ik_success_rate: ok as f64 / a.ik_targets as f64,
+        ik_us: percentiles(times),
+        grasp_objects: a.objects,
+        grasp_set_ms: percentiles(gms),
+        grasps_per_object: percentiles(counts),
+        objects_with_100_grasps: rich,
+    };
+    match a.format {
+        Format::Json => print_json(&rep),
+        Format::Text => {
+            println!("Panda model on one core");
+            println!("  FK, all 14 frames        {:>10.0} ns", rep.fk_all_links_ns);
+            println!("  Jacobian (panda_hand)    {:>10.0} ns", rep.jacobian_ns);
+            println!(
+                "  IK ({} random reachable targets): {:.2} % solved, median {:.1} us, p99 {:.1} us",
+                rep.ik_targets,
+                100.0 * rep.ik_success_rate,
+                rep.ik_us.p50,
+                rep.ik_us.p99
+            );
+            println!(
+                "  grasp sets ({} objects): median {:.1} ms, p99 {:.1} ms; median {:.0} grasps, {} objects with 100+",
+                rep.grasp_objects,
+                rep.grasp_set_ms.p50,
+                rep.grasp_set_ms.p99,
+                rep.grasps_per_object.p50,
+                rep.objects_with_100_grasps
+            );
+            Ok(())
+        }
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -44,11 +160,7 @@ fn rate(scenes: u64, f: impl FnMut(u64)) -> Rate {
         f(i);
     }
     let seconds = start.elapsed().as_secs_f64();
-    Rate {
-        scenes,
-        seconds,
-        scenes_per_second: scenes as f64 / seconds,
-    }
+    Rate { scenes, seconds, scenes_per_second: scenes as f64 / seconds }
 }
 
 #[derive(Serialize)]
@@ -64,16 +176,15 @@ struct SceneBench {
 pub fn run(b: Bench) -> anyhow::Result<()> {
     match b {
         Bench::Scene(a) => scene_bench(a),
+        Bench::Robot(a) => robot_bench(a),
     }
 }
 
 fn scene_bench(a: SceneArgs) -> anyhow::Result<()> {
-    let preset =
-        Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
     // Spread the ids over the whole preset so that no cache favours the measurement.
     let stride = (preset.num_scenes() / a.n.max(1)).max(1);
-    let idx =
-        |i: u64| SceneIndex::of(&preset, (i * stride) % preset.num_scenes()).expect("in range");
+    let idx = |i: u64| SceneIndex::of(&preset, (i * stride) % preset.num_scenes()).expect("in range");
     let trajectory_only = rate(a.n, |i| {
         black_box(scene::synthesize_trajectory(&preset, &idx(i)));
     });
@@ -86,19 +197,12 @@ fn scene_bench(a: SceneArgs) -> anyhow::Result<()> {
     });
     let full_stride = (preset.num_scenes() / a.n_full.max(1)).max(1);
     let with_object_and_hand = rate(a.n_full, |i| {
-        black_box(
-            scene::synthesize(&preset, i * full_stride, &ObjectSource::Procedural)
-                .expect("in range"),
-        );
+        black_box(scene::synthesize(&preset, i * full_stride, &ObjectSource::Procedural).expect("in range"));
     });
     let object = std::sync::Arc::new(ObjectSource::Procedural.object(0));
     let with_cached_object = rate(a.n_full, |i| {
         let index = SceneIndex::of(&preset, i % preset.trajectories_per_object).expect("in range");
-        black_box(scene::synthesize_with_object(
-            &preset,
-            index,
-            object.clone(),
-        ));
+        black_box(scene::synthesize_with_object(&preset, index, object.clone()));
     });
     let r = SceneBench {
         benchmark: preset.name.clone(),
@@ -115,14 +219,8 @@ fn scene_bench(a: SceneArgs) -> anyhow::Result<()> {
             for (name, x) in [
                 ("trajectory only", &r.trajectory_only),
                 ("trajectory + 100 Hz samples", &r.trajectory_sampled_100hz),
-                (
-                    "object mesh + hand grasp + trajectory",
-                    &r.with_object_and_hand,
-                ),
-                (
-                    "hand grasp + trajectory (object cached)",
-                    &r.with_cached_object,
-                ),
+                ("object mesh + hand grasp + trajectory", &r.with_object_and_hand),
+                ("hand grasp + trajectory (object cached)", &r.with_cached_object),
             ] {
                 println!(
                     "  {name:<42} {:>12.0} scenes/s  ({} in {:.3} s)",

@@ -1,16 +1,14 @@
 //! The `h2r` subcommands (the contract of ARCHITECTURE.md).
 
 mod bench;
+mod grasps;
+mod robot;
 mod scene;
 
 use clap::{Parser, Subcommand};
 
 #[derive(Parser, Debug)]
-#[command(
-    name = "h2r",
-    version,
-    about = "Human-to-robot handover demonstrations at scale (GenH2R)"
-)]
+#[command(name = "h2r", version, about = "Human-to-robot handover demonstrations at scale (GenH2R)")]
 pub struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,6 +18,11 @@ pub struct Cli {
 enum Command {
     /// Print a synthesized scene: object, hand grasp, segments, sampled poses.
     Scene(scene::Args),
+    /// The Panda's kinematics.
+    #[command(subcommand)]
+    Robot(robot::Robot),
+    /// An object's parallel-jaw grasp set.
+    Grasps(grasps::Args),
     /// Benchmarks measured on this machine.
     #[command(subcommand)]
     Bench(bench::Bench),
@@ -28,6 +31,8 @@ enum Command {
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Scene(a) => scene::run(a),
+        Command::Robot(r) => robot::run(r),
+        Command::Grasps(g) => grasps::run(g),
         Command::Bench(b) => bench::run(b),
     }
 }

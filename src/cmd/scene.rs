@@ -138,10 +138,7 @@ fn report(scene: &Scene, dt: f64) -> Report {
             .collect(),
         samples: Samples {
             dt,
-            hand_poses: object_poses
-                .iter()
-                .map(|p| pose_to_array(&scene.hand_pose_for(p)))
-                .collect(),
+            hand_poses: object_poses.iter().map(|p| pose_to_array(&scene.hand_pose_for(p))).collect(),
             object_poses: object_poses.iter().map(pose_to_array).collect(),
             times,
         },
@@ -150,24 +147,16 @@ fn report(scene: &Scene, dt: f64) -> Report {
 
 pub fn run(a: Args) -> anyhow::Result<()> {
     if !(a.sample_dt.is_finite() && a.sample_dt >= 1e-4 && a.sample_dt <= 13.0) {
-        bail!(
-            "--sample-dt {}: must be between 0.0001 and 13 seconds",
-            a.sample_dt
-        );
+        bail!("--sample-dt {}: must be between 0.0001 and 13 seconds", a.sample_dt);
     }
-    let preset =
-        Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
     let objects = a.objects.source()?;
-    let scene = scene::synthesize(&preset, a.seed, &objects)
-        .with_context(|| format!("--seed {}", a.seed))?;
+    let scene = scene::synthesize(&preset, a.seed, &objects).with_context(|| format!("--seed {}", a.seed))?;
     let r = report(&scene, a.sample_dt);
     match a.format {
         Format::Json => print_json(&r),
         Format::Text => {
-            println!(
-                "scene {} of preset {} ({}), split {}",
-                r.seed, r.benchmark, r.behaviour, r.split
-            );
+            println!("scene {} of preset {} ({}), split {}", r.seed, r.benchmark, r.behaviour, r.split);
             println!(
                 "object {} ({}), {:.3} x {:.3} x {:.3} m, {:.3} kg, friction {:.2}, {} vertices, {} triangles, {} convex parts",
                 r.object.name,
@@ -193,11 +182,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 r.hand.scale,
                 fingers.join(", ")
             );
-            println!(
-                "{} segments, {:.2} s of motion:",
-                r.segments.len(),
-                r.duration_s
-            );
+            println!("{} segments, {:.2} s of motion:", r.segments.len(), r.duration_s);
             for (i, s) in r.segments.iter().enumerate() {
                 println!(
                     "  {i}: {:5.2}-{:5.2} s  {:.3} m at {:.3} m/s, turning {:.2} rad/s",

@@ -22,12 +22,7 @@ pub struct Bezier {
 
 impl Bezier {
     pub fn new(p0: Point3<f64>, key: Point3<f64>, p1: Point3<f64>) -> Bezier {
-        let mut b = Bezier {
-            p0,
-            key,
-            p1,
-            cum: Vec::with_capacity(SUBDIV + 1),
-        };
+        let mut b = Bezier { p0, key, p1, cum: Vec::with_capacity(SUBDIV + 1) };
         let mut s = 0.0;
         b.cum.push(0.0);
         let h = 1.0 / SUBDIV as f64;
@@ -40,9 +35,7 @@ impl Bezier {
 
     pub fn point(&self, u: f64) -> Point3<f64> {
         let v = 1.0 - u;
-        Point3::from(
-            self.p0.coords * (v * v) + self.key.coords * (2.0 * u * v) + self.p1.coords * (u * u),
-        )
+        Point3::from(self.p0.coords * (v * v) + self.key.coords * (2.0 * u * v) + self.p1.coords * (u * u))
     }
 
     pub fn derivative(&self, u: f64) -> Vector3<f64> {
@@ -55,10 +48,7 @@ impl Bezier {
 
     /// Arc length over [u0, u0 + h].
     fn partial(&self, u0: f64, h: f64) -> f64 {
-        (0..3)
-            .map(|k| GL_W[k] * self.derivative(u0 + GL_X[k] * h).norm())
-            .sum::<f64>()
-            * h
+        (0..3).map(|k| GL_W[k] * self.derivative(u0 + GL_X[k] * h).norm()).sum::<f64>() * h
     }
 
     /// Arc length from 0 to u.
@@ -111,11 +101,7 @@ mod tests {
 
     #[test]
     fn straight_line_length_and_midpoint() {
-        let b = Bezier::new(
-            Point3::origin(),
-            Point3::new(0.5, 0.0, 0.0),
-            Point3::new(1.0, 0.0, 0.0),
-        );
+        let b = Bezier::new(Point3::origin(), Point3::new(0.5, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0));
         assert!((b.length() - 1.0).abs() < 1e-12);
         assert!((b.point_at_length(0.25) - Point3::new(0.25, 0.0, 0.0)).norm() < 1e-9);
     }
@@ -123,26 +109,15 @@ mod tests {
     #[test]
     fn parabola_length_matches_closed_form() {
         // y = x^2 on [0, 1]: P0 (0,0), key (0.5, 0), P1 (1, 1); length = sqrt(5)/2 + asinh(2)/4.
-        let b = Bezier::new(
-            Point3::origin(),
-            Point3::new(0.5, 0.0, 0.0),
-            Point3::new(1.0, 1.0, 0.0),
-        );
+        let b = Bezier::new(Point3::origin(), Point3::new(0.5, 0.0, 0.0), Point3::new(1.0, 1.0, 0.0));
         let exact = 5f64.sqrt() / 2.0 + 2f64.asinh() / 4.0;
-        assert!(
-            (b.length() - exact).abs() < 1e-9,
-            "{} vs {exact}",
-            b.length()
-        );
+        assert!((b.length() - exact).abs() < 1e-9, "{} vs {exact}", b.length());
     }
 
     #[test]
     fn inversion_is_consistent() {
-        let b = Bezier::new(
-            Point3::new(0.1, 0.2, 0.3),
-            Point3::new(0.9, -0.4, 1.3),
-            Point3::new(0.2, 0.1, 1.0),
-        );
+        let b =
+            Bezier::new(Point3::new(0.1, 0.2, 0.3), Point3::new(0.9, -0.4, 1.3), Point3::new(0.2, 0.1, 1.0));
         for k in 0..=100 {
             let s = b.length() * k as f64 / 100.0;
             let u = b.param_at_length(s);

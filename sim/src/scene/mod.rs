@@ -10,9 +10,7 @@ mod trajectory;
 
 pub use bezier::Bezier;
 pub use playback::Playback;
-pub use preset::{
-    Behaviour, DEFAULT_ENDPOINTS, Preset, PresetError, TABLE_HEIGHT, TrajectoryParams,
-};
+pub use preset::{Behaviour, DEFAULT_ENDPOINTS, Preset, PresetError, TABLE_HEIGHT, TrajectoryParams};
 pub use trajectory::{Segment, Trajectory};
 
 use std::sync::Arc;
@@ -51,9 +49,7 @@ impl Split {
     }
 
     pub fn parse(s: &str) -> Option<Split> {
-        [Split::Train, Split::Val, Split::Test]
-            .into_iter()
-            .find(|x| x.name() == s)
+        [Split::Train, Split::Val, Split::Test].into_iter().find(|x| x.name() == s)
     }
 }
 
@@ -114,20 +110,14 @@ pub fn synthesize_trajectory(preset: &Preset, index: &SceneIndex) -> Trajectory 
 
 /// The human's holding grasp for a scene's object.
 pub fn synthesize_hand(preset: &Preset, index: &SceneIndex, object: &Object) -> HandGrasp {
-    let mut r = rng::stream(
-        &format!("{}/hand", preset.scene_family),
-        &[index.object_index, index.trajectory_index],
-    );
+    let mut r =
+        rng::stream(&format!("{}/hand", preset.scene_family), &[index.object_index, index.trajectory_index]);
     hand::sample_grasp(object, &mut r)
 }
 
 /// A whole scene, with the object taken from `objects` (callers may cache objects and pass
 /// them through [`synthesize_with_object`] instead).
-pub fn synthesize(
-    preset: &Preset,
-    scene_id: u64,
-    objects: &ObjectSource,
-) -> Result<Scene, SceneError> {
+pub fn synthesize(preset: &Preset, scene_id: u64, objects: &ObjectSource) -> Result<Scene, SceneError> {
     let index = SceneIndex::of(preset, scene_id)?;
     let object = Arc::new(objects.object(index.object_index));
     Ok(synthesize_with_object(preset, index, object))
@@ -136,13 +126,7 @@ pub fn synthesize(
 pub fn synthesize_with_object(preset: &Preset, index: SceneIndex, object: Arc<Object>) -> Scene {
     let trajectory = synthesize_trajectory(preset, &index);
     let hand = synthesize_hand(preset, &index, &object);
-    Scene {
-        preset: preset.clone(),
-        index,
-        object,
-        hand,
-        trajectory,
-    }
+    Scene { preset: preset.clone(), index, object, hand, trajectory }
 }
 
 impl Scene {

@@ -106,9 +106,7 @@ fn trajectories_last_about_eight_seconds() {
     let preset = t0();
     let n = 2000;
     let total: f64 = (0..n)
-        .map(|id| {
-            synthesize_trajectory(&preset, &SceneIndex::of(&preset, id * 997).unwrap()).duration()
-        })
+        .map(|id| synthesize_trajectory(&preset, &SceneIndex::of(&preset, id * 997).unwrap()).duration())
         .sum();
     let mean = total / n as f64;
     eprintln!("mean duration {mean:.2} s");
@@ -120,20 +118,12 @@ fn scene_ids_and_splits() {
     let preset = t0();
     assert!(preset.num_scenes() > 1_000_000);
     let i = SceneIndex::of(&preset, 20 * 9 + 3).unwrap();
-    assert_eq!(
-        (i.object_index, i.trajectory_index, i.split),
-        (9, 3, Split::Test)
-    );
+    assert_eq!((i.object_index, i.trajectory_index, i.split), (9, 3, Split::Test));
     assert_eq!(SceneIndex::of(&preset, 20 * 18).unwrap().split, Split::Val);
     assert_eq!(SceneIndex::of(&preset, 0).unwrap().split, Split::Train);
     let err = SceneIndex::of(&preset, preset.num_scenes()).unwrap_err();
     assert!(err.to_string().contains("outside preset 't0'"), "{err}");
-    assert!(
-        Preset::by_name("t9")
-            .unwrap_err()
-            .to_string()
-            .contains("unknown benchmark preset 't9'")
-    );
+    assert!(Preset::by_name("t9").unwrap_err().to_string().contains("unknown benchmark preset 't9'"));
 }
 
 #[test]
@@ -174,12 +164,7 @@ fn synthesis_is_deterministic_and_seeds_differ() {
 #[test]
 fn presets_share_scenes_and_differ_in_behaviour() {
     let t0 = synthesize(&t0(), 5, &ObjectSource::Procedural).unwrap();
-    let seq = synthesize(
-        &Preset::by_name("sequential").unwrap(),
-        5,
-        &ObjectSource::Procedural,
-    )
-    .unwrap();
+    let seq = synthesize(&Preset::by_name("sequential").unwrap(), 5, &ObjectSource::Procedural).unwrap();
     assert_eq!(t0.trajectory.duration(), seq.trajectory.duration());
     assert_eq!(t0.robot_start_time(), 0.0);
     assert_eq!(seq.robot_start_time(), seq.trajectory.duration());
@@ -228,12 +213,7 @@ fn tip_just_beyond_the_stop_distance_does_not_stop() {
 #[test]
 fn simultaneous_and_sequential_never_stop() {
     for name in ["simultaneous", "sequential"] {
-        let scene = synthesize(
-            &Preset::by_name(name).unwrap(),
-            11,
-            &ObjectSource::Procedural,
-        )
-        .unwrap();
+        let scene = synthesize(&Preset::by_name(name).unwrap(), 11, &ObjectSource::Procedural).unwrap();
         let mut pb = Playback::new(&scene);
         let on_object = scene.object_pose(0.5).translation.vector.into();
         pb.update(&scene, 0.5, Some(&on_object));

@@ -31,19 +31,14 @@ pub struct Segment {
 
 impl Segment {
     fn curve(&self) -> &Bezier {
-        self.curve
-            .as_ref()
-            .expect("segments are built with their curve")
+        self.curve.as_ref().expect("segments are built with their curve")
     }
 
     /// The object pose `tau` seconds after the segment starts (clamped to the segment).
     pub fn pose_at(&self, tau: f64) -> Pose {
         let tau = tau.clamp(0.0, self.end_time - self.start_time);
         let p = self.curve().point_at_length(self.speed * tau);
-        let turn = UnitQuaternion::from_axis_angle(
-            &Unit::new_unchecked(self.axis),
-            self.angular_speed * tau,
-        );
+        let turn = UnitQuaternion::from_axis_angle(&Unit::new_unchecked(self.axis), self.angular_speed * tau);
         Pose::from_parts(Translation3::from(p.coords), turn * self.start_orientation)
     }
 }
@@ -64,8 +59,7 @@ impl Trajectory {
         for _ in 0..params.endpoints {
             let end = math::uniform_in_box(rng, params.activity_lo, params.activity_hi);
             let mid = nalgebra::center(&pos, &end);
-            let key =
-                mid + Vector3::new(normal.sample(rng), normal.sample(rng), normal.sample(rng));
+            let key = mid + Vector3::new(normal.sample(rng), normal.sample(rng), normal.sample(rng));
             let speed = rng.random_range(params.speed.0..=params.speed.1);
             let axis = math::random_unit_vector(rng).into_inner();
             let angular_speed = rng.random_range(params.angular_speed.0..=params.angular_speed.1);
@@ -101,9 +95,7 @@ impl Trajectory {
 
     /// The index of the segment active at `t` (the last one after the end).
     pub fn segment_at(&self, t: f64) -> usize {
-        self.segments
-            .partition_point(|s| s.end_time <= t)
-            .min(self.segments.len().saturating_sub(1))
+        self.segments.partition_point(|s| s.end_time <= t).min(self.segments.len().saturating_sub(1))
     }
 
     /// The object's world pose at motion time `t`; before 0 it is the start, after the end

@@ -1,0 +1,311 @@
+//! Parallel-jaw grasp sets: antipodal grasps sampled on an object's mesh, kept only where the
+//! open gripper does not collide with the object, scored, de-duplicated and sorted.
+
+use nalgebra::{Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use parry3d::query::{Ray, RayCast};
+use parry3d::shape::{Capsule, Compound, TriMesh};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::geometry;
+use crate::hand::HandCapsule;
+use crate::math::{self, Pose};
+use crate::objects::Object;
+use crate::rng;
+use crate::robot::{self, FINGER_MAX};
+
+/// One grasp: where `panda_hand` goes in the object frame, and how wide the object is there.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Grasp {
+    /// The `panda_hand` frame in the object frame (closing along its y, approaching along z).
+    pub pose: Pose,
+    /// Object width between the two contacts (the finger opening at the grasp).
+    pub width: f64,
+    /// Quality in [0, 1]: friction-cone alignment, contact area, nearness to the centre of mass.
+    pub score: f64,
+    pub contacts: [Point3<f64>; 2],
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GraspSet {
+    pub object_index: u64,
+    pub grasps: Vec<Grasp>,
+    /// Samples drawn to build the set.
+    pub samples: usize,
+}
+
+/// Parameters of the sampler.
+#[derive(Clone, Debug)]
+pub struct GraspParams {
+    pub target: usize,
+    pub max_samples: usize,
+    /// Friction coefficient of the cone test.
+    pub mu: f64,
+    /// Where the contacts sit along the hand's z (the finger pads span 0.0584 .. 0.1134).
+    pub depth: (f64, f64),
+    /// Two grasps closer than this (metres, radians) are the same grasp.
+    pub distinct: (f64, f64),
+}
+
+impl Default for GraspParams {
+    fn default() -> Self {
+        GraspParams { target: 150, max_samples: 4000, mu: 0.5, depth: (0.08, 0.105), distinct: (0.01, 0.26) }
+    }
+}
+
+const MAX_WIDTH: f64 = 2.0 * FINGER_MAX - 0.004;
+
+struct Sampler<'a> {
+    object: &'a Object,
+    mesh: TriMesh,
+    compound: Compound,
+    gripper: Compound,
+    cumulative_area: Vec<f64>,
+}
+
+impl<'a> Sampler<'a> {
+    fn new(object: &'a Object) -> Self {
+        let mesh = geometry::trimesh(&object.mesh).expect("objects have triangles");
+        let compound = geometry::compound(&object.parts).expect("objects have convex parts");
+        let mut acc = 0.0;
+        let cumulative_area = object
+            .mesh
+            .triangles
+            .iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| object.mesh.vertices[i as usize]);
+                acc += 0.5 * (b - a).cross(&(c - a)).norm();
+                acc
+            })
+            .collect();
+        Sampler { object, mesh, compound, gripper: robot::gripper_compound(FINGER_MAX), cumulative_area }
+    }
+
+    fn surface_point<R: Rng>(&self, r: &mut R) -> (Point3<f64>, Vector3<f64>) {
+        let total = *self.cumulative_area.last().expect("triangles");
+        let x = r.random_range(0.0..total);
+        let i = self.cumulative_area.partition_point(|&a| a <= x).min(self.cumulative_area.len() - 1);
+        let [a, b, c] = self.object.mesh.triangles[i].map(|k| self.object.mesh.vertices[k as usize]);
+        let (mut u, mut v): (f64, f64) = (r.random(), r.random());
+        if u + v > 1.0 {
+            (u, v) = (1.0 - u, 1.0 - v);
+        }
+        let n = (b - a).cross(&(c - a));
+        (a + (b - a) * u + (c - a) * v, n.normalize())
+    }
+
+    /// The far side of the object from `p` along `dir` (inside the object): distance, point and
+    /// outward normal there.
+    fn through(&self, p: &Point3<f64>, dir: &Vector3<f64>) -> Option<(f64, Point3<f64>, Vector3<f64>)> {
+        let start = p + dir * 1e-4;
+        let ray = Ray::new(geometry::point(&start), geometry::vec(dir));
+        let hit = self.mesh.cast_local_ray_and_get_normal(&ray, 0.2, false)?;
+        let t = hit.time_of_impact as f64;
+        // parry turns the normal against the ray; the outward normal at an exit points along it.
+        let mut n = geometry::from_vec(hit.normal).normalize();
+        if n.dot(dir) < 0.0 {
+            n = -n;
+        }
+        Some((t + 1e-4, start + dir * t, n))
+    }
+
+    fn collides(&self, hand_pose: &Pose) -> bool {
+        parry3d::query::intersection_test(
+            &geometry::pose(hand_pose),
+            &self.gripper,
+            &parry3d::math::Pose::IDENTITY,
+            &self.compound,
+        )
+        .map(|i| i.intersecting)
+        .unwrap_or(true)
+    }
+
+    /// Fraction of parallel probes around the contact line that find the same width: a proxy
+    /// for the area the pads would touch.
+    fn contact_area(
+        &self,
+        p1: &Point3<f64>,
+        d: &Vector3<f64>,
+        width: f64,
+        x: &Vector3<f64>,
+        z: &Vector3<f64>,
+    ) -> f64 {
+        let mut hits = 0;
+        let offsets = [(0.004, 0.0), (-0.004, 0.0), (0.0, 0.004), (0.0, -0.004)];
+        for (a, b) in offsets {
+            let q = p1 + x * a + z * b - d * 0.01;
+            let ray = Ray::new(geometry::point(&q), geometry::vec(d));
+            if let Some(h1) = self.mesh.cast_local_ray(&ray, 0.03, true) {
+                let entry = q + d * h1 as f64;
+                if let Some((w, _, _)) = self.through(&entry, d)
+                    && (w - width).abs() < 0.002
+                {
+                    hits += 1;
+                }
+            }
+        }
+        hits as f64 / offsets.len() as f64
+    }
+}
+
+/// The grasp set of `object` (deterministic: the same object gives the same set).
+pub fn grasp_set(object: &Object) -> GraspSet {
+    grasp_set_with(object, &GraspParams::default())
+}
+
+pub fn grasp_set_with(object: &Object, params: &GraspParams) -> GraspSet {
+    let s = Sampler::new(object);
+    let mut r = rng::stream("grasps", &[object.index]);
+    let cone = params.mu.atan();
+    let mut grasps: Vec<Grasp> = Vec::new();
+    let mut samples = 0;
+    while samples < params.max_samples && grasps.len() < params.target {
+        samples += 1;
+        let (p1, n1) = s.surface_point(&mut r);
+        let d = -n1;
+        let Some((width, p2, n2)) = s.through(&p1, &d) else { continue };
+        if !(0.003..=MAX_WIDTH).contains(&width) {
+            continue;
+        }
+        // Both contact normals must lie inside the friction cone of the closing line.
+        let align = n2.dot(&d).clamp(-1.0, 1.0);
+        if align.acos() > cone {
+            continue;
+        }
+        let y = d;
+        let x0 = math::any_perpendicular(&y).into_inner();
+        let roll = r.random_range(0.0..std::f64::consts::TAU);
+        let z = UnitQuaternion::from_axis_angle(&Unit::new_unchecked(y), roll) * x0;
+        let rot = math::rotation_from_zy(&z, &y);
+        let centre = nalgebra::center(&p1, &p2);
+        let depth = r.random_range(params.depth.0..=params.depth.1);
+        let pose = Pose::from_parts(Translation3::from(centre.coords - z * depth), rot);
+        if s.collides(&pose) {
+            continue;
+        }
+        if grasps.iter().any(|g| same_grasp(&g.pose, &pose, params.distinct)) {
+            continue;
+        }
+        let x = rot * Vector3::x();
+        let area = s.contact_area(&p1, &d, width, &x, &z);
+        let align_score = ((align - cone.cos()) / (1.0 - cone.cos())).clamp(0.0, 1.0);
+        let com = (centre.coords - y * y.dot(&centre.coords)).norm();
+        let com_score = (1.0 - com / 0.05).clamp(0.0, 1.0);
+        let score = 0.5 * align_score + 0.3 * area + 0.2 * com_score;
+        grasps.push(Grasp { pose, width, score, contacts: [p1, p2] });
+    }
+    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+    GraspSet { object_index: object.index, grasps, samples }
+}
+
+/// Two grasps are the same if their positions and orientations are close, counting the
+/// gripper's half-turn symmetry about its approach axis.
+fn same_grasp(a: &Pose, b: &Pose, (dp, dr): (f64, f64)) -> bool {
+    if (a.translation.vector - b.translation.vector).norm() > dp {
+        return false;
+    }
+    let flip = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
+    a.rotation.angle_to(&b.rotation) < dr || a.rotation.angle_to(&(b.rotation * flip)) < dr
+}
+
+impl GraspSet {
+    /// Indices of the grasps whose open gripper stays `margin` clear of the human hand's
+    /// capsules (given in the object frame).
+    pub fn clear_of_hand(&self, hand: &[HandCapsule], margin: f64) -> Vec<usize> {
+        let gripper = robot::gripper_compound(FINGER_MAX);
+        let caps: Vec<Capsule> = hand
+            .iter()
+            .map(|c| Capsule::new(geometry::point(&c.a), geometry::point(&c.b), (c.radius + margin) as f32))
+            .collect();
+        let id = parry3d::math::Pose::IDENTITY;
+        (0..self.grasps.len())
+            .filter(|&i| {
+                let p = geometry::pose(&self.grasps[i].pose);
+                caps.iter().all(|c| {
+                    !parry3d::query::intersection_test(&p, &gripper, &id, c)
+                        .map(|x| x.intersecting)
+                        .unwrap_or(true)
+                })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::objects::procedural;
+    use crate::robot::FINGER_JOINT_Z;
+
+    #[test]
+    fn grasps_touch_the_object_and_the_open_gripper_does_not() {
+        for i in 0..16 {
+            let o = procedural(i);
+            let set = grasp_set(&o);
+            assert!(set.grasps.len() >= 20, "{}: only {} grasps", o.name, set.grasps.len());
+            let compound = geometry::compound(&o.parts).unwrap();
+            let id = parry3d::math::Pose::IDENTITY;
+            for g in &set.grasps {
+                assert!(g.width > 0.0 && g.width <= 0.08);
+                assert!((0.0..=1.0).contains(&g.score));
+                // Open gripper body clear of the object.
+                let open = robot::gripper_compound(FINGER_MAX);
+                let hit = parry3d::query::intersection_test(&geometry::pose(&g.pose), &open, &id, &compound)
+                    .unwrap();
+                assert!(!hit.intersecting, "{}: open gripper collides", o.name);
+                // Both contacts lie on the object's surface, between the finger pads.
+                for c in &g.contacts {
+                    let local = g.pose.inverse_transform_point(c);
+                    assert!(local.x.abs() < 1e-6, "{local:?}");
+                    assert!((local.y.abs() - g.width / 2.0).abs() < 1e-4, "{local:?} width {}", g.width);
+                    assert!(local.z > FINGER_JOINT_Z && local.z < FINGER_JOINT_Z + 0.055, "{local:?}");
+                    let d = parry3d::query::PointQuery::distance_to_local_point(
+                        &geometry::trimesh(&o.mesh).unwrap(),
+                        geometry::point(c),
+                        false,
+                    );
+                    assert!((d as f64) < 1e-4, "contact {d} off the surface");
+                }
+            }
+            // Fingers closed to the width touch the object (within 1 mm), not pass through.
+            let g = &set.grasps[0];
+            let closed = robot::gripper_compound((g.width / 2.0 - 0.0005).max(0.0));
+            let hit =
+                parry3d::query::intersection_test(&geometry::pose(&g.pose), &closed, &id, &compound).unwrap();
+            assert!(hit.intersecting, "{}: closed fingers miss the object", o.name);
+        }
+    }
+
+    #[test]
+    fn most_objects_get_a_hundred_grasps() {
+        let n = 24;
+        let rich = (0..n).filter(|&i| grasp_set(&procedural(i)).grasps.len() >= 100).count();
+        assert!(rich * 4 >= n as usize * 3, "{rich}/{n}");
+    }
+
+    #[test]
+    fn sets_are_deterministic_and_sorted() {
+        let o = procedural(5);
+        let a = grasp_set(&o);
+        let b = grasp_set(&o);
+        assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+        assert!(a.grasps.windows(2).all(|w| w[0].score >= w[1].score));
+    }
+
+    #[test]
+    fn hand_filter_drops_grasps_through_the_hand() {
+        let o = procedural(3);
+        let set = grasp_set(&o);
+        // A capsule through the object's centre along x blocks every grasp that closes around it.
+        let wall = HandCapsule {
+            a: Point3::new(-0.2, 0.0, 0.0),
+            b: Point3::new(0.2, 0.0, 0.0),
+            radius: 0.01,
+            part: crate::hand::Part::Palm,
+        };
+        let kept = set.clear_of_hand(&[wall], 0.0);
+        assert!(kept.len() < set.grasps.len());
+        let far = HandCapsule { a: Point3::new(1.0, 1.0, 1.0), b: Point3::new(1.1, 1.0, 1.0), ..wall };
+        assert_eq!(set.clear_of_hand(&[far], 0.0).len(), set.grasps.len());
+    }
+}
