@@ -51,3 +51,13 @@ pub fn compound(parts: &[ConvexPart]) -> Option<Compound> {
         convex_parts(parts).into_iter().map(|c| (PPose::IDENTITY, SharedShape::new(c))).collect();
     if shapes.is_empty() { None } else { Some(Compound::new(shapes)) }
 }
+
+pub fn from_pose(p: &PPose) -> Pose {
+    let q = p.rotation;
+    Pose::from_parts(
+        nalgebra::Translation3::new(p.translation.x as f64, p.translation.y as f64, p.translation.z as f64),
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+            q.w as f64, q.x as f64, q.y as f64, q.z as f64,
+        )),
+    )
+}

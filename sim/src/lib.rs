@@ -11,3 +11,5 @@ pub mod objects;
 pub mod rng;
 pub mod robot;
 pub mod scene;
+pub mod camera;
+pub mod config;

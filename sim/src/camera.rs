@@ -1,0 +1,328 @@
+//! The egocentric wrist camera: ray-cast segmentation of the object and the human hand,
+//! deprojected into the end-effector (`panda_hand`) frame and resampled to a fixed count.
+//!
+//! Only rays that can hit something are cast: the object's box and every hand capsule's box
+//! are projected into the image first, and a pixel is traced only against what covers it.
+
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use parry3d::query::{Ray, RayCast};
+use parry3d::shape::{Capsule, TriMesh};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::config::CameraConfig;
+use crate::geometry;
+use crate::hand::HandCapsule;
+use crate::math::Pose;
+
+/// What a point belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Label {
+    Object = 0,
+    Hand = 1,
+}
+
+/// Labelled points in the end-effector frame.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PointCloud {
+    pub points: Vec<[f32; 3]>,
+    pub labels: Vec<u8>,
+}
+
+impl PointCloud {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    /// The same points expressed in another frame: `frame_from_here` maps this cloud's frame
+    /// into the new one.
+    pub fn transformed(&self, frame_from_here: &Pose) -> PointCloud {
+        let points = self
+            .points
+            .iter()
+            .map(|p| {
+                let q = frame_from_here * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect();
+        PointCloud { points, labels: self.labels.clone() }
+    }
+
+    pub fn count(&self, label: Label) -> usize {
+        self.labels.iter().filter(|l| **l == label as u8).count()
+    }
+}
+
+/// The camera in the `panda_hand` frame: (0.036, 0, 0.036), turned +pi/2 about the hand's z,
+/// looking along the hand's z (OpenCV axes: x right, y down, z forward).
+pub fn mount() -> Pose {
+    Pose::from_parts(
+        Translation3::new(0.036, 0.0, 0.036),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2),
+    )
+}
+
+/// What the camera can see this frame, in the world.
+pub struct View<'a> {
+    pub object_mesh: &'a TriMesh,
+    /// The object mesh's bounds in its own frame.
+    pub object_bounds: (Point3<f64>, Point3<f64>),
+    pub object_pose: Pose,
+    /// Hand capsules in the world frame.
+    pub hand: &'a [HandCapsule],
+}
+
+#[derive(Clone, Copy)]
+struct Rect {
+    u0: i32,
+    u1: i32,
+    v0: i32,
+    v1: i32,
+}
+
+impl Rect {
+    fn contains(&self, u: i32, v: i32) -> bool {
+        u >= self.u0 && u <= self.u1 && v >= self.v0 && v <= self.v1
+    }
+}
+
+pub struct Camera {
+    pub config: CameraConfig,
+}
+
+impl Camera {
+    pub fn new(config: CameraConfig) -> Self {
+        Camera { config }
+    }
+
+    /// The pixel rectangle that holds the projection of a box given by its corners in the
+    /// camera frame, or `None` if it is entirely behind the near plane or outside the image.
+    fn project(&self, corners: &[Point3<f64>; 8]) -> Option<Rect> {
+        let c = &self.config;
+        if corners.iter().all(|p| p.z < c.near) {
+            return None;
+        }
+        let full = Rect { u0: 0, u1: c.width as i32 - 1, v0: 0, v1: c.height as i32 - 1 };
+        if corners.iter().any(|p| p.z <= 1e-6) {
+            return Some(full);
+        }
+        let (mut umin, mut umax, mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        for p in corners {
+            let u = c.fx * p.x / p.z + c.cx;
+            let v = c.fy * p.y / p.z + c.cy;
+            umin = umin.min(u);
+            umax = umax.max(u);
+            vmin = vmin.min(v);
+            vmax = vmax.max(v);
+        }
+        let r = Rect {
+            u0: (umin.floor() as i32 - 1).max(0),
+            u1: (umax.ceil() as i32 + 1).min(full.u1),
+            v0: (vmin.floor() as i32 - 1).max(0),
+            v1: (vmax.ceil() as i32 + 1).min(full.v1),
+        };
+        (r.u0 <= r.u1 && r.v0 <= r.v1).then_some(r)
+    }
+
+    /// All labelled hits, in the `panda_hand` frame, for a hand at `hand_pose` (world).
+    pub fn capture(&self, hand_pose: &Pose, view: &View) -> PointCloud {
+        let c = &self.config;
+        let cam_world = hand_pose * mount();
+        let world_to_cam = cam_world.inverse();
+        // The object, traced in its own frame.
+        let cam_to_obj = view.object_pose.inverse() * cam_world;
+        let obj_in_cam = world_to_cam * view.object_pose;
+        let (lo, hi) = view.object_bounds;
+        let obj_rect = self.project(&box_corners(&lo, &hi).map(|p| obj_in_cam * p));
+        // Hand capsules, traced in the camera frame.
+        let caps: Vec<(Capsule, Rect)> = view
+            .hand
+            .iter()
+            .filter_map(|k| {
+                let a = world_to_cam * k.a;
+                let b = world_to_cam * k.b;
+                let r = Vector3::repeat(k.radius);
+                let rect = self.project(&box_corners(&(a.inf(&b) - r), &(a.sup(&b) + r)))?;
+                Some((Capsule::new(geometry::point(&a), geometry::point(&b), k.radius as f32), rect))
+            })
+            .collect();
+        let mut rect: Option<Rect> = obj_rect;
+        for (_, r) in &caps {
+            rect = Some(match rect {
+                None => *r,
+                Some(q) => Rect { u0: q.u0.min(r.u0), u1: q.u1.max(r.u1), v0: q.v0.min(r.v0), v1: q.v1.max(r.v1) },
+            });
+        }
+        let mut cloud = PointCloud::default();
+        let Some(all) = rect else { return cloud };
+        let cam_to_hand = mount();
+        let origin_obj = geometry::point(&Point3::from(cam_to_obj.translation.vector));
+        let far = c.far as f32;
+        for v in all.v0..=all.v1 {
+            for u in all.u0..=all.u1 {
+                // Ray through the pixel centre; with d.z = 1 the hit parameter is the depth.
+                let d = Vector3::new((u as f64 + 0.5 - c.cx) / c.fx, (v as f64 + 0.5 - c.cy) / c.fy, 1.0);
+                let mut best = f32::INFINITY;
+                let mut label = Label::Object;
+                if obj_rect.is_some_and(|r| r.contains(u, v)) {
+                    let ray = Ray::new(origin_obj, geometry::vec(&(cam_to_obj.rotation * d)));
+                    if let Some(t) = view.object_mesh.cast_local_ray(&ray, far, true) {
+                        best = t;
+                    }
+                }
+                let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
+                for (cap, r) in &caps {
+                    if r.contains(u, v)
+                        && let Some(t) = cap.cast_local_ray(&ray, best.min(far), true)
+                        && t < best
+                    {
+                        best = t;
+                        label = Label::Hand;
+                    }
+                }
+                let depth = best as f64;
+                if best.is_finite() && depth >= c.near && depth <= c.far {
+                    let p = cam_to_hand * Point3::from(d * depth);
+                    cloud.points.push([p.x as f32, p.y as f32, p.z as f32]);
+                    cloud.labels.push(label as u8);
+                }
+            }
+        }
+        cloud
+    }
+}
+
+fn box_corners(lo: &Point3<f64>, hi: &Point3<f64>) -> [Point3<f64>; 8] {
+    std::array::from_fn(|i| {
+        Point3::new(
+            if i & 1 == 0 { lo.x } else { hi.x },
+            if i & 2 == 0 { lo.y } else { hi.y },
+            if i & 4 == 0 { lo.z } else { hi.z },
+        )
+    })
+}
+
+/// Resamples to exactly `n` points: without replacement when there are more, every point plus
+/// random repeats when there are fewer (as Handover-Sim2real and GenH2R do). Empty stays empty.
+pub fn resample<R: Rng>(cloud: &PointCloud, n: usize, rng: &mut R) -> PointCloud {
+    let m = cloud.len();
+    if m == 0 || m == n {
+        return cloud.clone();
+    }
+    let idx: Vec<usize> = if m > n {
+        rand::seq::index::sample(rng, m, n).into_vec()
+    } else {
+        (0..m).chain((0..n - m).map(|_| rng.random_range(0..m))).collect()
+    };
+    PointCloud { points: idx.iter().map(|&i| cloud.points[i]).collect(), labels: idx.iter().map(|&i| cloud.labels[i]).collect() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::Mesh;
+    use rand::SeedableRng;
+
+    fn cube_view(mesh: &TriMesh, pose: Pose) -> View<'_> {
+        View {
+            object_mesh: mesh,
+            object_bounds: (Point3::new(-0.03, -0.03, -0.03), Point3::new(0.03, 0.03, 0.03)),
+            object_pose: pose,
+            hand: &[],
+        }
+    }
+
+    #[test]
+    fn a_box_in_front_is_seen_on_its_surface() {
+        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
+        let tm = geometry::trimesh(&m).unwrap();
+        // Hand at the origin looking along +z; the box 0.3 in front of the camera.
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let obj = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)).into(), UnitQuaternion::identity());
+        let cam_obj = Camera::new(CameraConfig::default());
+        let cloud = cam_obj.capture(&hand, &cube_view(&tm, obj));
+        for (p, l) in cloud.points.iter().zip(&cloud.labels) {
+            assert_eq!(*l, Label::Object as u8);
+            // Back into the object frame: every point on the cube's surface (within 1 mm).
+            let local = obj.inverse() * (hand * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+            let on_face = local.coords.iter().any(|c| (c.abs() - 0.03).abs() < 1e-3);
+            let inside = local.coords.iter().all(|c| c.abs() <= 0.03 + 1e-3);
+            assert!(on_face && inside, "{local:?}");
+            // The visible face is the one facing the camera: z = -0.03 in the object frame.
+            assert!((local.z + 0.03).abs() < 1e-3);
+        }
+        // The face spans 0.06 m at 0.27 m depth: 112 * 0.06 / 0.27 = 24.9 pixels a side.
+        let side = 112.0 * 0.06 / 0.27;
+        let expect = side * side;
+        assert!((cloud.len() as f64 - expect).abs() / expect < 0.1, "{} vs {expect}", cloud.len());
+    }
+
+    #[test]
+    fn hand_occludes_and_is_labelled() {
+        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
+        let tm = geometry::trimesh(&m).unwrap();
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let obj = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)).into(), UnitQuaternion::identity());
+        // A finger-sized capsule between the camera and the box, across the view.
+        let caps = [HandCapsule {
+            a: cam * Point3::new(-0.05, 0.0, 0.15),
+            b: cam * Point3::new(0.05, 0.0, 0.15),
+            radius: 0.01,
+            part: crate::hand::Part::Palm,
+        }];
+        let view = View { hand: &caps, ..cube_view(&tm, obj) };
+        let cloud = Camera::new(CameraConfig::default()).capture(&hand, &view);
+        let n_hand = cloud.count(Label::Hand);
+        let n_obj = cloud.count(Label::Object);
+        assert!(n_hand > 100 && n_obj > 100, "{n_hand} {n_obj}");
+        for (p, l) in cloud.points.iter().zip(&cloud.labels) {
+            let c = mount().inverse() * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            if *l == Label::Hand as u8 {
+                assert!(c.z < 0.16 && c.z > 0.139, "{c:?}");
+            } else {
+                assert!(c.z > 0.26);
+            }
+        }
+    }
+
+    #[test]
+    fn nothing_behind_or_beyond_far_is_seen() {
+        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
+        let tm = geometry::trimesh(&m).unwrap();
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let cam_obj = Camera::new(CameraConfig::default());
+        let behind = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, -0.3)).into(), UnitQuaternion::identity());
+        assert!(cam_obj.capture(&hand, &cube_view(&tm, behind)).is_empty());
+        let far = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, 2.5)).into(), UnitQuaternion::identity());
+        assert!(cam_obj.capture(&hand, &cube_view(&tm, far)).is_empty());
+    }
+
+    #[test]
+    fn resampling_gives_exactly_n_deterministically() {
+        let big = PointCloud { points: (0..5000).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![0; 5000] };
+        let small = PointCloud { points: (0..10).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![1; 10] };
+        let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let a = resample(&big, 1024, &mut r1);
+        assert_eq!(a, resample(&big, 1024, &mut r2));
+        assert_eq!(a.len(), 1024);
+        let mut xs: Vec<i64> = a.points.iter().map(|p| p[0] as i64).collect();
+        xs.sort();
+        xs.dedup();
+        assert_eq!(xs.len(), 1024, "without replacement");
+        let b = resample(&small, 1024, &mut r1);
+        assert_eq!(b.len(), 1024);
+        for i in 0..10 {
+            assert!(b.points.iter().any(|p| p[0] == i as f32), "every point kept");
+        }
+        assert!(resample(&PointCloud::default(), 1024, &mut r1).is_empty());
+    }
+}

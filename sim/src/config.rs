@@ -1,0 +1,81 @@
+//! The simulator's settings, with HandoverSim's and GenH2R-Sim's values as defaults.
+
+use nalgebra::Point3;
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimConfig {
+    /// Physics step, seconds.
+    pub physics_dt: f64,
+    /// Physics steps per policy action (0.13 s at 1 ms).
+    pub steps_per_action: u32,
+    /// How long the gripper takes to close, seconds.
+    pub close_time: f64,
+    /// Episode limit, seconds.
+    pub time_limit: f64,
+    /// The fingers' closing force, newtons.
+    pub finger_force: f64,
+    /// How long a release or success condition must hold, seconds.
+    pub hold_time: f64,
+    /// GenH2R's release on drift: the object this far from its scripted pose is let go.
+    pub drift_release: f64,
+    /// Where the handed-over object goes, and how close `panda_hand` must come.
+    pub goal: Point3<f64>,
+    pub goal_radius: f64,
+    /// The standard retreat's world-frame step per action.
+    pub retreat_step: f64,
+    /// Contacts count when the gap is at most this (metres).
+    pub contact_tolerance: f64,
+    pub camera: CameraConfig,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        SimConfig {
+            physics_dt: 0.001,
+            steps_per_action: 130,
+            close_time: 0.5,
+            time_limit: 13.0,
+            finger_force: 20.0,
+            hold_time: 0.1,
+            drift_release: 0.03,
+            goal: Point3::new(0.61, -0.20, 1.25),
+            goal_radius: 0.15,
+            retreat_step: 0.03,
+            contact_tolerance: 5e-4,
+            camera: CameraConfig::default(),
+        }
+    }
+}
+
+impl SimConfig {
+    pub fn action_dt(&self) -> f64 {
+        self.physics_dt * self.steps_per_action as f64
+    }
+
+    /// The episode limit in physics frames (F_max of the AS metric).
+    pub fn max_frames(&self) -> u64 {
+        (self.time_limit / self.physics_dt).round() as u64
+    }
+}
+
+/// The egocentric wrist camera (HandoverSim / GenH2R values).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraConfig {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub near: f64,
+    pub far: f64,
+    /// Points per observation after resampling.
+    pub points: usize,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        CameraConfig { width: 224, height: 224, fx: 112.0, fy: 112.0, cx: 112.0, cy: 112.0, near: 0.035, far: 2.0, points: 1024 }
+    }
+}
