@@ -111,7 +111,8 @@ impl Camera {
         if corners.iter().any(|p| p.z <= 1e-6) {
             return Some(full);
         }
-        let (mut umin, mut umax, mut vmin, mut vmax) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+        let (mut umin, mut umax, mut vmin, mut vmax) =
+            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
         for p in corners {
             let u = c.fx * p.x / p.z + c.cx;
             let v = c.fy * p.y / p.z + c.cy;
@@ -155,7 +156,9 @@ impl Camera {
         for (_, r) in &caps {
             rect = Some(match rect {
                 None => *r,
-                Some(q) => Rect { u0: q.u0.min(r.u0), u1: q.u1.max(r.u1), v0: q.v0.min(r.v0), v1: q.v1.max(r.v1) },
+                Some(q) => {
+                    Rect { u0: q.u0.min(r.u0), u1: q.u1.max(r.u1), v0: q.v0.min(r.v0), v1: q.v1.max(r.v1) }
+                }
             });
         }
         let mut cloud = PointCloud::default();
@@ -219,7 +222,10 @@ pub fn resample<R: Rng>(cloud: &PointCloud, n: usize, rng: &mut R) -> PointCloud
     } else {
         (0..m).chain((0..n - m).map(|_| rng.random_range(0..m))).collect()
     };
-    PointCloud { points: idx.iter().map(|&i| cloud.points[i]).collect(), labels: idx.iter().map(|&i| cloud.labels[i]).collect() }
+    PointCloud {
+        points: idx.iter().map(|&i| cloud.points[i]).collect(),
+        labels: idx.iter().map(|&i| cloud.labels[i]).collect(),
+    }
 }
 
 #[cfg(test)]
@@ -244,7 +250,10 @@ mod tests {
         // Hand at the origin looking along +z; the box 0.3 in front of the camera.
         let hand = Pose::identity();
         let cam = hand * mount();
-        let obj = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)).into(), UnitQuaternion::identity());
+        let obj = Pose::from_parts(
+            Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)),
+            UnitQuaternion::identity(),
+        );
         let cam_obj = Camera::new(CameraConfig::default());
         let cloud = cam_obj.capture(&hand, &cube_view(&tm, obj));
         for (p, l) in cloud.points.iter().zip(&cloud.labels) {
@@ -269,7 +278,10 @@ mod tests {
         let tm = geometry::trimesh(&m).unwrap();
         let hand = Pose::identity();
         let cam = hand * mount();
-        let obj = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)).into(), UnitQuaternion::identity());
+        let obj = Pose::from_parts(
+            Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)),
+            UnitQuaternion::identity(),
+        );
         // A finger-sized capsule between the camera and the box, across the view.
         let caps = [HandCapsule {
             a: cam * Point3::new(-0.05, 0.0, 0.15),
@@ -299,16 +311,24 @@ mod tests {
         let hand = Pose::identity();
         let cam = hand * mount();
         let cam_obj = Camera::new(CameraConfig::default());
-        let behind = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, -0.3)).into(), UnitQuaternion::identity());
+        let behind = Pose::from_parts(
+            Translation3::from(cam * Point3::new(0.0, 0.0, -0.3)),
+            UnitQuaternion::identity(),
+        );
         assert!(cam_obj.capture(&hand, &cube_view(&tm, behind)).is_empty());
-        let far = Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, 2.5)).into(), UnitQuaternion::identity());
+        let far = Pose::from_parts(
+            Translation3::from(cam * Point3::new(0.0, 0.0, 2.5)),
+            UnitQuaternion::identity(),
+        );
         assert!(cam_obj.capture(&hand, &cube_view(&tm, far)).is_empty());
     }
 
     #[test]
     fn resampling_gives_exactly_n_deterministically() {
-        let big = PointCloud { points: (0..5000).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![0; 5000] };
-        let small = PointCloud { points: (0..10).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![1; 10] };
+        let big =
+            PointCloud { points: (0..5000).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![0; 5000] };
+        let small =
+            PointCloud { points: (0..10).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![1; 10] };
         let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let a = resample(&big, 1024, &mut r1);

@@ -76,6 +76,16 @@ pub struct CameraConfig {
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        CameraConfig { width: 224, height: 224, fx: 112.0, fy: 112.0, cx: 112.0, cy: 112.0, near: 0.035, far: 2.0, points: 1024 }
+        CameraConfig {
+            width: 224,
+            height: 224,
+            fx: 112.0,
+            fy: 112.0,
+            cx: 112.0,
+            cy: 112.0,
+            near: 0.035,
+            far: 2.0,
+            points: 1024,
+        }
     }
 }

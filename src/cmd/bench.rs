@@ -16,6 +16,112 @@ pub enum Bench {
     Scene(SceneArgs),
     /// The Panda model: FK, IK success and latency, grasp-set generation.
     Robot(RobotArgs),
+    /// The simulator: physics steps, camera frames, whole idle episodes.
+    Sim(SimArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SimArgs {
+    /// Scenes for the whole-episode measurement.
+    #[arg(long, default_value_t = 10)]
+    episodes: u64,
+    #[arg(long, default_value = "t0")]
+    benchmark: String,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(Serialize)]
+struct SimBench {
+    physics_steps_per_second: f64,
+    physics_us_per_step: f64,
+    camera_frames_per_second: f64,
+    camera_ms_per_frame: f64,
+    camera_points_before_resampling: usize,
+    idle_episode_wall_s: Percentiles,
+    episodes: u64,
+}
+
+fn sim_bench(a: SimArgs) -> anyhow::Result<()> {
+    use h2r_sim::config::SimConfig;
+    use h2r_sim::episode::{EpisodeOptions, Observer, run_episode};
+    use h2r_sim::policy::Idle;
+    use h2r_sim::robot::{self, Link};
+    use h2r_sim::world::World;
+    use std::sync::Arc;
+    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+    let cfg = SimConfig::default();
+    // Physics alone: a full 13 s of a real scene (human moving, arm holding still).
+    let scene = Arc::new(scene::synthesize(&preset, 4321, &ObjectSource::Procedural)?);
+    let mut world = World::new(scene.clone(), cfg.clone());
+    let t = Instant::now();
+    let mut steps = 0u64;
+    while !world.done() {
+        world.step();
+        steps += 1;
+    }
+    let physics_s = t.elapsed().as_secs_f64();
+    // The camera with the object filling a good part of the view: 0.3 m in front of it.
+    let ee = robot::base_pose() * robot::fk_link(&robot::READY, Link::Hand, 0.04);
+    let at = ee * h2r_sim::camera::mount() * nalgebra::Point3::new(0.0, 0.0, 0.3);
+    let mut s = scene::synthesize(&preset, 4321, &ObjectSource::Procedural)?;
+    s.trajectory = scene::Trajectory::stationary(&h2r_sim::math::Pose::translation(at.x, at.y, at.z));
+    let s = Arc::new(s);
+    let w = World::new(s.clone(), cfg.clone());
+    let mut obs = Observer::new(&s, &cfg);
+    let frames = 300;
+    let raw = h2r_sim::camera::Camera::new(cfg.camera.clone());
+    let mesh = h2r_sim::geometry::trimesh(&s.object.mesh).expect("mesh");
+    let caps = w.hand_capsules_world();
+    let view = h2r_sim::camera::View {
+        object_mesh: &mesh,
+        object_bounds: s.object.mesh.bounds(),
+        object_pose: w.object_pose(),
+        hand: &caps,
+    };
+    let raw_points = raw.capture(&ee, &view).len();
+    let t = Instant::now();
+    for i in 0..frames {
+        black_box(obs.observe(&w, i));
+    }
+    let camera_s = t.elapsed().as_secs_f64() / frames as f64;
+    // Whole episodes: 13 s at 1 kHz with a camera frame every action step, no planner.
+    let mut walls = Vec::new();
+    let stride = (preset.num_scenes() / a.episodes.max(1)).max(1);
+    for i in 0..a.episodes {
+        let scene = Arc::new(scene::synthesize(&preset, i * stride, &ObjectSource::Procedural)?);
+        let t = Instant::now();
+        black_box(run_episode(scene, &mut Idle, &EpisodeOptions { config: cfg.clone(), record: false }));
+        walls.push(t.elapsed().as_secs_f64());
+    }
+    let rep = SimBench {
+        physics_steps_per_second: steps as f64 / physics_s,
+        physics_us_per_step: physics_s * 1e6 / steps as f64,
+        camera_frames_per_second: 1.0 / camera_s,
+        camera_ms_per_frame: camera_s * 1e3,
+        camera_points_before_resampling: raw_points,
+        idle_episode_wall_s: percentiles(walls),
+        episodes: a.episodes,
+    };
+    match a.format {
+        Format::Json => print_json(&rep),
+        Format::Text => {
+            println!("simulator on one core, preset {}", preset.name);
+            println!(
+                "  physics: {:.0} steps/s ({:.1} us/step)",
+                rep.physics_steps_per_second, rep.physics_us_per_step
+            );
+            println!(
+                "  camera: {:.0} frames/s ({:.2} ms/frame, {} points before resampling)",
+                rep.camera_frames_per_second, rep.camera_ms_per_frame, rep.camera_points_before_resampling
+            );
+            println!(
+                "  idle 13 s episode with camera: median {:.3} s, p99 {:.3} s over {} scenes",
+                rep.idle_episode_wall_s.p50, rep.idle_episode_wall_s.p99, rep.episodes
+            );
+            Ok(())
+        }
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -177,6 +283,7 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
     match b {
         Bench::Scene(a) => scene_bench(a),
         Bench::Robot(a) => robot_bench(a),
+        Bench::Sim(a) => sim_bench(a),
     }
 }
 

@@ -1,6 +1,7 @@
 //! The `h2r` subcommands (the contract of ARCHITECTURE.md).
 
 mod bench;
+mod episode;
 mod grasps;
 mod robot;
 mod scene;
@@ -23,6 +24,8 @@ enum Command {
     Robot(robot::Robot),
     /// An object's parallel-jaw grasp set.
     Grasps(grasps::Args),
+    /// Simulate one handover episode to its outcome.
+    Episode(episode::Args),
     /// Benchmarks measured on this machine.
     #[command(subcommand)]
     Bench(bench::Bench),
@@ -33,6 +36,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Scene(a) => scene::run(a),
         Command::Robot(r) => robot::run(r),
         Command::Grasps(g) => grasps::run(g),
+        Command::Episode(e) => episode::run(e),
         Command::Bench(b) => bench::run(b),
     }
 }

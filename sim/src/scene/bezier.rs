@@ -72,19 +72,26 @@ impl Bezier {
         let i = self.cum.partition_point(|&c| c <= s).clamp(1, SUBDIV) - 1;
         let (lo, hi) = (i as f64 / SUBDIV as f64, (i + 1) as f64 / SUBDIV as f64);
         let frac = (s - self.cum[i]) / (self.cum[i + 1] - self.cum[i]).max(1e-300);
+        // Safeguarded Newton: keep a bracket and bisect whenever a step would leave it, so a
+        // near-cusp (speed close to zero) cannot stall the inversion.
+        let (mut a, mut b) = (lo, hi);
         let mut u = lo + frac * (hi - lo);
-        for _ in 0..4 {
+        for _ in 0..40 {
             let f = self.arc_length(u) - s;
+            if f.abs() < 1e-13 {
+                break;
+            }
+            if f < 0.0 {
+                a = u
+            } else {
+                b = u
+            }
             let d = self.derivative(u).norm();
-            if d < 1e-12 {
+            let newton = if d > 1e-12 { u - f / d } else { f64::NAN };
+            u = if newton > a && newton < b { newton } else { 0.5 * (a + b) };
+            if b - a < 1e-15 {
                 break;
             }
-            let next = (u - f / d).clamp(lo, hi);
-            if (next - u).abs() < 1e-13 {
-                u = next;
-                break;
-            }
-            u = next;
         }
         u
     }

@@ -45,17 +45,24 @@ proptest! {
     }
 
     #[test]
-    fn arc_speed_is_constant_within_one_percent(id in 0u64..2_000_000) {
+    fn arc_speed_is_constant_within_one_percent(id in prop_oneof![Just(48_015u64), 0u64..2_000_000]) {
         let preset = t0();
         let tr = synthesize_trajectory(&preset, &SceneIndex::of(&preset, id).unwrap());
         let dt = 1e-3;
         for s in &tr.segments {
             let n = ((s.end_time - s.start_time) / dt) as usize;
             for k in (0..n.saturating_sub(1)).step_by(7) {
-                let a = s.pose_at(k as f64 * dt).translation.vector;
-                let b = s.pose_at((k + 1) as f64 * dt).translation.vector;
-                let v = (b - a).norm() / dt;
-                // The chord under-measures the arc by O(dt^2 kappa^2); 1 % leaves room.
+                // Path length over [t, t + dt] from 16 sub-chords (a single chord under-measures
+                // the arc where the curve turns sharply, as near a cusp).
+                let t0 = k as f64 * dt;
+                let len: f64 = (0..16)
+                    .map(|j| {
+                        let a = s.pose_at(t0 + j as f64 * dt / 16.0).translation.vector;
+                        let b = s.pose_at(t0 + (j + 1) as f64 * dt / 16.0).translation.vector;
+                        (b - a).norm()
+                    })
+                    .sum();
+                let v = len / dt;
                 prop_assert!((v - s.speed).abs() <= 0.01 * s.speed, "speed {} vs {}", v, s.speed);
             }
         }

@@ -89,6 +89,26 @@ impl Trajectory {
         Trajectory { segments }
     }
 
+    /// An object that does not move: one segment of zero length (for tests and fixed scenes).
+    pub fn stationary(pose: &Pose) -> Trajectory {
+        let p = Point3::from(pose.translation.vector);
+        Trajectory {
+            segments: vec![Segment {
+                start_time: 0.0,
+                end_time: 0.0,
+                start: p,
+                key: p,
+                end: p,
+                speed: 0.0,
+                length: 0.0,
+                axis: Vector3::z(),
+                angular_speed: 0.0,
+                start_orientation: pose.rotation,
+                curve: Some(Bezier::new(p, p, p)),
+            }],
+        }
+    }
+
     pub fn duration(&self) -> f64 {
         self.segments.last().map_or(0.0, |s| s.end_time)
     }

@@ -1,0 +1,239 @@
+//! Running a policy to an outcome: observation, action, 130 physics steps, repeat; after the
+//! policy closes the gripper, 0.5 s of closing and then HandoverSim's standard retreat.
+
+use std::sync::Arc;
+
+use nalgebra::{Point3, Translation3};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{self, Camera, PointCloud, View};
+use crate::config::SimConfig;
+use crate::geometry;
+use crate::math::Pose;
+use crate::policy::{Action, Motion, Observation, Policy, Privileged, delta_pose};
+use crate::rng;
+use crate::robot::{self, IkOptions, Joints, Link};
+use crate::rules::Outcome;
+use crate::scene::Scene;
+use crate::world::{Gripper, Release, World};
+
+/// What the runner is doing with the arm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Before the robot may move (sequential preset).
+    Wait,
+    /// The policy is in control.
+    Approach,
+    /// The gripper is closing.
+    Close,
+    /// The standard retreat to the goal.
+    Retreat,
+}
+
+/// Everything that happened in one action step.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StepRecord {
+    pub step: u32,
+    pub time: f64,
+    pub frame: u64,
+    pub phase: Phase,
+    pub joints: [f64; 9],
+    pub ee_pose: Pose,
+    pub object_pose: Pose,
+    pub hand_pose: Pose,
+    pub action: Action,
+    pub joint_targets: Joints,
+    /// The policy's action as a 6-D egocentric delta (what a learned policy imitates): the
+    /// end-effector motion this step commands, in the end-effector frame.
+    pub ee_delta: Pose,
+    pub cloud: PointCloud,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct EpisodeResult {
+    pub outcome: Outcome,
+    pub release: Option<(Release, u64)>,
+    /// Action steps taken.
+    pub steps: u32,
+    /// Physics frames simulated.
+    pub frames: u64,
+    pub time_s: f64,
+    pub policy: String,
+    pub records: Vec<StepRecord>,
+}
+
+pub struct EpisodeOptions {
+    pub config: SimConfig,
+    /// Keep a [`StepRecord`] per action step.
+    pub record: bool,
+}
+
+impl Default for EpisodeOptions {
+    fn default() -> Self {
+        EpisodeOptions { config: SimConfig::default(), record: true }
+    }
+}
+
+/// The wrist camera's view of a world, with the last non-empty cloud kept for empty views.
+pub struct Observer {
+    camera: Camera,
+    mesh: parry3d::shape::TriMesh,
+    bounds: (Point3<f64>, Point3<f64>),
+    last_world: Option<PointCloud>,
+    scene_id: u64,
+}
+
+impl Observer {
+    pub fn new(scene: &Scene, config: &SimConfig) -> Observer {
+        Observer {
+            camera: Camera::new(config.camera.clone()),
+            mesh: geometry::trimesh(&scene.object.mesh).expect("objects have triangles"),
+            bounds: scene.object.mesh.bounds(),
+            last_world: None,
+            scene_id: scene.index.scene_id,
+        }
+    }
+
+    /// The resampled cloud in the end-effector frame for this step.
+    pub fn observe(&mut self, world: &World, step: u32) -> PointCloud {
+        let ee = world.link_pose(Link::Hand);
+        let caps = world.hand_capsules_world();
+        let view = View {
+            object_mesh: &self.mesh,
+            object_bounds: self.bounds,
+            object_pose: world.object_pose(),
+            hand: &caps,
+        };
+        let raw = self.camera.capture(&ee, &view);
+        let mut r = rng::stream("camera", &[self.scene_id, u64::from(step)]);
+        let cloud = camera::resample(&raw, self.camera.config.points, &mut r);
+        if cloud.is_empty() {
+            // Nothing in view: the last cloud seen, moved into the current end-effector frame.
+            return self.last_world.as_ref().map(|w| w.transformed(&ee.inverse())).unwrap_or_default();
+        }
+        self.last_world = Some(cloud.transformed(&ee));
+        cloud
+    }
+}
+
+/// IK for a world-frame `panda_hand` target from the current joints, or `None` if unreachable.
+pub fn hand_ik(world: &World, target_world: &Pose) -> Option<Joints> {
+    let target = world.base().inverse() * target_world;
+    let s = robot::solve_ik(&target, &world.q, &IkOptions { restarts: 4, ..Default::default() });
+    s.converged.then_some(s.q)
+}
+
+/// Runs `policy` on `scene` until an outcome.
+pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOptions) -> EpisodeResult {
+    let cfg = &opts.config;
+    policy.reset(&scene);
+    let mut world = World::new(scene.clone(), cfg.clone());
+    let mut observer = Observer::new(&scene, cfg);
+    let close_frames = (cfg.close_time / cfg.physics_dt).round() as u64;
+    let start_frame = (scene.robot_start_time() / cfg.physics_dt).round() as u64;
+    let mut phase = if start_frame > 0 { Phase::Wait } else { Phase::Approach };
+    let mut close_until = 0;
+    let mut records = Vec::new();
+    let mut step = 0u32;
+    while !world.done() {
+        let cloud = observer.observe(&world, step);
+        if phase == Phase::Wait && world.frame >= start_frame {
+            phase = Phase::Approach;
+        }
+        if phase == Phase::Close && world.frame >= close_until {
+            phase = Phase::Retreat;
+        }
+        let ee = world.link_pose(Link::Hand);
+        let action = match phase {
+            Phase::Wait | Phase::Close => Action::hold(),
+            Phase::Approach => {
+                let privileged = policy.privileged().then(|| Privileged {
+                    scene: &scene,
+                    object_pose: world.object_pose(),
+                    hand_pose: world.hand_pose(),
+                    motion_time: world.playback.motion_time(),
+                    human_stopped: world.playback.stopped_at().is_some(),
+                    base: *world.base(),
+                });
+                let obs = Observation {
+                    time: world.time(),
+                    frame: world.frame,
+                    step,
+                    joints: world.joints9(),
+                    ee_pose: ee,
+                    cloud: &cloud,
+                    privileged,
+                };
+                policy.act(&obs)
+            }
+            Phase::Retreat => {
+                // Standard retreat: towards the goal, at most retreat_step per action.
+                let to_goal = cfg.goal - Point3::from(ee.translation.vector);
+                let d = if to_goal.norm() > cfg.retreat_step {
+                    to_goal * (cfg.retreat_step / to_goal.norm())
+                } else {
+                    to_goal
+                };
+                let target = Pose::from_parts(Translation3::from(ee.translation.vector + d), ee.rotation);
+                match hand_ik(&world, &target) {
+                    Some(q) => Action { motion: Motion::Joints(q), close_gripper: false },
+                    None => Action::hold(),
+                }
+            }
+        };
+        match &action.motion {
+            Motion::Hold => {}
+            Motion::Joints(q) => world.set_joint_targets(*q),
+            Motion::Delta { translation, rotation } => {
+                let target = ee * delta_pose(translation, rotation);
+                if let Some(q) = hand_ik(&world, &target) {
+                    world.set_joint_targets(q);
+                }
+            }
+        }
+        if phase == Phase::Approach && action.close_gripper {
+            world.set_joint_targets(world.q);
+            world.set_gripper(Gripper::Close);
+            phase = Phase::Close;
+            close_until = world.frame + close_frames;
+        }
+        let record = opts.record.then(|| {
+            let target_ee = world.base() * robot::fk_link(&world.q_target, Link::Hand, 0.0);
+            StepRecord {
+                step,
+                time: world.time(),
+                frame: world.frame,
+                phase,
+                joints: world.joints9(),
+                ee_pose: ee,
+                object_pose: world.object_pose(),
+                hand_pose: world.hand_pose(),
+                action: action.clone(),
+                joint_targets: world.q_target,
+                ee_delta: ee.inverse() * target_ee,
+                cloud: cloud.clone(),
+            }
+        });
+        for _ in 0..cfg.steps_per_action {
+            world.step();
+            if world.done() {
+                break;
+            }
+        }
+        if let Some(r) = record {
+            records.push(r);
+        }
+        step += 1;
+    }
+    let outcome = world.outcome.expect("the loop ends on an outcome");
+    EpisodeResult {
+        outcome,
+        release: world.release,
+        steps: step,
+        frames: world.frame,
+        time_s: world.time(),
+        policy: policy.name(),
+        records,
+    }
+}

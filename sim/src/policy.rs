@@ -1,0 +1,110 @@
+//! The policy interface: what a controller sees each action step and what it may do.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::PointCloud;
+use crate::math::Pose;
+use crate::robot::Joints;
+use crate::scene::Scene;
+
+/// Bounds of the 6-D egocentric action per step (GenH2R / Handover-Sim2real).
+pub const MAX_DELTA_TRANSLATION: f64 = 0.06;
+pub const MAX_DELTA_ROTATION: f64 = std::f64::consts::FRAC_PI_6;
+
+/// What the policy sees at the start of an action step.
+pub struct Observation<'a> {
+    /// Episode time, seconds.
+    pub time: f64,
+    /// Physics frame.
+    pub frame: u64,
+    /// Action step index.
+    pub step: u32,
+    /// 7 arm joints and 2 fingers.
+    pub joints: [f64; 9],
+    /// `panda_hand` in the world.
+    pub ee_pose: Pose,
+    /// The egocentric cloud (end-effector frame), resampled; empty only before anything was seen.
+    pub cloud: &'a PointCloud,
+    /// The scene's truth, for experts; `None` for learned policies.
+    pub privileged: Option<Privileged<'a>>,
+}
+
+/// Ground truth an expert may use.
+pub struct Privileged<'a> {
+    pub scene: &'a Scene,
+    /// The simulated object pose and the human hand pose (world).
+    pub object_pose: Pose,
+    pub hand_pose: Pose,
+    /// Where the playback is in the scene's motion, and whether the human has stopped.
+    pub motion_time: f64,
+    pub human_stopped: bool,
+    /// The robot base in the world.
+    pub base: Pose,
+}
+
+/// How the arm should move this step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Motion {
+    /// Keep the current joint targets.
+    Hold,
+    /// Joint-position targets.
+    Joints(Joints),
+    /// T_new = T_ee * delta: a translation and XYZ-Euler rotation in the end-effector frame,
+    /// clipped to 0.06 and pi/6.
+    Delta { translation: [f64; 3], rotation: [f64; 3] },
+}
+
+/// One action: a motion and whether to close the gripper (which starts the grasp and the
+/// standard retreat; the policy is not asked again).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Action {
+    pub motion: Motion,
+    pub close_gripper: bool,
+}
+
+impl Action {
+    pub fn hold() -> Action {
+        Action { motion: Motion::Hold, close_gripper: false }
+    }
+}
+
+/// The clipped delta as a pose in the end-effector frame.
+pub fn delta_pose(translation: &[f64; 3], rotation: &[f64; 3]) -> Pose {
+    let mut t = Vector3::from(*translation);
+    if t.norm() > MAX_DELTA_TRANSLATION {
+        t *= MAX_DELTA_TRANSLATION / t.norm();
+    }
+    let r = rotation.map(|a| a.clamp(-MAX_DELTA_ROTATION, MAX_DELTA_ROTATION));
+    // XYZ Euler (intrinsic x, then y, then z): R = Rx * Ry * Rz.
+    let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), r[0])
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), r[1])
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), r[2]);
+    Isometry3::from_parts(Translation3::from(t), q)
+}
+
+/// A controller of the robot during one episode.
+pub trait Policy {
+    /// What the policy is called in records and reports.
+    fn name(&self) -> String;
+    /// Whether it needs [`Observation::privileged`].
+    fn privileged(&self) -> bool {
+        false
+    }
+    /// Called once before the first step.
+    fn reset(&mut self, _scene: &Scene) {}
+    fn act(&mut self, obs: &Observation) -> Action;
+}
+
+/// Does nothing, ever (the timeout baseline).
+pub struct Idle;
+
+impl Policy for Idle {
+    fn name(&self) -> String {
+        "idle".into()
+    }
+    fn act(&mut self, _obs: &Observation) -> Action {
+        Action::hold()
+    }
+}

@@ -1,0 +1,473 @@
+//! One handover episode's physical world (rapier3d): the table, the object (dynamic, held by
+//! the human through a stiff spring until release), the human hand (kinematic, following the
+//! scene's playback), the arm's links (kinematic, following the joint-position controller at
+//! the Panda's speed limits) and two fingers (dynamic, on prismatic joints whose motors close
+//! with a bounded force and stop on contact). Every physics step it applies HandoverSim's
+//! release and outcome rules.
+
+mod contacts;
+
+use std::sync::Arc;
+
+use nalgebra::{Point3, Vector3};
+use rapier3d::prelude::*;
+
+use crate::config::SimConfig;
+use crate::geometry;
+use crate::hand::HandCapsule;
+use crate::math::Pose as DPose;
+use crate::robot::{self, FINGER_JOINT_Z, FINGER_MAX, Joints, Link, VELOCITY};
+use crate::rules::{Outcome, Status};
+use crate::scene::{Playback, Scene, TABLE_HEIGHT};
+
+/// The table: top at H, surface centred on (0.61, 0.28).
+pub const TABLE_CENTRE: [f64; 3] = [0.61, 0.28, TABLE_HEIGHT];
+pub const TABLE_HALF: [f64; 3] = [0.6, 0.5, 0.025];
+
+const G_TABLE: Group = Group::GROUP_1;
+const G_OBJECT: Group = Group::GROUP_2;
+const G_HAND: Group = Group::GROUP_3;
+const G_ARM: Group = Group::GROUP_4;
+const G_FINGER: Group = Group::GROUP_5;
+
+fn groups(member: Group, filter: Group) -> InteractionGroups {
+    InteractionGroups::new(member, filter, InteractionTestMode::And)
+}
+
+/// Arm links that carry geometry, in FK order.
+const ARM_LINKS: [Link; 9] = [
+    Link::Link0,
+    Link::Link1,
+    Link::Link2,
+    Link::Link3,
+    Link::Link4,
+    Link::Link5,
+    Link::Link6,
+    Link::Link7,
+    Link::Hand,
+];
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Gripper {
+    Open,
+    Close,
+}
+
+/// Why the human let go, and when.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Release {
+    /// Both finger pads touched the object for the hold time.
+    Pads,
+    /// Another part of the robot touched it for the hold time.
+    RobotContact,
+    /// The object drifted from its scripted pose (GenH2R).
+    Drift,
+}
+
+pub struct World {
+    pub config: SimConfig,
+    pub scene: Arc<Scene>,
+    pub playback: Playback,
+    physics: PhysicsWorld,
+    base: DPose,
+    object_body: RigidBodyHandle,
+    object_collider: ColliderHandle,
+    anchor_body: RigidBodyHandle,
+    grip: Option<ImpulseJointHandle>,
+    hand_body: RigidBodyHandle,
+    hand_collider: ColliderHandle,
+    table_collider: ColliderHandle,
+    link_bodies: Vec<RigidBodyHandle>,
+    link_colliders: Vec<ColliderHandle>,
+    finger_bodies: [RigidBodyHandle; 2],
+    finger_colliders: [ColliderHandle; 2],
+    finger_joints: [ImpulseJointHandle; 2],
+    hand_caps: Vec<HandCapsule>,
+    /// Arm joint positions and the controller's targets.
+    pub q: Joints,
+    pub q_target: Joints,
+    /// The joints whose link poses the physics last received.
+    q_applied: Joints,
+    gripper: Gripper,
+    /// Physics frames done (time = frame * dt).
+    pub frame: u64,
+    pad_frames: u32,
+    other_frames: u32,
+    success_frames: u32,
+    pub release: Option<(Release, u64)>,
+    pub outcome: Option<Outcome>,
+}
+
+impl World {
+    pub fn new(scene: Arc<Scene>, config: SimConfig) -> World {
+        let mut physics = PhysicsWorld::new();
+        physics.gravity = Vector::new(0.0, 0.0, -9.8);
+        physics.integration_parameters.dt = config.physics_dt as f32;
+        // Objects and fingers are centimetres across: scale rapier's tolerances (allowed
+        // penetration, prediction distance) down from their metre-sized defaults.
+        physics.integration_parameters.length_unit = 0.1;
+        let base = robot::base_pose();
+        let playback = Playback::new(&scene);
+
+        // Table.
+        let table = physics.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(
+            TABLE_CENTRE[0] as f32,
+            TABLE_CENTRE[1] as f32,
+            (TABLE_CENTRE[2] - TABLE_HALF[2]) as f32,
+        )));
+        let table_collider = physics.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(TABLE_HALF[0] as f32, TABLE_HALF[1] as f32, TABLE_HALF[2] as f32)
+                .friction(0.8)
+                .collision_groups(groups(G_TABLE, G_OBJECT | G_FINGER)),
+            table,
+            &mut physics.bodies,
+        );
+
+        // The object, dynamic, at its scripted start pose.
+        let start = scene.object_pose(0.0);
+        let object_body =
+            physics.bodies.insert(RigidBodyBuilder::dynamic().pose(geometry::pose(&start)).can_sleep(false));
+        let volume = scene.object.mesh.properties().volume.max(1e-7);
+        let density = scene.object.mass / volume;
+        let parts: Vec<(Pose, SharedShape)> = geometry::convex_parts(&scene.object.parts)
+            .into_iter()
+            .map(|c| (Pose::IDENTITY, SharedShape::new(c)))
+            .collect();
+        let object_collider = physics.colliders.insert_with_parent(
+            ColliderBuilder::compound(parts)
+                .density(density as f32)
+                .friction(scene.object.friction as f32)
+                .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_FINGER)),
+            object_body,
+            &mut physics.bodies,
+        );
+
+        // The human's hold: a kinematic anchor on the scripted pose, joined to the object by a
+        // stiff, damped 6-axis spring (mass-independent gains), removed at release.
+        let anchor_body = physics.bodies.insert(
+            RigidBodyBuilder::kinematic_position_based().can_sleep(false).pose(geometry::pose(&start)),
+        );
+        let mut grip = GenericJointBuilder::new(JointAxesMask::empty());
+        for axis in [JointAxis::LinX, JointAxis::LinY, JointAxis::LinZ] {
+            grip = grip.motor_position(axis, 0.0, 4000.0, 130.0);
+        }
+        for axis in [JointAxis::AngX, JointAxis::AngY, JointAxis::AngZ] {
+            grip = grip.motor_position(axis, 0.0, 4000.0, 130.0);
+        }
+        let grip =
+            Some(physics.impulse_joints.insert(anchor_body, object_body, grip.contacts_enabled(false), true));
+
+        // The human hand: one compound of capsules, kinematic.
+        let hand_caps = scene.hand.capsules();
+        let hand_pose = scene.hand_pose_for(&start);
+        let hand_body = physics.bodies.insert(
+            RigidBodyBuilder::kinematic_position_based().can_sleep(false).pose(geometry::pose(&hand_pose)),
+        );
+        let caps: Vec<(Pose, SharedShape)> = hand_caps
+            .iter()
+            .map(|c| {
+                (
+                    Pose::IDENTITY,
+                    SharedShape::capsule(geometry::point(&c.a), geometry::point(&c.b), c.radius as f32),
+                )
+            })
+            .collect();
+        let hand_collider = physics.colliders.insert_with_parent(
+            ColliderBuilder::compound(caps)
+                .collision_groups(groups(G_HAND, G_ARM | G_FINGER))
+                .active_collision_types(
+                    ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_KINEMATIC,
+                ),
+            hand_body,
+            &mut physics.bodies,
+        );
+
+        // The arm: kinematic links with the convex hulls of their collision meshes.
+        let q = robot::READY;
+        let fk = robot::fk(&q, FINGER_MAX).in_frame(&base);
+        let mut link_bodies = Vec::new();
+        let mut link_colliders = Vec::new();
+        for l in ARM_LINKS {
+            let b = physics.bodies.insert(
+                RigidBodyBuilder::kinematic_position_based()
+                    .can_sleep(false)
+                    .pose(geometry::pose(fk.pose(l))),
+            );
+            let shape = SharedShape::new(robot::link_hull(l).expect("arm links have meshes"));
+            let c = physics.colliders.insert_with_parent(
+                ColliderBuilder::new(shape)
+                    .friction(0.8)
+                    .collision_groups(groups(G_ARM, G_OBJECT | G_HAND))
+                    .active_collision_types(
+                        ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_KINEMATIC,
+                    ),
+                b,
+                &mut physics.bodies,
+            );
+            link_bodies.push(b);
+            link_colliders.push(c);
+        }
+        let hand_link = *link_bodies.last().expect("the hand link");
+
+        // Fingers: dynamic, on prismatic joints of the hand link, motor-driven.
+        let mut finger_bodies = Vec::new();
+        let mut finger_colliders = Vec::new();
+        let mut finger_joints = Vec::new();
+        for (link, sign) in [(Link::LeftFinger, 1.0f32), (Link::RightFinger, -1.0f32)] {
+            let b = physics
+                .bodies
+                .insert(RigidBodyBuilder::dynamic().pose(geometry::pose(fk.pose(link))).can_sleep(false));
+            let hull = robot::link_hull(link).expect("finger mesh");
+            let c = physics.colliders.insert_with_parent(
+                ColliderBuilder::new(SharedShape::new(hull))
+                    .mass(0.05)
+                    .friction(1.0)
+                    .collision_groups(groups(G_FINGER, G_TABLE | G_OBJECT | G_HAND))
+                    .active_collision_types(
+                        ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_KINEMATIC,
+                    ),
+                b,
+                &mut physics.bodies,
+            );
+            let mut joint = PrismaticJointBuilder::new(Vector::Y * sign)
+                .local_anchor1(Vector::new(0.0, 0.0, FINGER_JOINT_Z as f32))
+                .local_anchor2(Vector::ZERO)
+                .limits([0.0, FINGER_MAX as f32])
+                .contacts_enabled(false)
+                .motor_model(MotorModel::ForceBased)
+                .build();
+            joint
+                .set_motor_position(FINGER_MAX as f32, 2000.0, 60.0)
+                .set_motor_max_force(config.finger_force as f32);
+            let j = physics.impulse_joints.insert(hand_link, b, joint, true);
+            finger_bodies.push(b);
+            finger_colliders.push(c);
+            finger_joints.push(j);
+        }
+
+        let mut w = World {
+            config,
+            scene,
+            playback,
+            physics,
+            base,
+            object_body,
+            object_collider,
+            anchor_body,
+            grip,
+            hand_body,
+            hand_collider,
+            table_collider,
+            link_bodies,
+            link_colliders,
+            finger_bodies: [finger_bodies[0], finger_bodies[1]],
+            finger_colliders: [finger_colliders[0], finger_colliders[1]],
+            finger_joints: [finger_joints[0], finger_joints[1]],
+            hand_caps,
+            q,
+            q_target: q,
+            q_applied: q,
+            gripper: Gripper::Open,
+            frame: 0,
+            pad_frames: 0,
+            other_frames: 0,
+            success_frames: 0,
+            release: None,
+            outcome: None,
+        };
+        // rapier 0.36 lets a resting kinematic body become sleep-eligible and then fails an
+        // island assertion when it commits the sleep; nothing here should sleep anyway.
+        for (_, b) in w.physics.bodies.iter_mut() {
+            b.activation_mut().time_until_sleep = f32::INFINITY;
+        }
+        w
+    }
+
+    pub fn time(&self) -> f64 {
+        self.frame as f64 * self.config.physics_dt
+    }
+
+    pub fn base(&self) -> &DPose {
+        &self.base
+    }
+
+    /// Each finger's position (0 .. 0.04), measured in the physics.
+    pub fn fingers(&self) -> [f64; 2] {
+        let hand = self.physics.bodies[*self.link_bodies.last().expect("hand")].position();
+        self.finger_bodies.map(|f| {
+            let p = hand.inverse_transform_point(self.physics.bodies[f].translation());
+            (p.y as f64).abs()
+        })
+    }
+
+    /// The 9-D joint vector: 7 arm joints and the two fingers.
+    pub fn joints9(&self) -> [f64; 9] {
+        let f = self.fingers();
+        let mut j = [0.0; 9];
+        j[..7].copy_from_slice(&self.q);
+        j[7] = f[0];
+        j[8] = f[1];
+        j
+    }
+
+    /// A world-frame pose of any FK frame for the current arm joints.
+    pub fn link_pose(&self, link: Link) -> DPose {
+        let w = self.fingers()[0];
+        self.base * robot::fk_link(&self.q, link, w)
+    }
+
+    /// The object's simulated pose (world).
+    pub fn object_pose(&self) -> DPose {
+        geometry::from_pose(self.physics.bodies[self.object_body].position())
+    }
+
+    /// The human hand's pose (world), as the playback drives it.
+    pub fn hand_pose(&self) -> DPose {
+        geometry::from_pose(self.physics.bodies[self.hand_body].position())
+    }
+
+    /// The hand's capsules in the world frame.
+    pub fn hand_capsules_world(&self) -> Vec<HandCapsule> {
+        crate::hand::transform(&self.hand_caps, &self.hand_pose())
+    }
+
+    pub fn gripper(&self) -> Gripper {
+        self.gripper
+    }
+
+    pub fn set_gripper(&mut self, g: Gripper) {
+        if g == self.gripper {
+            return;
+        }
+        self.gripper = g;
+        for j in self.finger_joints {
+            let joint = self.physics.impulse_joints.get_mut(j, true).expect("finger joint");
+            match g {
+                // Close at the Panda's finger speed, pushing with at most the finger force;
+                // the motor stalls (the finger stops) once the object resists.
+                Gripper::Close => {
+                    joint.data.set_motor_velocity(JointAxis::LinX, -robot::FINGER_SPEED as f32, 200.0);
+                }
+                Gripper::Open => {
+                    joint.data.set_motor_position(JointAxis::LinX, FINGER_MAX as f32, 2000.0, 60.0);
+                }
+            }
+            joint.data.set_motor_max_force(JointAxis::LinX, self.config.finger_force as f32);
+        }
+    }
+
+    /// Sets the arm controller's joint targets (clamped to the limits).
+    pub fn set_joint_targets(&mut self, mut q: Joints) {
+        robot::clamp(&mut q);
+        self.q_target = q;
+    }
+
+    pub fn human_released(&self) -> bool {
+        self.release.is_some()
+    }
+
+    /// Advances one physics step and applies the rules. Does nothing once decided.
+    pub fn step(&mut self) {
+        if self.outcome.is_some() {
+            return;
+        }
+        let dt = self.config.physics_dt;
+        // Joint-position controller at the Panda's speed limits.
+        for ((q, target), v) in self.q.iter_mut().zip(&self.q_target).zip(&VELOCITY) {
+            let max = v * dt;
+            *q += (target - *q).clamp(-max, max);
+        }
+        let fk = robot::fk(&self.q, 0.0).in_frame(&self.base);
+        // A kinematic body given a new pose is re-bounded and re-collided; skip unmoved ones.
+        let arm_moved = self.q != self.q_applied;
+        if arm_moved {
+            for (l, b) in ARM_LINKS.iter().zip(&self.link_bodies) {
+                self.physics.bodies[*b].set_next_kinematic_position(geometry::pose(fk.pose(*l)));
+            }
+            self.q_applied = self.q;
+        }
+        // The human: the reactive rule sees the gripper tip; the hand and (until release) the
+        // object's anchor follow the playback.
+        let t_next = (self.frame + 1) as f64 * dt;
+        let tip = Point3::from(fk.pose(Link::Tip).translation.vector);
+        let before = self.playback.motion_time();
+        let tau = self.playback.update(&self.scene, t_next, Some(&tip));
+        let scripted = self.playback.object_pose(&self.scene);
+        if tau != before || self.frame == 0 {
+            self.physics.bodies[self.anchor_body].set_next_kinematic_position(geometry::pose(&scripted));
+            let hand = self.scene.hand_pose_for(&scripted);
+            self.physics.bodies[self.hand_body].set_next_kinematic_position(geometry::pose(&hand));
+        }
+
+        self.physics.step();
+        self.frame += 1;
+        self.apply_rules(&scripted);
+    }
+
+    fn apply_rules(&mut self, scripted: &DPose) {
+        let hold = (self.config.hold_time / self.config.physics_dt).round() as u32;
+        let c = self.contacts();
+        if c.human {
+            self.decide(Status::HumanContact);
+            return;
+        }
+        // Release (HandoverSim, plus GenH2R's drift rule).
+        if self.release.is_none() {
+            self.pad_frames = if c.pads[0] && c.pads[1] { self.pad_frames + 1 } else { 0 };
+            self.other_frames = if c.other_robot { self.other_frames + 1 } else { 0 };
+            let drift = (self.object_pose().translation.vector - scripted.translation.vector).norm();
+            let why = if self.pad_frames >= hold {
+                Some(Release::Pads)
+            } else if self.other_frames >= hold {
+                Some(Release::RobotContact)
+            } else if drift >= self.config.drift_release {
+                Some(Release::Drift)
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                self.release = Some((why, self.frame));
+                if let Some(g) = self.grip.take() {
+                    self.physics.impulse_joints.remove(g, true);
+                }
+            }
+        }
+        let held = c.fingers[0] && c.fingers[1];
+        let below = self.object_pose().translation.vector.z < TABLE_HEIGHT;
+        if !held && (c.table || below) {
+            self.decide(Status::ObjectDrop);
+            return;
+        }
+        let hand = self.link_pose(Link::Hand).translation.vector;
+        let at_goal = (hand - self.config.goal.coords).norm() <= self.config.goal_radius;
+        self.success_frames =
+            if held && at_goal && self.release.is_some() { self.success_frames + 1 } else { 0 };
+        if self.success_frames >= hold {
+            self.decide(Status::Success);
+            return;
+        }
+        if self.frame >= self.config.max_frames() {
+            self.decide(Status::Timeout);
+        }
+    }
+
+    fn decide(&mut self, status: Status) {
+        self.outcome = Some(Outcome { status, frame: self.frame });
+    }
+
+    /// Whether the world has reached an outcome.
+    pub fn done(&self) -> bool {
+        self.outcome.is_some()
+    }
+
+    /// The gripper's closing progress as the physics measures it.
+    pub fn hand_link_pose(&self) -> DPose {
+        geometry::from_pose(self.physics.bodies[*self.link_bodies.last().expect("hand")].position())
+    }
+
+    /// World-frame velocity of the object (for tests and records).
+    pub fn object_velocity(&self) -> Vector3<f64> {
+        geometry::from_vec(self.physics.bodies[self.object_body].linvel())
+    }
+}

@@ -1,0 +1,106 @@
+//! `h2r episode`: one simulated handover episode and its outcome.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use h2r_sim::episode::{EpisodeOptions, run_episode};
+use h2r_sim::policy::{Idle, Policy};
+use h2r_sim::scene::{self, Preset};
+use h2r_sim::scripted::ScriptedGrasp;
+use serde::Serialize;
+
+use crate::output::{Format, print_json};
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[arg(long)]
+    seed: u64,
+    #[arg(long, default_value = "t0")]
+    benchmark: String,
+    /// Who drives the robot: `scripted` (a scripted grasp from the true object pose, not the
+    /// expert) or `idle` (never moves).
+    #[arg(long, default_value = "scripted")]
+    planner: String,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+    #[command(flatten)]
+    objects: super::ObjectArgs,
+}
+
+#[derive(Serialize)]
+struct Report {
+    seed: u64,
+    benchmark: String,
+    split: &'static str,
+    planner: String,
+    status: &'static str,
+    status_code: u8,
+    /// The physics frame at which the outcome was decided.
+    frame: u64,
+    time_s: f64,
+    frames: u64,
+    steps: u32,
+    release: Option<&'static str>,
+    release_frame: Option<u64>,
+    object_family: &'static str,
+    wall_ms: f64,
+}
+
+pub fn make_policy(name: &str) -> anyhow::Result<Box<dyn Policy>> {
+    match name {
+        "scripted" => Ok(Box::new(ScriptedGrasp::default())),
+        "idle" => Ok(Box::new(Idle)),
+        other => bail!("--planner '{other}': unknown planner (known: scripted, idle)"),
+    }
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+    let mut policy = make_policy(&a.planner)?;
+    let objects = a.objects.source()?;
+    let scene =
+        Arc::new(scene::synthesize(&preset, a.seed, &objects).with_context(|| format!("--seed {}", a.seed))?);
+    let start = Instant::now();
+    let r =
+        run_episode(scene.clone(), policy.as_mut(), &EpisodeOptions { record: false, ..Default::default() });
+    let wall_ms = start.elapsed().as_secs_f64() * 1e3;
+    let rep = Report {
+        seed: a.seed,
+        benchmark: preset.name.clone(),
+        split: scene.index.split.name(),
+        planner: r.policy.clone(),
+        status: r.outcome.status.name(),
+        status_code: r.outcome.status.code(),
+        frame: r.outcome.frame,
+        time_s: r.time_s,
+        frames: r.frames,
+        steps: r.steps,
+        release: r.release.map(|(why, _)| match why {
+            h2r_sim::world::Release::Pads => "pads",
+            h2r_sim::world::Release::RobotContact => "robot_contact",
+            h2r_sim::world::Release::Drift => "drift",
+        }),
+        release_frame: r.release.map(|(_, f)| f),
+        object_family: scene.object.family.name(),
+        wall_ms,
+    };
+    match a.format {
+        Format::Json => print_json(&rep),
+        Format::Text => {
+            println!(
+                "scene {} ({}, {}): {} (code {}) at {:.3} s after {} steps, planner {}, {:.0} ms wall",
+                rep.seed,
+                rep.benchmark,
+                rep.split,
+                rep.status,
+                rep.status_code,
+                rep.time_s,
+                rep.steps,
+                rep.planner,
+                rep.wall_ms
+            );
+            Ok(())
+        }
+    }
+}
