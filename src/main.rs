@@ -3,6 +3,7 @@
 mod cmd;
 mod mesh_dir;
 mod output;
+mod seeds;
 
 use std::process::ExitCode;
 

@@ -155,6 +155,7 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
                     motion_time: world.playback.motion_time(),
                     human_stopped: world.playback.stopped_at().is_some(),
                     base: *world.base(),
+                    goal: cfg.goal,
                 });
                 let obs = Observation {
                     time: world.time(),

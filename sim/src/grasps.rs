@@ -26,6 +26,15 @@ pub struct Grasp {
     pub contacts: [Point3<f64>; 2],
 }
 
+impl Grasp {
+    /// Distance from the object's centre of mass (its frame origin) to the closing line.
+    pub fn com_distance(&self) -> f64 {
+        let y = self.pose.rotation * Vector3::y();
+        let c = nalgebra::center(&self.contacts[0], &self.contacts[1]).coords;
+        (c - y * y.dot(&c)).norm()
+    }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct GraspSet {
     pub object_index: u64,
@@ -49,7 +58,7 @@ pub struct GraspParams {
 
 impl Default for GraspParams {
     fn default() -> Self {
-        GraspParams { target: 150, max_samples: 4000, mu: 0.5, depth: (0.08, 0.105), distinct: (0.01, 0.26) }
+        GraspParams { target: 150, max_samples: 4000, mu: 0.5, depth: (0.085, 0.1), distinct: (0.01, 0.26) }
     }
 }
 

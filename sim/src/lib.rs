@@ -4,6 +4,7 @@
 pub mod camera;
 pub mod config;
 pub mod episode;
+pub mod expert;
 pub mod geometry;
 pub mod grasps;
 pub mod hand;

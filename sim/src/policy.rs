@@ -41,6 +41,8 @@ pub struct Privileged<'a> {
     pub human_stopped: bool,
     /// The robot base in the world.
     pub base: Pose,
+    /// Where the standard retreat takes the object.
+    pub goal: nalgebra::Point3<f64>,
 }
 
 /// How the arm should move this step.

@@ -115,6 +115,7 @@ fn opening_the_gripper_after_release_drops_the_object() {
                 motion_time: 0.0,
                 human_stopped: true,
                 base: *world.base(),
+                goal: cfg.goal,
             }),
         };
         let a = policy.act(&obs);
@@ -231,4 +232,39 @@ fn the_reactive_human_stops_for_good_when_the_tip_comes_close() {
     }
     assert_eq!(world.playback.stopped_at(), Some(stopped));
     assert!((world.hand_pose().translation.vector - hand.translation.vector).norm() < 1e-6);
+}
+
+#[test]
+fn the_expert_grasps_and_delivers_a_static_unobstructed_object() {
+    use h2r_sim::expert::{Expert, ExpertParams};
+    let mut wins = 0;
+    for object in [1u64, 2, 5, 6, 8] {
+        let scene = static_scene(object, IN_FRONT);
+        let mut expert = Expert::new(ExpertParams::default());
+        let r = run_episode(scene, &mut expert, &EpisodeOptions::default());
+        // The arm follows the resampled path: between replans, consecutive joint targets are
+        // exactly one step length L apart (replans restart from the current joints).
+        let approach: Vec<_> =
+            r.records.iter().filter(|x| x.phase == h2r_sim::episode::Phase::Approach).collect();
+        let steps: Vec<f64> = approach
+            .windows(2)
+            .map(|w| {
+                w[0].joint_targets
+                    .iter()
+                    .zip(&w[1].joint_targets)
+                    .map(|(a, b)| (a - b).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .filter(|d| *d > 1e-9)
+            .collect();
+        let at_l = steps.iter().filter(|d| (**d - 0.08).abs() < 1e-6).count();
+        assert!(at_l * 2 >= steps.len(), "only {at_l} of {} steps are L long", steps.len());
+        if r.outcome.status == Status::Success {
+            wins += 1;
+        } else {
+            eprintln!("object {object}: {:?}", r.outcome);
+        }
+    }
+    assert!(wins >= 4, "the expert delivered only {wins}/5 static objects");
 }

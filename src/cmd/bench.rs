@@ -18,6 +18,8 @@ pub enum Bench {
     Robot(RobotArgs),
     /// The simulator: physics steps, camera frames, whole idle episodes.
     Sim(SimArgs),
+    /// The expert over many scenes on all cores: S, T, AS, outcomes, plan times.
+    Expert(super::bench_expert::Args),
 }
 
 #[derive(clap::Args, Debug)]
@@ -284,6 +286,7 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
         Bench::Scene(a) => scene_bench(a),
         Bench::Robot(a) => robot_bench(a),
         Bench::Sim(a) => sim_bench(a),
+        Bench::Expert(a) => super::bench_expert::run(a),
     }
 }
 

@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use h2r_sim::episode::{EpisodeOptions, run_episode};
+use h2r_sim::expert::{Expert, ExpertParams, Variant};
 use h2r_sim::policy::{Idle, Policy};
 use h2r_sim::scene::{self, Preset};
 use h2r_sim::scripted::ScriptedGrasp;
@@ -18,9 +19,10 @@ pub struct Args {
     seed: u64,
     #[arg(long, default_value = "t0")]
     benchmark: String,
-    /// Who drives the robot: `scripted` (a scripted grasp from the true object pose, not the
-    /// expert) or `idle` (never moves).
-    #[arg(long, default_value = "scripted")]
+    /// Who drives the robot: the expert's `landmark`, `dense`, `destination`,
+    /// `dense-foresight` or `sparse` planning, `scripted` (a scripted grasp from the true
+    /// object pose, for tests) or `idle` (never moves).
+    #[arg(long, default_value = "landmark")]
     planner: String,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
@@ -48,10 +50,15 @@ struct Report {
 }
 
 pub fn make_policy(name: &str) -> anyhow::Result<Box<dyn Policy>> {
+    if let Some(variant) = Variant::parse(name) {
+        return Ok(Box::new(Expert::new(ExpertParams { variant, ..Default::default() })));
+    }
     match name {
         "scripted" => Ok(Box::new(ScriptedGrasp::default())),
         "idle" => Ok(Box::new(Idle)),
-        other => bail!("--planner '{other}': unknown planner (known: scripted, idle)"),
+        other => bail!(
+            "--planner '{other}': unknown planner (known: landmark, dense, destination, dense-foresight, sparse, scripted, idle)"
+        ),
     }
 }
 

@@ -1,6 +1,7 @@
 //! The `h2r` subcommands (the contract of ARCHITECTURE.md).
 
 mod bench;
+mod bench_expert;
 mod episode;
 mod grasps;
 mod robot;

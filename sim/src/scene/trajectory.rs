@@ -109,6 +109,36 @@ impl Trajectory {
         }
     }
 
+    /// A straight constant-speed motion from `a` to `b` without turning (for tests and fixed
+    /// scenes); `None` when `a == b` or the speed is not positive.
+    pub fn straight(
+        a: &Point3<f64>,
+        b: &Point3<f64>,
+        speed: f64,
+        orientation: &UnitQuaternion<f64>,
+    ) -> Option<Trajectory> {
+        let length = (b - a).norm();
+        if length <= 0.0 || speed <= 0.0 {
+            return None;
+        }
+        let key = nalgebra::center(a, b);
+        Some(Trajectory {
+            segments: vec![Segment {
+                start_time: 0.0,
+                end_time: length / speed,
+                start: *a,
+                key,
+                end: *b,
+                speed,
+                length,
+                axis: Vector3::z(),
+                angular_speed: 0.0,
+                start_orientation: *orientation,
+                curve: Some(Bezier::new(*a, key, *b)),
+            }],
+        })
+    }
+
     pub fn duration(&self) -> f64 {
         self.segments.last().map_or(0.0, |s| s.end_time)
     }

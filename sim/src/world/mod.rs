@@ -107,6 +107,10 @@ impl World {
         // Objects and fingers are centimetres across: scale rapier's tolerances (allowed
         // penetration, prediction distance) down from their metre-sized defaults.
         physics.integration_parameters.length_unit = 0.1;
+        // Stiffer contacts than rapier's pile-friendly 30 Hz: a 20 N grip on 50 g fingers would
+        // otherwise sink the pads about a centimetre into the object and squeeze it out.
+        physics.integration_parameters.contact_softness = SpringCoefficients::new(300.0, 5.0);
+        physics.integration_parameters.static_contact_softness = SpringCoefficients::new(300.0, 5.0);
         let base = robot::base_pose();
         let playback = Playback::new(&scene);
 
@@ -433,9 +437,10 @@ impl World {
                 }
             }
         }
+        // A drop is judged once the human has let go: before that the hand holds the object.
         let held = c.fingers[0] && c.fingers[1];
         let below = self.object_pose().translation.vector.z < TABLE_HEIGHT;
-        if !held && (c.table || below) {
+        if self.release.is_some() && !held && (c.table || below) {
             self.decide(Status::ObjectDrop);
             return;
         }

@@ -1,0 +1,378 @@
+//! Goal-set trajectory optimisation in joint space, OMG-Planner style: CHOMP's covariant
+//! gradient descent on smoothness plus obstacle cost (the robot's collision spheres against the
+//! human hand, the object and the table), with the final configuration projected each
+//! iteration onto the nearest of a set of goal configurations (goal switching).
+
+use nalgebra::{DMatrix, Point3, Vector3};
+
+use crate::robot::{self, FINGER_MAX, Joints, LOWER, Link, NUM_JOINTS, UPPER};
+
+#[derive(Clone, Debug)]
+pub struct ChompParams {
+    /// Waypoints including the start and the goal.
+    pub waypoints: usize,
+    pub iterations: usize,
+    /// Step size (1 / eta).
+    pub step: f64,
+    pub smoothness_weight: f64,
+    pub obstacle_weight: f64,
+    /// Obstacle cost starts this far from an obstacle.
+    pub epsilon: f64,
+    /// Largest joint change per iteration and waypoint (keeps steps in the linear regime).
+    pub max_update: f64,
+}
+
+impl Default for ChompParams {
+    fn default() -> Self {
+        ChompParams {
+            waypoints: 30,
+            iterations: 50,
+            step: 0.1,
+            smoothness_weight: 0.1,
+            obstacle_weight: 1.0,
+            epsilon: 0.04,
+            max_update: 0.1,
+        }
+    }
+}
+
+/// Obstacles in the robot base frame.
+#[derive(Clone, Debug, Default)]
+pub struct Obstacles {
+    /// Capsules (a, b, radius): the human hand.
+    pub capsules: Vec<(Point3<f64>, Point3<f64>, f64)>,
+    /// Surface points of the object (a point-cloud distance field).
+    pub points: Vec<Point3<f64>>,
+    /// Axis-aligned boxes (min, max): the table.
+    pub boxes: Vec<(Point3<f64>, Point3<f64>)>,
+}
+
+struct Bound {
+    centre: Point3<f64>,
+    radius: f64,
+}
+
+fn bound(pts: impl Iterator<Item = (Point3<f64>, f64)> + Clone) -> Option<Bound> {
+    let v: Vec<_> = pts.collect();
+    if v.is_empty() {
+        return None;
+    }
+    let c = v.iter().fold(Vector3::zeros(), |a, (p, _)| a + p.coords) / v.len() as f64;
+    let centre = Point3::from(c);
+    let radius = v.iter().map(|(p, r)| (p - centre).norm() + r).fold(0.0, f64::max);
+    Some(Bound { centre, radius })
+}
+
+/// Signed distance and its gradient from a point to the obstacles, culled by bounds.
+struct Field<'a> {
+    o: &'a Obstacles,
+    cap_bound: Option<Bound>,
+    pt_bound: Option<Bound>,
+}
+
+impl<'a> Field<'a> {
+    fn new(o: &'a Obstacles) -> Self {
+        let cap_bound = bound(o.capsules.iter().flat_map(|(a, b, r)| [(*a, *r), (*b, *r)]));
+        let pt_bound = bound(o.points.iter().map(|p| (*p, 0.0)));
+        Field { o, cap_bound, pt_bound }
+    }
+
+    /// (distance, gradient) to the nearest obstacle for a sphere at `x` of radius `r`, or
+    /// `None` when every obstacle is farther than `reach`.
+    fn query(&self, x: &Point3<f64>, r: f64, reach: f64, with_points: bool) -> Option<(f64, Vector3<f64>)> {
+        let mut best: Option<(f64, Vector3<f64>)> = None;
+        let mut consider = |d: f64, g: Vector3<f64>| {
+            if d < reach && best.is_none_or(|(b, _)| d < b) {
+                best = Some((d, g));
+            }
+        };
+        if let Some(b) = &self.cap_bound
+            && (x - b.centre).norm() - b.radius - r < reach
+        {
+            for (a, bb, cr) in &self.o.capsules {
+                let ab = bb - a;
+                let t = ((x - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                let diff = x - (a + ab * t);
+                let n = diff.norm();
+                let g = if n > 1e-9 { diff / n } else { Vector3::z() };
+                consider(n - cr - r, g);
+            }
+        }
+        if with_points
+            && let Some(b) = &self.pt_bound
+            && (x - b.centre).norm() - b.radius - r < reach
+        {
+            for p in &self.o.points {
+                let diff = x - p;
+                let n = diff.norm();
+                let g = if n > 1e-9 { diff / n } else { Vector3::z() };
+                consider(n - r, g);
+            }
+        }
+        for (lo, hi) in &self.o.boxes {
+            // Signed distance to an axis-aligned box.
+            let c = nalgebra::center(lo, hi);
+            let h = (hi - lo) * 0.5;
+            let q = (x - c).abs() - h;
+            let outside = q.sup(&Vector3::zeros());
+            let (d, g) = if outside.norm() > 0.0 {
+                let s = (x - c).map(|v| v.signum());
+                (outside.norm(), outside.component_mul(&s) / outside.norm())
+            } else {
+                let k = q.imax();
+                let mut g = Vector3::zeros();
+                g[k] = (x[k] - c[k]).signum();
+                (q.max(), g)
+            };
+            consider(d - r, g);
+        }
+        best
+    }
+}
+
+/// CHOMP's obstacle cost of a signed distance, and its derivative.
+fn cost(d: f64, eps: f64) -> (f64, f64) {
+    if d < 0.0 {
+        (-d + 0.5 * eps, -1.0)
+    } else if d <= eps {
+        let e = d - eps;
+        (e * e / (2.0 * eps), e / eps)
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+/// The optimised path and what it cost.
+#[derive(Clone, Debug)]
+pub struct ChompResult {
+    pub path: Vec<Joints>,
+    /// Which goal the path ends at.
+    pub goal: usize,
+    pub obstacle_cost: f64,
+    pub smoothness_cost: f64,
+    /// The smallest signed sphere distance along the final path.
+    pub min_distance: f64,
+    pub iterations: usize,
+}
+
+/// The inverse of the finite-difference metric A = K^T K for `n` interior waypoints with both
+/// ends fixed (tridiagonal 2, -1), from nalgebra's Cholesky factorisation.
+fn metric_inverse(n: usize) -> DMatrix<f64> {
+    let mut a = DMatrix::<f64>::zeros(n, n);
+    for i in 0..n {
+        a[(i, i)] = 2.0;
+        if i + 1 < n {
+            a[(i, i + 1)] = -1.0;
+            a[(i + 1, i)] = -1.0;
+        }
+    }
+    a.cholesky().expect("the finite-difference metric is positive definite").inverse()
+}
+
+/// The robot's spheres at a configuration: world (base-frame) centre, radius, link and the
+/// sphere's link-frame centre.
+fn spheres(q: &Joints) -> (robot::Fk, Vec<(Point3<f64>, f64, Link)>) {
+    let f = robot::fk(q, FINGER_MAX);
+    let mut out = Vec::with_capacity(80);
+    for ls in robot::sphere_model() {
+        let pose = f.pose(ls.link);
+        for s in &ls.spheres {
+            out.push((pose * s.centre, s.radius, ls.link));
+        }
+    }
+    (f, out)
+}
+
+/// Is the link part of the gripper (allowed near the object at the end of the path)?
+fn gripper(l: Link) -> bool {
+    matches!(l, Link::Hand | Link::LeftFinger | Link::RightFinger)
+}
+
+/// Linear velocity Jacobian (3 x 7) of a point attached to `link`.
+fn point_jacobian(f: &robot::Fk, link: Link, x: &Point3<f64>) -> nalgebra::SMatrix<f64, 3, 7> {
+    let mut j = nalgebra::SMatrix::<f64, 3, 7>::zeros();
+    for i in 0..link.moving_joints() {
+        let frame = &f.poses[i + 1];
+        let z = frame.rotation * Vector3::z();
+        j.set_column(i, &z.cross(&(x - Point3::from(frame.translation.vector))));
+    }
+    j
+}
+
+/// Optimises a path from `start` to one of `goals`, beginning with the straight line to
+/// `goals[first]`. The object's points count for every sphere except the gripper's over the
+/// last `free_tail` waypoints.
+pub fn optimise(
+    start: &Joints,
+    goals: &[Joints],
+    first: usize,
+    obstacles: &Obstacles,
+    p: &ChompParams,
+) -> ChompResult {
+    assert!(!goals.is_empty(), "at least one goal");
+    let t = p.waypoints.max(3);
+    let n = t - 2;
+    let inv = metric_inverse(n);
+    let field = Field::new(obstacles);
+    let free_tail = 5usize;
+    let mut goal = first;
+    let mut xi: Vec<Joints> = (1..=n)
+        .map(|i| {
+            let s = i as f64 / (t - 1) as f64;
+            std::array::from_fn(|k| start[k] + (goals[goal][k] - start[k]) * s)
+        })
+        .collect();
+    let mut iterations = 0;
+    for _ in 0..p.iterations {
+        iterations += 1;
+        // Gradient per waypoint (n x 7): smoothness A xi + b plus the obstacle term.
+        let mut grad = DMatrix::<f64>::zeros(n, NUM_JOINTS);
+        for i in 0..n {
+            let prev = if i == 0 { start } else { &xi[i - 1] };
+            let next = if i + 1 == n { &goals[goal] } else { &xi[i + 1] };
+            for k in 0..NUM_JOINTS {
+                grad[(i, k)] = p.smoothness_weight * (2.0 * xi[i][k] - prev[k] - next[k]);
+            }
+            let (f, sph) = spheres(&xi[i]);
+            let near_goal = i + free_tail >= n;
+            for (x, r, link) in &sph {
+                let Some((d, g)) = field.query(x, *r, p.epsilon, !(near_goal && gripper(*link))) else {
+                    continue;
+                };
+                let (_, dc) = cost(d, p.epsilon);
+                if dc == 0.0 {
+                    continue;
+                }
+                let jt = point_jacobian(&f, *link, x).transpose() * (g * (dc * p.obstacle_weight));
+                for k in 0..NUM_JOINTS {
+                    grad[(i, k)] += jt[k];
+                }
+            }
+        }
+        // Covariant step: A^-1 times the gradient, clipped per waypoint.
+        let step = &inv * grad * p.step;
+        for (i, w) in xi.iter_mut().enumerate() {
+            let row = step.row(i);
+            let m = row.amax();
+            let scale = if m > p.max_update { p.max_update / m } else { 1.0 };
+            for k in 0..NUM_JOINTS {
+                w[k] = (w[k] - row[k] * scale).clamp(LOWER[k], UPPER[k]);
+            }
+        }
+        // Goal switching: the goal nearest the last interior waypoint.
+        let last = &xi[n - 1];
+        goal = (0..goals.len())
+            .min_by(|&a, &b| dist(last, &goals[a]).total_cmp(&dist(last, &goals[b])))
+            .expect("goals");
+    }
+    let mut path = Vec::with_capacity(t);
+    path.push(*start);
+    path.extend_from_slice(&xi);
+    path.push(goals[goal]);
+    let (mut oc, mut sc, mut min_d) = (0.0, 0.0, f64::INFINITY);
+    for (i, w) in path.iter().enumerate() {
+        if i > 0 {
+            sc += 0.5 * dist(&path[i - 1], w).powi(2);
+        }
+        let near_goal = i + free_tail >= path.len();
+        for (x, r, link) in spheres(w).1 {
+            if let Some((d, _)) = field.query(&x, r, f64::INFINITY, !(near_goal && gripper(link))) {
+                oc += cost(d, p.epsilon).0;
+                min_d = min_d.min(d);
+            }
+        }
+    }
+    ChompResult { path, goal, obstacle_cost: oc, smoothness_cost: sc, min_distance: min_d, iterations }
+}
+
+pub fn dist(a: &Joints, b: &Joints) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::READY;
+
+    fn path_cost(path: &[Joints], o: &Obstacles, p: &ChompParams) -> (f64, f64) {
+        let field = Field::new(o);
+        let mut oc = 0.0;
+        let mut min_d = f64::INFINITY;
+        for w in path {
+            for (x, r, _) in spheres(w).1 {
+                if let Some((d, _)) = field.query(&x, r, f64::INFINITY, true) {
+                    oc += cost(d, p.epsilon).0;
+                    min_d = min_d.min(d);
+                }
+            }
+        }
+        (oc, min_d)
+    }
+
+    #[test]
+    fn metric_inverse_inverts() {
+        let inv = metric_inverse(5);
+        let mut a = DMatrix::<f64>::zeros(5, 5);
+        for i in 0..5 {
+            a[(i, i)] = 2.0;
+            if i + 1 < 5 {
+                a[(i, i + 1)] = -1.0;
+                a[(i + 1, i)] = -1.0;
+            }
+        }
+        assert!((a * inv - DMatrix::identity(5, 5)).amax() < 1e-12);
+    }
+
+    #[test]
+    fn clears_an_obstacle_on_the_straight_line_path() {
+        // An outstretched arm swings q1 by 1.6 rad: the hand sweeps an arc of radius ~0.6 m.
+        // A ball of obstacle points in the middle of that arc blocks the straight-line path.
+        let start: Joints = [-0.8, 0.4, 0.0, -1.6, 0.0, 2.0, 0.785];
+        let mut goal = start;
+        goal[0] = 0.8;
+        let mid = {
+            let mut m = start;
+            m[0] = 0.0;
+            robot::fk_link(&m, Link::Hand, 0.04).translation.vector
+        };
+        let pts: Vec<Point3<f64>> = (0..200)
+            .map(|i| {
+                let d = crate::math::random_unit_vector(&mut crate::rng::stream("ball", &[i]));
+                Point3::from(mid + d.into_inner() * 0.05)
+            })
+            .collect();
+        let obstacles = Obstacles { points: pts, ..Default::default() };
+        let p = ChompParams::default();
+        let line: Vec<Joints> = (0..p.waypoints)
+            .map(|i| {
+                let s = i as f64 / (p.waypoints - 1) as f64;
+                std::array::from_fn(|k| start[k] + (goal[k] - start[k]) * s)
+            })
+            .collect();
+        let (line_cost, line_min) = path_cost(&line, &obstacles, &p);
+        assert!(
+            path_cost(&line[..1], &obstacles, &p).1 > 0.0
+                && path_cost(&line[p.waypoints - 1..], &obstacles, &p).1 > 0.0
+        );
+        assert!(line_min < 0.0, "the straight line must collide ({line_min})");
+        let r = optimise(&start, &[goal], 0, &obstacles, &p);
+        // The object is excluded for the gripper only near the goal, so compare on all spheres.
+        let (opt_cost, opt_min) = path_cost(&r.path, &obstacles, &p);
+        assert!(opt_cost < line_cost * 0.2, "{opt_cost} vs {line_cost}");
+        assert!(opt_min > 0.0, "still colliding: {opt_min}");
+        assert_eq!(r.path[0], start);
+        assert_eq!(*r.path.last().unwrap(), goal);
+    }
+
+    #[test]
+    fn goal_switching_picks_the_reachable_goal() {
+        let start = READY;
+        let mut g1 = READY;
+        g1[0] = 1.0;
+        let mut g2 = READY;
+        g2[0] = -1.0;
+        // Start towards g1; the second goal is as good; nothing in the way: stays on g1.
+        let r = optimise(&start, &[g1, g2], 0, &Obstacles::default(), &ChompParams::default());
+        assert_eq!(r.goal, 0);
+    }
+}
