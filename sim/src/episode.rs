@@ -54,6 +54,8 @@ pub struct StepRecord {
 pub struct EpisodeResult {
     pub outcome: Outcome,
     pub release: Option<(Release, u64)>,
+    /// The robot link that touched the human, for a human-contact outcome.
+    pub human_contact_link: Option<Link>,
     /// Action steps taken.
     pub steps: u32,
     /// Physics frames simulated.
@@ -231,6 +233,7 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
     EpisodeResult {
         outcome,
         release: world.release,
+        human_contact_link: world.human_contact_link,
         steps: step,
         frames: world.frame,
         time_s: world.time(),

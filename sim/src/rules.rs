@@ -72,14 +72,14 @@ pub fn metrics(outcomes: &[Outcome], dt: f64, max_frames: u64) -> Metrics {
     let count = |s: Status| outcomes.iter().filter(|o| o.status == s).count();
     let succ: Vec<&Outcome> = outcomes.iter().filter(|o| o.status == Status::Success).collect();
     let fmax = max_frames as f64;
-    let sum_as: f64 = succ.iter().map(|o| (fmax - o.frame as f64 + 1.0) / fmax).sum();
+    let sum_as: f64 = succ.iter().fold(0.0, |acc, o| acc + (fmax - o.frame as f64 + 1.0) / fmax);
     Metrics {
         n,
         success_rate: if n == 0 { 0.0 } else { succ.len() as f64 / n as f64 },
         mean_time_s: if succ.is_empty() {
             0.0
         } else {
-            succ.iter().map(|o| o.frame as f64 * dt).sum::<f64>() / succ.len() as f64
+            succ.iter().fold(0.0, |acc, o| acc + o.frame as f64 * dt) / succ.len() as f64
         },
         average_success: if n == 0 { 0.0 } else { sum_as / n as f64 },
         successes: succ.len(),
@@ -113,6 +113,13 @@ mod tests {
         assert!((m.mean_time_s - 6.01).abs() < 1e-9);
         assert!((100.0 * m.average_success - 22.3).abs() < 0.05, "{}", m.average_success);
         assert_eq!(m.timeout, n - succ);
+    }
+
+    #[test]
+    fn no_success_is_plain_zero() {
+        let m = metrics(&[Outcome { status: Status::Timeout, frame: 13_000 }], 0.001, 13_000);
+        assert_eq!(m.average_success.to_bits(), 0f64.to_bits(), "not -0.0");
+        assert_eq!(m.mean_time_s, 0.0);
     }
 
     #[test]

@@ -45,6 +45,8 @@ struct Report {
     steps: u32,
     release: Option<&'static str>,
     release_frame: Option<u64>,
+    /// The robot link that touched the human, for a human-contact outcome.
+    contact_link: Option<&'static str>,
     object_family: &'static str,
     wall_ms: f64,
 }
@@ -89,6 +91,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             h2r_sim::world::Release::Drift => "drift",
         }),
         release_frame: r.release.map(|(_, f)| f),
+        contact_link: r.human_contact_link.map(|l| l.name()),
         object_family: scene.object.family.name(),
         wall_ms,
     };

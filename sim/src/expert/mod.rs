@@ -94,6 +94,8 @@ pub struct ExpertParams {
     pub retreat_preference: f64,
     /// Grasps whose closing line passes farther than this from the centre of mass are left out.
     pub max_com_distance: f64,
+    /// How far along the standard retreat the gripper must stay clear of the hand (0: off).
+    pub retreat_check: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -114,6 +116,7 @@ impl Default for ExpertParams {
             grasp_tolerance: (0.012, 0.15),
             retreat_preference: 0.1,
             max_com_distance: 0.02,
+            retreat_check: 0.06,
             chomp: ChompParams::default(),
             landmarks: LandmarkParams::default(),
         }
@@ -271,11 +274,18 @@ impl Expert {
             .collect();
         order.sort_by(|a, b| a.0.total_cmp(&b.0));
         order.truncate(self.params.max_grasps);
-        // Goals: IK of each stand-off pose, seeded from the current configuration.
+        // Goals: IK of each stand-off pose, seeded from the current configuration, for grasps
+        // whose standard retreat (straight towards the goal) keeps the gripper off the hand.
+        let hand_world =
+            crate::hand::transform(&p.scene.hand.capsules(), &(target * p.scene.hand.object_to_hand));
         let mut goals: Vec<(Joints, usize)> = Vec::new();
         for (_, i) in &order {
             if goals.len() >= self.params.max_goals {
                 break;
+            }
+            let g = &self.grasps.grasps[*i];
+            if !self.retreat_clear(&(target * g.pose), g.width, &p.goal, &hand_world) {
+                continue;
             }
             let pre = base_inv * (target * self.grasps.grasps[*i].pose * standoff);
             let s = robot::solve_ik(&pre, q, &IkOptions { restarts: 2, ..Default::default() });
@@ -296,6 +306,38 @@ impl Expert {
         path.extend(self.approach_path(&end, p, target, grasp, self.params.standoff).into_iter().skip(1));
         self.set_plan(&path, grasp);
         true
+    }
+
+    /// Whether the gripper, closed to `width` and carried from `grasp` (world) towards the goal
+    /// for the first `retreat_check` metres, stays clear of the hand.
+    fn retreat_clear(&self, grasp: &Pose, width: f64, goal: &Point3<f64>, hand: &[HandCapsule]) -> bool {
+        let to_goal = goal.coords - grasp.translation.vector;
+        if to_goal.norm() < 1e-6 || self.params.retreat_check <= 0.0 {
+            return true;
+        }
+        let dir = to_goal.normalize();
+        let caps: Vec<parry3d::shape::Capsule> = hand
+            .iter()
+            .map(|c| {
+                parry3d::shape::Capsule::new(
+                    crate::geometry::point(&c.a),
+                    crate::geometry::point(&c.b),
+                    c.radius as f32,
+                )
+            })
+            .collect();
+        let id = parry3d::math::Pose::IDENTITY;
+        let gripper = robot::gripper_compound((width / 2.0).min(FINGER_MAX));
+        (1..=4).all(|k| {
+            let mut pose = *grasp;
+            pose.translation.vector += dir * (self.params.retreat_check * k as f64 / 4.0);
+            let pp = crate::geometry::pose(&pose);
+            caps.iter().all(|c| {
+                !parry3d::query::intersection_test(&pp, &gripper, &id, c)
+                    .map(|x| x.intersecting)
+                    .unwrap_or(true)
+            })
+        })
     }
 
     /// The gripper at a configuration stays above the table.

@@ -13,6 +13,8 @@ const PAD_Z: (f32, f32) = (0.0, 0.055);
 pub struct Contacts {
     /// Any robot part touches the human hand.
     pub human: bool,
+    /// The first robot link (arm order, then the fingers) found touching the hand.
+    pub human_link: Option<crate::robot::Link>,
     /// Each finger touches the object (anywhere).
     pub fingers: [bool; 2],
     /// Each finger touches the object inside its pad box.
@@ -49,12 +51,18 @@ impl World {
     }
 
     pub fn contacts(&self) -> Contacts {
+        let robot_links =
+            super::ARM_LINKS.iter().chain(&[crate::robot::Link::LeftFinger, crate::robot::Link::RightFinger]);
+        let human_link = self
+            .link_colliders
+            .iter()
+            .chain(&self.finger_colliders)
+            .zip(robot_links)
+            .find(|(r, _)| self.touching(**r, self.hand_collider))
+            .map(|(_, l)| *l);
         let mut c = Contacts {
-            human: self
-                .link_colliders
-                .iter()
-                .chain(&self.finger_colliders)
-                .any(|r| self.touching(*r, self.hand_collider)),
+            human: human_link.is_some(),
+            human_link,
             table: self.touching(self.object_collider, self.table_collider),
             ..Default::default()
         };

@@ -97,6 +97,8 @@ pub struct World {
     success_frames: u32,
     pub release: Option<(Release, u64)>,
     pub outcome: Option<Outcome>,
+    /// Which robot link touched the human, for a human-contact outcome.
+    pub human_contact_link: Option<Link>,
 }
 
 impl World {
@@ -107,10 +109,6 @@ impl World {
         // Objects and fingers are centimetres across: scale rapier's tolerances (allowed
         // penetration, prediction distance) down from their metre-sized defaults.
         physics.integration_parameters.length_unit = 0.1;
-        // Stiffer contacts than rapier's pile-friendly 30 Hz: a 20 N grip on 50 g fingers would
-        // otherwise sink the pads about a centimetre into the object and squeeze it out.
-        physics.integration_parameters.contact_softness = SpringCoefficients::new(300.0, 5.0);
-        physics.integration_parameters.static_contact_softness = SpringCoefficients::new(300.0, 5.0);
         let base = robot::base_pose();
         let playback = Playback::new(&scene);
 
@@ -279,6 +277,7 @@ impl World {
             success_frames: 0,
             release: None,
             outcome: None,
+            human_contact_link: None,
         };
         // rapier 0.36 lets a resting kinematic body become sleep-eligible and then fails an
         // island assertion when it commits the sleep; nothing here should sleep anyway.
@@ -413,6 +412,7 @@ impl World {
         let hold = (self.config.hold_time / self.config.physics_dt).round() as u32;
         let c = self.contacts();
         if c.human {
+            self.human_contact_link = c.human_link;
             self.decide(Status::HumanContact);
             return;
         }

@@ -1,0 +1,93 @@
+//! `h2r episode` and `h2r bench expert` as outside tools see them.
+
+use std::process::Command;
+
+fn h2r(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_h2r")).args(args).output().expect("run h2r")
+}
+
+fn json(args: &[&str]) -> serde_json::Value {
+    let out = h2r(args);
+    assert!(out.status.success(), "h2r {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).expect("one JSON document")
+}
+
+#[test]
+fn an_idle_robot_times_out_at_thirteen_seconds() {
+    let v = json(&["episode", "--seed", "7", "--planner", "idle", "--format", "json"]);
+    for k in ["seed", "benchmark", "status", "status_code", "time_s", "frames", "steps", "wall_ms"] {
+        assert!(v.get(k).is_some(), "missing {k}");
+    }
+    // The reactive human never stops for a robot that stays home; the scene may still bring
+    // the hand into the arm, which is then human contact.
+    let status = v["status"].as_str().unwrap();
+    assert!(status == "timeout" || status == "human_contact", "{status}");
+    if status == "timeout" {
+        assert_eq!(v["status_code"], 8);
+        assert_eq!(v["frames"], 13_000);
+        assert_eq!(v["steps"], 100);
+    }
+}
+
+#[test]
+fn the_expert_runs_an_episode_deterministically() {
+    let a = json(&["episode", "--seed", "180", "--format", "json"]);
+    let b = json(&["episode", "--seed", "180", "--format", "json"]);
+    assert_eq!(a["planner"], "landmark");
+    for k in ["status", "frame", "frames", "steps", "release_frame"] {
+        assert_eq!(a[k], b[k], "{k}");
+    }
+    let code = a["status_code"].as_u64().unwrap();
+    assert!([1, 2, 4, 8].contains(&code));
+}
+
+#[test]
+fn bad_episode_input_is_named() {
+    let out = h2r(&["episode", "--seed", "1", "--planner", "teleport"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--planner 'teleport'"));
+    let out = h2r(&["episode", "--seed", "99999999"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("outside preset"));
+}
+
+#[test]
+fn bench_expert_reports_s_t_as() {
+    let v = json(&[
+        "bench",
+        "expert",
+        "--seeds",
+        "0..2",
+        "--split",
+        "test",
+        "--planner",
+        "dense",
+        "--threads",
+        "2",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(v["n"], 2);
+    for k in [
+        "success_rate",
+        "mean_time_s",
+        "average_success",
+        "outcomes",
+        "plan_ms",
+        "episodes_per_second",
+        "seconds",
+    ] {
+        assert!(v.get(k).is_some(), "missing {k}");
+    }
+    for k in ["success", "human_contact", "object_drop", "timeout"] {
+        assert!(v["outcomes"].get(k).is_some(), "outcomes.{k}");
+    }
+    let total: u64 = ["success", "human_contact", "object_drop", "timeout"]
+        .iter()
+        .map(|k| v["outcomes"][k].as_u64().unwrap())
+        .sum();
+    assert_eq!(total, 2);
+    let out = h2r(&["bench", "expert", "--seeds", "5..5"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("empty"));
+}
