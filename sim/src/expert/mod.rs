@@ -113,7 +113,7 @@ impl Default for ExpertParams {
             standoff: 0.08,
             approach_steps: 5,
             hand_margin: 0.01,
-            grasp_tolerance: (0.012, 0.15),
+            grasp_tolerance: (0.006, 0.1),
             retreat_preference: 0.1,
             max_com_distance: 0.02,
             retreat_check: 0.06,
@@ -139,6 +139,8 @@ pub struct Expert {
     planned_once: bool,
     /// Wall time of every plan, milliseconds.
     pub plan_ms: Vec<f64>,
+    /// Plans that found no reachable goal (diagnostics).
+    pub failed_plans: usize,
     cache: Option<Arc<GraspSet>>,
 }
 
@@ -155,6 +157,7 @@ impl Expert {
             last_plan_step: None,
             planned_once: false,
             plan_ms: Vec::new(),
+            failed_plans: 0,
             cache: None,
         }
     }
@@ -279,18 +282,24 @@ impl Expert {
         let hand_world =
             crate::hand::transform(&p.scene.hand.capsules(), &(target * p.scene.hand.object_to_hand));
         let mut goals: Vec<(Joints, usize)> = Vec::new();
-        for (_, i) in &order {
-            if goals.len() >= self.params.max_goals {
+        // A second pass without the retreat check when no grasp passes it.
+        for check_retreat in [true, false] {
+            for (_, i) in &order {
+                if goals.len() >= self.params.max_goals {
+                    break;
+                }
+                let g = &self.grasps.grasps[*i];
+                if check_retreat && !self.retreat_clear(&(target * g.pose), g.width, &p.goal, &hand_world) {
+                    continue;
+                }
+                let pre = base_inv * (target * g.pose * standoff);
+                let s = robot::solve_ik(&pre, q, &IkOptions { restarts: 2, ..Default::default() });
+                if s.converged && self.table_clear(&s.q, p) {
+                    goals.push((s.q, *i));
+                }
+            }
+            if !goals.is_empty() {
                 break;
-            }
-            let g = &self.grasps.grasps[*i];
-            if !self.retreat_clear(&(target * g.pose), g.width, &p.goal, &hand_world) {
-                continue;
-            }
-            let pre = base_inv * (target * self.grasps.grasps[*i].pose * standoff);
-            let s = robot::solve_ik(&pre, q, &IkOptions { restarts: 2, ..Default::default() });
-            if s.converged && self.table_clear(&s.q, p) {
-                goals.push((s.q, *i));
             }
         }
         if goals.is_empty() {
@@ -414,6 +423,7 @@ impl Policy for Expert {
         self.last_plan_step = None;
         self.planned_once = false;
         self.plan_ms.clear();
+        self.failed_plans = 0;
         // Fit the robot's sphere model now (once per process) rather than inside a plan.
         robot::sphere_model();
     }
@@ -431,9 +441,7 @@ impl Policy for Expert {
             let lateral = (e.x * e.x + e.y * e.y).sqrt();
             let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
             let (tp, tr) = self.params.grasp_tolerance;
-            if (lateral < tp && e.z.abs() < 0.5 * tp && dr < tr)
-                || self.params.variant == Variant::Destination
-            {
+            if (lateral < tp && e.z.abs() < tp && dr < tr) || self.params.variant == Variant::Destination {
                 return Action { motion: Motion::Hold, close_gripper: true };
             }
         }
@@ -452,6 +460,7 @@ impl Policy for Expert {
             self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
             self.last_plan_step = Some(obs.step);
             self.planned_once |= ok;
+            self.failed_plans += usize::from(!ok);
         }
         if self.cursor + 1 < self.plan.len() {
             self.cursor += 1;

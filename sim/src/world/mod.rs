@@ -140,7 +140,9 @@ impl World {
             ColliderBuilder::compound(parts)
                 .density(density as f32)
                 .friction(scene.object.friction as f32)
-                .collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_FINGER)),
+                // The table joins in at release: the scripted human motion may sweep a held
+                // object through the table top, which the human would not do.
+                .collision_groups(groups(G_OBJECT, G_ARM | G_FINGER)),
             object_body,
             &mut physics.bodies,
         );
@@ -434,6 +436,9 @@ impl World {
                 self.release = Some((why, self.frame));
                 if let Some(g) = self.grip.take() {
                     self.physics.impulse_joints.remove(g, true);
+                }
+                if let Some(c) = self.physics.colliders.get_mut(self.object_collider) {
+                    c.set_collision_groups(groups(G_OBJECT, G_TABLE | G_ARM | G_FINGER));
                 }
             }
         }
