@@ -66,6 +66,8 @@ impl Default for GraspParams {
 }
 
 const MAX_WIDTH: f64 = 2.0 * FINGER_MAX - 0.004;
+/// Free space kept between the palm and the object at a grasp.
+pub const PALM_CLEARANCE: f64 = 0.006;
 
 struct Sampler<'a> {
     object: &'a Object,
@@ -192,7 +194,9 @@ pub fn grasp_set_with(object: &Object, params: &GraspParams) -> GraspSet {
         let centre = nalgebra::center(&p1, &p2);
         let depth = r.random_range(params.depth.0..=params.depth.1);
         let pose = Pose::from_parts(Translation3::from(centre.coords - z * depth), rot);
-        if s.collides(&pose) {
+        // The open gripper must miss the object, with a margin in front of the palm: a palm
+        // resting on the surface pushes the object as the fingers close.
+        if s.collides(&pose) || s.collides(&(pose * Pose::translation(0.0, 0.0, PALM_CLEARANCE))) {
             continue;
         }
         if grasps.iter().any(|g| same_grasp(&g.pose, &pose, params.distinct)) {
@@ -254,7 +258,7 @@ mod tests {
         for i in 0..16 {
             let o = procedural(i);
             let set = grasp_set(&o);
-            assert!(set.grasps.len() >= 20, "{}: only {} grasps", o.name, set.grasps.len());
+            assert!(set.grasps.len() >= 10, "{}: only {} grasps", o.name, set.grasps.len());
             let compound = geometry::compound(&o.parts).unwrap();
             let id = parry3d::math::Pose::IDENTITY;
             for g in &set.grasps {

@@ -90,6 +90,8 @@ pub struct World {
     /// The joints whose link poses the physics last received.
     q_applied: Joints,
     gripper: Gripper,
+    /// The common position target of both fingers.
+    finger_target: f64,
     /// Physics frames done (time = frame * dt).
     pub frame: u64,
     pad_frames: u32,
@@ -273,6 +275,7 @@ impl World {
             q_target: q,
             q_applied: q,
             gripper: Gripper::Open,
+            finger_target: FINGER_MAX,
             frame: 0,
             pad_frames: 0,
             other_frames: 0,
@@ -346,18 +349,29 @@ impl World {
             return;
         }
         self.gripper = g;
+        self.finger_target = self.fingers().iter().sum::<f64>() / 2.0;
+        self.drive_fingers();
+    }
+
+    /// The Panda's fingers are coupled (one motor, a symmetric rack): both track one common
+    /// position target, each pushing with at most the finger force. Closing moves the target
+    /// in at the finger speed but never more than a few millimetres inside where the fingers
+    /// are, so the grip force saturates at the finger force and the grasp stays centred.
+    fn drive_fingers(&mut self) {
+        const SQUEEZE: f64 = 0.004;
+        const STIFFNESS: f32 = 8000.0;
+        let target = match self.gripper {
+            Gripper::Open => FINGER_MAX,
+            Gripper::Close => {
+                let mean = self.fingers().iter().sum::<f64>() / 2.0;
+                let next = self.finger_target - robot::FINGER_SPEED * self.config.physics_dt;
+                next.max(mean - SQUEEZE).max(0.0)
+            }
+        };
+        self.finger_target = target;
         for j in self.finger_joints {
             let joint = self.physics.impulse_joints.get_mut(j, true).expect("finger joint");
-            match g {
-                // Close at the Panda's finger speed, pushing with at most the finger force;
-                // the motor stalls (the finger stops) once the object resists.
-                Gripper::Close => {
-                    joint.data.set_motor_velocity(JointAxis::LinX, -robot::FINGER_SPEED as f32, 200.0);
-                }
-                Gripper::Open => {
-                    joint.data.set_motor_position(JointAxis::LinX, FINGER_MAX as f32, 2000.0, 60.0);
-                }
-            }
+            joint.data.set_motor_position(JointAxis::LinX, target as f32, STIFFNESS, 120.0);
             joint.data.set_motor_max_force(JointAxis::LinX, self.config.finger_force as f32);
         }
     }
@@ -405,6 +419,9 @@ impl World {
             self.physics.bodies[self.hand_body].set_next_kinematic_position(geometry::pose(&hand));
         }
 
+        if self.gripper == Gripper::Close {
+            self.drive_fingers();
+        }
         self.physics.step();
         self.frame += 1;
         self.apply_rules(&scripted);
