@@ -1,16 +1,8 @@
 //! `h2r robot fk|ik` and `h2r grasps` as outside tools see them.
 
-use std::process::Command;
+mod common;
 
-fn h2r(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_h2r")).args(args).output().expect("run h2r")
-}
-
-fn json(args: &[&str]) -> serde_json::Value {
-    let out = h2r(args);
-    assert!(out.status.success(), "h2r {args:?}: {}", String::from_utf8_lossy(&out.stderr));
-    serde_json::from_slice(&out.stdout).expect("one JSON document")
-}
+use common::{h2r, json};
 
 fn vec3(v: &serde_json::Value) -> [f64; 3] {
     let a = v.as_array().unwrap();

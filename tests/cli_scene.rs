@@ -1,16 +1,8 @@
 //! `h2r scene` as outside tools see it: a real process, its JSON, its errors.
 
-use std::process::Command;
+mod common;
 
-fn h2r(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_h2r")).args(args).output().expect("run h2r")
-}
-
-fn json(args: &[&str]) -> serde_json::Value {
-    let out = h2r(args);
-    assert!(out.status.success(), "h2r {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    serde_json::from_slice(&out.stdout).expect("one JSON document")
-}
+use common::{h2r, json};
 
 #[test]
 fn scene_json_has_the_contract_keys() {

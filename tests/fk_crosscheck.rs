@@ -50,26 +50,15 @@ fn fk_matches_two_independent_implementations() {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success());
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let names = [
-        Link::Link1,
-        Link::Link2,
-        Link::Link3,
-        Link::Link4,
-        Link::Link5,
-        Link::Link6,
-        Link::Link7,
-        Link::Link8,
-        Link::Hand,
-        Link::LeftFinger,
-        Link::RightFinger,
-    ];
+    // Every URDF link from panda_link1 to the fingers (tcp and tip are not URDF links).
+    let names = &Link::ALL[1..12];
     // pybullet computes in single precision; the direct URDF evaluation in float64.
     for (key, tol) in [("pybullet", 1e-6), ("urdf", 1e-9)] {
         let mut worst = (0.0f64, 0.0f64);
         for (k, c) in configs.iter().enumerate() {
             let q: [f64; 7] = c[..7].try_into().unwrap();
             let f = robot::fk(&q, c[7]);
-            for l in names {
+            for &l in names {
                 let a: Vec<f64> =
                     v[key][k][l.name()].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
                 let theirs = pose_from_array(&a.try_into().unwrap());

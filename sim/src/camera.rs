@@ -234,6 +234,11 @@ mod tests {
     use crate::mesh::Mesh;
     use rand::SeedableRng;
 
+    /// A pose `depth` along the camera's optical axis, unrotated.
+    fn along_axis(cam: &Pose, depth: f64) -> Pose {
+        Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, depth)), UnitQuaternion::identity())
+    }
+
     fn cube_view(mesh: &TriMesh, pose: Pose) -> View<'_> {
         View {
             object_mesh: mesh,
@@ -250,10 +255,7 @@ mod tests {
         // Hand at the origin looking along +z; the box 0.3 in front of the camera.
         let hand = Pose::identity();
         let cam = hand * mount();
-        let obj = Pose::from_parts(
-            Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)),
-            UnitQuaternion::identity(),
-        );
+        let obj = along_axis(&cam, 0.3);
         let cam_obj = Camera::new(CameraConfig::default());
         let cloud = cam_obj.capture(&hand, &cube_view(&tm, obj));
         for (p, l) in cloud.points.iter().zip(&cloud.labels) {
@@ -278,10 +280,7 @@ mod tests {
         let tm = geometry::trimesh(&m).unwrap();
         let hand = Pose::identity();
         let cam = hand * mount();
-        let obj = Pose::from_parts(
-            Translation3::from(cam * Point3::new(0.0, 0.0, 0.3)),
-            UnitQuaternion::identity(),
-        );
+        let obj = along_axis(&cam, 0.3);
         // A finger-sized capsule between the camera and the box, across the view.
         let caps = [HandCapsule {
             a: cam * Point3::new(-0.05, 0.0, 0.15),
@@ -311,15 +310,9 @@ mod tests {
         let hand = Pose::identity();
         let cam = hand * mount();
         let cam_obj = Camera::new(CameraConfig::default());
-        let behind = Pose::from_parts(
-            Translation3::from(cam * Point3::new(0.0, 0.0, -0.3)),
-            UnitQuaternion::identity(),
-        );
+        let behind = along_axis(&cam, -0.3);
         assert!(cam_obj.capture(&hand, &cube_view(&tm, behind)).is_empty());
-        let far = Pose::from_parts(
-            Translation3::from(cam * Point3::new(0.0, 0.0, 2.5)),
-            UnitQuaternion::identity(),
-        );
+        let far = along_axis(&cam, 2.5);
         assert!(cam_obj.capture(&hand, &cube_view(&tm, far)).is_empty());
     }
 
