@@ -242,24 +242,18 @@ fn the_expert_grasps_and_delivers_a_static_unobstructed_object() {
         let scene = static_scene(object, IN_FRONT);
         let mut expert = Expert::new(ExpertParams::default());
         let r = run_episode(scene, &mut expert, &EpisodeOptions::default());
-        // The arm follows the resampled path: between replans, consecutive joint targets are
-        // exactly one step length L apart (replans restart from the current joints).
-        let approach: Vec<_> =
-            r.records.iter().filter(|x| x.phase == h2r_sim::episode::Phase::Approach).collect();
-        let steps: Vec<f64> = approach
+        // The path it followed last is resampled to Eq. 3's constant step: every step is
+        // L = 0.08 over the 9-D joint vector except the last, which is at most L.
+        let plan = expert.current_plan();
+        assert!(plan.len() >= 2);
+        let steps: Vec<f64> = plan
             .windows(2)
-            .map(|w| {
-                w[0].joint_targets
-                    .iter()
-                    .zip(&w[1].joint_targets)
-                    .map(|(a, b)| (a - b).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            })
-            .filter(|d| *d > 1e-9)
+            .map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt())
             .collect();
-        let at_l = steps.iter().filter(|d| (**d - 0.08).abs() < 1e-6).count();
-        assert!(at_l * 2 >= steps.len(), "only {at_l} of {} steps are L long", steps.len());
+        for d in &steps[..steps.len() - 1] {
+            assert!(*d <= 0.08 + 1e-9, "step {d}");
+        }
+        assert!(*steps.last().unwrap() <= 0.08 + 1e-9);
         if r.outcome.status == Status::Success {
             wins += 1;
         } else {

@@ -162,6 +162,11 @@ impl Expert {
         }
     }
 
+    /// The resampled path being followed (9-D waypoints).
+    pub fn current_plan(&self) -> &[[f64; 9]] {
+        &self.plan
+    }
+
     /// The grasp the current plan ends on.
     pub fn current_grasp(&self) -> Option<&crate::grasps::Grasp> {
         self.grasp.map(|g| &self.grasps.grasps[g])

@@ -24,6 +24,8 @@ pub const LOWER: Joints = [-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175,
 pub const UPPER: Joints = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
 /// Joint speed limits, rad/s.
 pub const VELOCITY: Joints = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
+/// Joint acceleration limits, rad/s^2 (Franka's documented values).
+pub const ACCELERATION: Joints = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
 /// Each finger's travel (the gripper opens 0 .. 0.08).
 pub const FINGER_MAX: f64 = 0.04;
 pub const FINGER_SPEED: f64 = 0.2;

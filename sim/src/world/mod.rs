@@ -16,7 +16,7 @@ use crate::config::SimConfig;
 use crate::geometry;
 use crate::hand::HandCapsule;
 use crate::math::Pose as DPose;
-use crate::robot::{self, FINGER_JOINT_Z, FINGER_MAX, Joints, Link, VELOCITY};
+use crate::robot::{self, ACCELERATION, FINGER_JOINT_Z, FINGER_MAX, Joints, Link, VELOCITY};
 use crate::rules::{Outcome, Status};
 use crate::scene::{Playback, Scene, TABLE_HEIGHT};
 
@@ -89,6 +89,8 @@ pub struct World {
     pub q_target: Joints,
     /// The joints whose link poses the physics last received.
     q_applied: Joints,
+    /// Arm joint velocities of the controller.
+    qd: Joints,
     gripper: Gripper,
     /// The common position target of both fingers.
     finger_target: f64,
@@ -274,6 +276,7 @@ impl World {
             q,
             q_target: q,
             q_applied: q,
+            qd: [0.0; 7],
             gripper: Gripper::Open,
             finger_target: FINGER_MAX,
             frame: 0,
@@ -392,10 +395,18 @@ impl World {
             return;
         }
         let dt = self.config.physics_dt;
-        // Joint-position controller at the Panda's speed limits.
-        for ((q, target), v) in self.q.iter_mut().zip(&self.q_target).zip(&VELOCITY) {
-            let max = v * dt;
-            *q += (target - *q).clamp(-max, max);
+        // Joint-position controller within the Panda's speed and acceleration limits: each
+        // joint runs at the speed from which it can still stop at the target
+        // (sqrt(2 a |e|), capped at the speed limit), reached at no more than the acceleration
+        // limit. Without the acceleration limit the kinematic links would jerk the fingers and
+        // the held object with impulses at every new target.
+        for i in 0..self.q.len() {
+            let e = self.q_target[i] - self.q[i];
+            let stop_speed = (2.0 * ACCELERATION[i] * e.abs()).sqrt().min(VELOCITY[i]);
+            let wanted = e.signum() * stop_speed.min(e.abs() / dt);
+            let dv = (wanted - self.qd[i]).clamp(-ACCELERATION[i] * dt, ACCELERATION[i] * dt);
+            self.qd[i] += dv;
+            self.q[i] += self.qd[i] * dt;
         }
         let fk = robot::fk(&self.q, 0.0).in_frame(&self.base);
         // A kinematic body given a new pose is re-bounded and re-collided; skip unmoved ones.
