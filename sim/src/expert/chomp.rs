@@ -20,6 +20,8 @@ pub struct ChompParams {
     pub epsilon: f64,
     /// Largest joint change per iteration and waypoint (keeps steps in the linear regime).
     pub max_update: f64,
+    /// Stop early once no waypoint moves more than this in an iteration (radians).
+    pub tolerance: f64,
 }
 
 impl Default for ChompParams {
@@ -32,6 +34,7 @@ impl Default for ChompParams {
             obstacle_weight: 1.0,
             epsilon: 0.04,
             max_update: 0.1,
+            tolerance: 1e-4,
         }
     }
 }
@@ -251,6 +254,8 @@ pub fn optimise(
         }
         // Covariant step: A^-1 times the gradient, clipped per waypoint.
         let step = &inv * grad * p.step;
+        // Converged: the path no longer moves (a free straight line converges at once).
+        let converged = step.amax() < p.tolerance;
         for (i, w) in xi.iter_mut().enumerate() {
             let row = step.row(i);
             let m = row.amax();
@@ -264,6 +269,9 @@ pub fn optimise(
         goal = (0..goals.len())
             .min_by(|&a, &b| dist(last, &goals[a]).total_cmp(&dist(last, &goals[b])))
             .expect("goals");
+        if converged {
+            break;
+        }
     }
     let mut path = Vec::with_capacity(t);
     path.push(*start);

@@ -72,6 +72,17 @@ impl Variant {
     }
 }
 
+/// What a call to the planner produced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Planned {
+    /// No grasp had a reachable, clear goal.
+    Failed,
+    /// Already on a grasp's approach: only the straight final approach.
+    Approach,
+    /// A goal-set optimisation.
+    Optimised,
+}
+
 /// The expert's parameters (defaults from the facts file).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ExpertParams {
@@ -137,7 +148,7 @@ pub struct Expert {
     grasp: Option<usize>,
     last_plan_step: Option<u32>,
     planned_once: bool,
-    /// Wall time of every plan, milliseconds.
+    /// Wall time of every optimised plan (goal-set CHOMP), milliseconds.
     pub plan_ms: Vec<f64>,
     /// Plans that found no reachable goal (diagnostics).
     pub failed_plans: usize,
@@ -252,7 +263,7 @@ impl Expert {
         self.grasp = Some(grasp);
     }
 
-    fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose) -> bool {
+    fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose) -> Planned {
         let base_inv = p.base.inverse();
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         if let Some(g) = self.on_approach(&ee, target) {
@@ -260,7 +271,7 @@ impl Expert {
             let back = -(grasp.inverse() * nalgebra::Point3::from(ee.translation.vector)).z;
             let path = self.approach_path(q, p, target, g, back.max(0.0));
             self.set_plan(&path, g);
-            return true;
+            return Planned::Approach;
         }
         let standoff =
             Pose::from_parts(Translation3::new(0.0, 0.0, -self.params.standoff), UnitQuaternion::identity());
@@ -308,7 +319,7 @@ impl Expert {
             }
         }
         if goals.is_empty() {
-            return false;
+            return Planned::Failed;
         }
         let obstacles = self.obstacles(p, target);
         let configs: Vec<Joints> = goals.iter().map(|g| g.0).collect();
@@ -319,7 +330,7 @@ impl Expert {
         let end = *path.last().expect("path");
         path.extend(self.approach_path(&end, p, target, grasp, self.params.standoff).into_iter().skip(1));
         self.set_plan(&path, grasp);
-        true
+        Planned::Optimised
     }
 
     /// Whether the gripper, closed to `width` and carried from `grasp` (world) towards the goal
@@ -461,11 +472,13 @@ impl Policy for Expert {
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
             let target = self.target_pose(p, 0.13);
             let t = Instant::now();
-            let ok = self.plan(&q, p, &target);
-            self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let planned = self.plan(&q, p, &target);
+            if planned == Planned::Optimised {
+                self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
             self.last_plan_step = Some(obs.step);
-            self.planned_once |= ok;
-            self.failed_plans += usize::from(!ok);
+            self.planned_once |= planned != Planned::Failed;
+            self.failed_plans += usize::from(planned == Planned::Failed);
         }
         if self.cursor + 1 < self.plan.len() {
             self.cursor += 1;
