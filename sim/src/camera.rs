@@ -141,7 +141,8 @@ impl Camera {
         let (lo, hi) = view.object_bounds;
         let obj_rect = self.project(&box_corners(&lo, &hi).map(|p| obj_in_cam * p));
         // Hand capsules, traced in the camera frame.
-        let caps: Vec<(Capsule, Rect)> = view
+        // Each capsule with its pixel box and bounding sphere (centre, radius^2), in the camera.
+        let caps: Vec<(Capsule, Rect, Vector3<f64>, f64)> = view
             .hand
             .iter()
             .filter_map(|k| {
@@ -149,11 +150,18 @@ impl Camera {
                 let b = world_to_cam * k.b;
                 let r = Vector3::repeat(k.radius);
                 let rect = self.project(&box_corners(&(a.inf(&b) - r), &(a.sup(&b) + r)))?;
-                Some((Capsule::new(geometry::point(&a), geometry::point(&b), k.radius as f32), rect))
+                let centre = nalgebra::center(&a, &b).coords;
+                let reach = 0.5 * (b - a).norm() + k.radius;
+                Some((
+                    Capsule::new(geometry::point(&a), geometry::point(&b), k.radius as f32),
+                    rect,
+                    centre,
+                    reach * reach,
+                ))
             })
             .collect();
         let mut rect: Option<Rect> = obj_rect;
-        for (_, r) in &caps {
+        for (_, r, _, _) in &caps {
             rect = Some(match rect {
                 None => *r,
                 Some(q) => {
@@ -179,8 +187,12 @@ impl Camera {
                     }
                 }
                 let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
-                for (cap, r) in &caps {
+                let dn = d.normalize();
+                for (cap, r, centre, reach2) in &caps {
+                    // A ray that misses the capsule's bounding sphere misses the capsule.
+                    let along = centre.dot(&dn);
                     if r.contains(u, v)
+                        && centre.norm_squared() - along * along <= *reach2
                         && let Some(t) = cap.cast_local_ray(&ray, best.min(far), true)
                         && t < best
                     {

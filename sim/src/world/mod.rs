@@ -202,7 +202,10 @@ impl World {
                     .can_sleep(false)
                     .pose(geometry::pose(fk.pose(l))),
             );
-            let shape = SharedShape::new(robot::link_hull(l).expect("arm links have meshes"));
+            // Wrapped in a one-part compound: a compound bounds itself from its precomputed
+            // local box, where a bare hull walks all its vertices every time the link moves.
+            let hull = SharedShape::new(robot::link_hull(l).expect("arm links have meshes"));
+            let shape = SharedShape::compound(vec![(Pose::IDENTITY, hull)]);
             let c = physics.colliders.insert_with_parent(
                 ColliderBuilder::new(shape)
                     .friction(0.8)
