@@ -61,7 +61,7 @@ pub struct GraspParams {
 
 impl Default for GraspParams {
     fn default() -> Self {
-        GraspParams { target: 150, max_samples: 4000, mu: 0.5, depth: (0.085, 0.1), distinct: (0.01, 0.26) }
+        GraspParams { target: 150, max_samples: 10000, mu: 0.5, depth: (0.085, 0.1), distinct: (0.01, 0.26) }
     }
 }
 
