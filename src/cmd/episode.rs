@@ -3,11 +3,10 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use h2r_sim::episode::{EpisodeOptions, run_episode};
 use h2r_sim::expert::{Expert, ExpertParams, Variant};
 use h2r_sim::policy::{Idle, Policy};
-use h2r_sim::scene::{self, Preset};
 use h2r_sim::scripted::ScriptedGrasp;
 use serde::Serialize;
 
@@ -15,10 +14,8 @@ use crate::output::{Format, print_json};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    #[arg(long)]
-    seed: u64,
-    #[arg(long, default_value = "t0")]
-    benchmark: String,
+    #[command(flatten)]
+    scene: super::SceneArgs,
     /// Who drives the robot: the expert's `landmark`, `dense`, `destination`,
     /// `dense-foresight` or `sparse` planning, `scripted` (a scripted grasp from the true
     /// object pose, for tests) or `idle` (never moves).
@@ -26,8 +23,6 @@ pub struct Args {
     planner: String,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
-    #[command(flatten)]
-    objects: super::ObjectArgs,
 }
 
 #[derive(Serialize)]
@@ -65,17 +60,15 @@ pub fn make_policy(name: &str) -> anyhow::Result<Box<dyn Policy>> {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
     let mut policy = make_policy(&a.planner)?;
-    let objects = a.objects.source()?;
-    let scene =
-        Arc::new(scene::synthesize(&preset, a.seed, &objects).with_context(|| format!("--seed {}", a.seed))?);
+    let (preset, scene) = a.scene.synthesize()?;
+    let scene = Arc::new(scene);
     let start = Instant::now();
     let r =
         run_episode(scene.clone(), policy.as_mut(), &EpisodeOptions { record: false, ..Default::default() });
     let wall_ms = start.elapsed().as_secs_f64() * 1e3;
     let rep = Report {
-        seed: a.seed,
+        seed: a.scene.seed,
         benchmark: preset.name.clone(),
         split: scene.index.split.name(),
         planner: r.policy.clone(),

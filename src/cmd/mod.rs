@@ -42,6 +42,32 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// Which scene: shared by every command that simulates one scene.
+#[derive(clap::Args, Debug, Clone)]
+pub struct SceneArgs {
+    /// Scene id inside the preset (0 .. objects x trajectories per object).
+    #[arg(long)]
+    pub seed: u64,
+    /// Benchmark preset: t0, simultaneous or sequential.
+    #[arg(long, default_value = "t0")]
+    pub benchmark: String,
+    #[command(flatten)]
+    pub objects: ObjectArgs,
+}
+
+impl SceneArgs {
+    /// The preset and the synthesized scene, with errors that name the flag.
+    pub fn synthesize(&self) -> anyhow::Result<(h2r_sim::scene::Preset, h2r_sim::scene::Scene)> {
+        use anyhow::Context;
+        let preset = h2r_sim::scene::Preset::by_name(&self.benchmark)
+            .with_context(|| format!("--benchmark {}", self.benchmark))?;
+        let objects = self.objects.source()?;
+        let scene = h2r_sim::scene::synthesize(&preset, self.seed, &objects)
+            .with_context(|| format!("--seed {}", self.seed))?;
+        Ok((preset, scene))
+    }
+}
+
 /// Object-source flags shared by every command that builds scenes.
 #[derive(clap::Args, Debug, Clone)]
 pub struct ObjectArgs {

@@ -1,27 +1,21 @@
 //! `h2r scene`: a synthesized scene, as JSON or a summary.
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use h2r_sim::math::pose_to_array;
-use h2r_sim::scene::{self, Preset, Scene};
+use h2r_sim::scene::Scene;
 use serde::Serialize;
 
 use crate::output::{Format, print_json, round};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Scene id inside the preset (0 .. objects x trajectories per object).
-    #[arg(long)]
-    seed: u64,
-    /// Benchmark preset: t0, simultaneous or sequential.
-    #[arg(long, default_value = "t0")]
-    benchmark: String,
+    #[command(flatten)]
+    scene: super::SceneArgs,
     /// Sampling period of the printed trajectory, seconds.
     #[arg(long, default_value_t = 0.01)]
     sample_dt: f64,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
-    #[command(flatten)]
-    objects: super::ObjectArgs,
 }
 
 #[derive(Serialize)]
@@ -149,9 +143,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if !(a.sample_dt.is_finite() && a.sample_dt >= 1e-4 && a.sample_dt <= 13.0) {
         bail!("--sample-dt {}: must be between 0.0001 and 13 seconds", a.sample_dt);
     }
-    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
-    let objects = a.objects.source()?;
-    let scene = scene::synthesize(&preset, a.seed, &objects).with_context(|| format!("--seed {}", a.seed))?;
+    let (_, scene) = a.scene.synthesize()?;
     let r = report(&scene, a.sample_dt);
     match a.format {
         Format::Json => print_json(&r),
