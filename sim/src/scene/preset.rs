@@ -101,7 +101,14 @@ impl Preset {
             behaviour,
             num_objects: 100_000,
             trajectories_per_object: 20,
-            trajectory: TrajectoryParams::genh2r(DEFAULT_ENDPOINTS),
+            // The hold setting plays only the first segment (about 4 s, like DexYCB's 3 s
+            // handover motions): with the full 8 s the robot, which waits for the end, would
+            // have 5 of the 13 s left. Same streams, so it is t0's motion cut at its first end.
+            trajectory: TrajectoryParams::genh2r(if behaviour == Behaviour::Sequential {
+                1
+            } else {
+                DEFAULT_ENDPOINTS
+            }),
             stop_distance: 0.1,
             scene_family: "genh2r-sim-v1".to_string(),
         })

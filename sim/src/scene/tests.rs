@@ -171,8 +171,13 @@ fn synthesis_is_deterministic_and_seeds_differ() {
 #[test]
 fn presets_share_scenes_and_differ_in_behaviour() {
     let t0 = synthesize(&t0(), 5, &ObjectSource::Procedural).unwrap();
+    let sim = synthesize(&Preset::by_name("simultaneous").unwrap(), 5, &ObjectSource::Procedural).unwrap();
     let seq = synthesize(&Preset::by_name("sequential").unwrap(), 5, &ObjectSource::Procedural).unwrap();
-    assert_eq!(t0.trajectory.duration(), seq.trajectory.duration());
+    assert_eq!(t0.trajectory.duration(), sim.trajectory.duration());
+    // The hold setting is t0's motion cut at its first endpoint.
+    assert_eq!(seq.trajectory.segments.len(), 1);
+    assert_eq!(seq.trajectory.duration(), t0.trajectory.segments[0].end_time);
+    assert_eq!(t0.hand.object_to_hand, seq.hand.object_to_hand);
     assert_eq!(t0.robot_start_time(), 0.0);
     assert_eq!(seq.robot_start_time(), seq.trajectory.duration());
 }
