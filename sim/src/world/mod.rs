@@ -295,6 +295,8 @@ impl World {
         for (_, b) in w.physics.bodies.iter_mut() {
             b.activation_mut().time_until_sleep = f32::INFINITY;
         }
+        // No `detect_collisions` before the first step: in rapier 0.36 it leaves the jointed
+        // fingers frozen in place.
         w
     }
 
