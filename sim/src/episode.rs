@@ -12,7 +12,7 @@ use crate::geometry;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged, delta_pose};
 use crate::rng;
-use crate::robot::{self, IkOptions, Joints, Link};
+use crate::robot::{self, Joints, Link};
 use crate::rules::Outcome;
 use crate::scene::Scene;
 use crate::world::{Gripper, Release, World};
@@ -121,9 +121,7 @@ impl Observer {
 
 /// IK for a world-frame `panda_hand` target from the current joints, or `None` if unreachable.
 pub fn hand_ik(world: &World, target_world: &Pose) -> Option<Joints> {
-    let target = world.base().inverse() * target_world;
-    let s = robot::solve_ik(&target, &world.q, &IkOptions { restarts: 4, ..Default::default() });
-    s.converged.then_some(s.q)
+    robot::hand_ik_in_world(world.base(), target_world, &world.q)
 }
 
 /// Runs `policy` on `scene` until an outcome.

@@ -61,11 +61,6 @@ pub fn rotation_from_zy(z: &Vector3<f64>, y: &Vector3<f64>) -> UnitQuaternion<f6
     UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(m))
 }
 
-/// The angle of the rotation between two orientations, in [0, pi].
-pub fn rotation_angle(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>) -> f64 {
-    a.angle_to(b)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,7 +8,7 @@ use nalgebra::Translation3;
 use crate::grasps::{GraspSet, grasp_set};
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy};
-use crate::robot::{self, IkOptions, Joints};
+use crate::robot::{self, Joints};
 use crate::scene::Scene;
 
 pub struct ScriptedGrasp {
@@ -27,12 +27,6 @@ impl Default for ScriptedGrasp {
             stage: 0,
         }
     }
-}
-
-fn ik(base: &Pose, target: &Pose, seed: &Joints) -> Option<Joints> {
-    let s =
-        robot::solve_ik(&(base.inverse() * target), seed, &IkOptions { restarts: 4, ..Default::default() });
-    s.converged.then_some(s.q)
 }
 
 fn step_towards(from: &Pose, to: &Pose, max_t: f64, max_r: f64) -> Pose {
@@ -86,7 +80,12 @@ impl Policy for ScriptedGrasp {
                 .iter()
                 .take(20)
                 .find(|(_, i)| {
-                    ik(&p.base, &(p.object_pose * self.grasps.grasps[*i].pose * standoff), &q).is_some()
+                    robot::hand_ik_in_world(
+                        &p.base,
+                        &(p.object_pose * self.grasps.grasps[*i].pose * standoff),
+                        &q,
+                    )
+                    .is_some()
                 })
                 .map(|(_, i)| *i);
         }
@@ -103,7 +102,7 @@ impl Policy for ScriptedGrasp {
         // Move in Cartesian steps (at most 0.05 m and 0.25 rad per action), each through IK
         // seeded from the current joints, so the arm sweeps a short, predictable path.
         let target = step_towards(&obs.ee_pose, &goal, 0.05, 0.25);
-        match ik(&p.base, &target, &q) {
+        match robot::hand_ik_in_world(&p.base, &target, &q) {
             Some(t) => Action { motion: Motion::Joints(t), close_gripper: false },
             None => Action::hold(),
         }

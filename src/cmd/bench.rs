@@ -145,10 +145,21 @@ struct Percentiles {
     mean: f64,
 }
 
+/// The `q` quantile (nearest rank) of a sorted sample; 0 for an empty one.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
 fn percentiles(mut v: Vec<f64>) -> Percentiles {
     v.sort_by(f64::total_cmp);
-    let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
-    Percentiles { p50: at(0.5), p99: at(0.99), mean: v.iter().sum::<f64>() / v.len() as f64 }
+    Percentiles {
+        p50: quantile(&v, 0.5),
+        p99: quantile(&v, 0.99),
+        mean: v.iter().sum::<f64>() / v.len() as f64,
+    }
 }
 
 #[derive(Serialize)]

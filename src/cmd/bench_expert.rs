@@ -15,6 +15,7 @@ use h2r_sim::rules::{Outcome, metrics};
 use h2r_sim::scene::{self, Preset, Split};
 use serde::Serialize;
 
+use super::bench::quantile;
 use crate::output::{Format, print_json};
 
 #[derive(clap::Args, Debug)]
@@ -66,14 +67,6 @@ pub struct Report {
     pub episodes_per_second: f64,
     pub seconds: f64,
     pub threads: usize,
-}
-
-fn quantile(v: &mut [f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return 0.0;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * q).round() as usize]
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
@@ -160,7 +153,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             timeout: m.timeout,
         },
         plans: plans.len(),
-        plan_ms: PlanMs { p50: quantile(&mut plans, 0.5), p99: quantile(&mut plans, 0.99) },
+        plan_ms: {
+            plans.sort_by(f64::total_cmp);
+            PlanMs { p50: quantile(&plans, 0.5), p99: quantile(&plans, 0.99) }
+        },
         episode_wall_s_mean: results.iter().map(|r| r.3).sum::<f64>() / results.len().max(1) as f64,
         episodes_per_second: results.len() as f64 / seconds,
         seconds,

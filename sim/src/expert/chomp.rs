@@ -5,7 +5,7 @@
 
 use nalgebra::{DMatrix, Point3, Vector3};
 
-use crate::robot::{self, FINGER_MAX, Joints, LOWER, Link, NUM_JOINTS, UPPER};
+use crate::robot::{self, FINGER_MAX, Joints, LOWER, Link, NUM_JOINTS, UPPER, joint_distance as dist};
 
 #[derive(Clone, Debug)]
 pub struct ChompParams {
@@ -191,17 +191,6 @@ fn gripper(l: Link) -> bool {
     matches!(l, Link::Hand | Link::LeftFinger | Link::RightFinger)
 }
 
-/// Linear velocity Jacobian (3 x 7) of a point attached to `link`.
-fn point_jacobian(f: &robot::Fk, link: Link, x: &Point3<f64>) -> nalgebra::SMatrix<f64, 3, 7> {
-    let mut j = nalgebra::SMatrix::<f64, 3, 7>::zeros();
-    for i in 0..link.moving_joints() {
-        let frame = &f.poses[i + 1];
-        let z = frame.rotation * Vector3::z();
-        j.set_column(i, &z.cross(&(x - Point3::from(frame.translation.vector))));
-    }
-    j
-}
-
 /// Optimises a path from `start` to one of `goals`, beginning with the straight line to
 /// `goals[first]`. The object's points count for every sphere except the gripper's over the
 /// last `free_tail` waypoints.
@@ -246,7 +235,9 @@ pub fn optimise(
                 if dc == 0.0 {
                     continue;
                 }
-                let jt = point_jacobian(&f, *link, x).transpose() * (g * (dc * p.obstacle_weight));
+                // The linear rows of the sphere centre's Jacobian.
+                let j = robot::point_jacobian(&f, *link, &x.coords);
+                let jt = j.fixed_rows::<3>(0).transpose() * (g * (dc * p.obstacle_weight));
                 for k in 0..NUM_JOINTS {
                     grad[(i, k)] += jt[k];
                 }
@@ -291,10 +282,6 @@ pub fn optimise(
         }
     }
     ChompResult { path, goal, obstacle_cost: oc, smoothness_cost: sc, min_distance: min_d, iterations }
-}
-
-pub fn dist(a: &Joints, b: &Joints) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
 }
 
 #[cfg(test)]

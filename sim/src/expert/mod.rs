@@ -385,13 +385,12 @@ impl Expert {
         );
         let hi =
             Point3::new(TABLE_CENTRE[0] + TABLE_HALF[0], TABLE_CENTRE[1] + TABLE_HALF[1], TABLE_CENTRE[2]);
+        // The base only turns about z, so the table's box stays axis-aligned in its frame.
+        let (a, b) = (base_inv * lo, base_inv * hi);
         Obstacles {
             capsules: caps.iter().map(|c| (c.a, c.b, c.radius)).collect(),
             points,
-            boxes: vec![(base_inv * lo, base_inv * hi)]
-                .into_iter()
-                .map(|(a, b)| (a.inf(&b), a.sup(&b)))
-                .collect(),
+            boxes: vec![(a.inf(&b), a.sup(&b))],
         }
     }
 }

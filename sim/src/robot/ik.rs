@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
 use super::kinematics::{fk, jacobian_from_fk};
-use super::{Joints, LOWER, Link, NUM_JOINTS, UPPER, clamp};
+use super::{Joints, LOWER, Link, NUM_JOINTS, UPPER, clamp, joint_distance};
 use crate::math::Pose;
 
 #[derive(Clone, Debug)]
@@ -91,8 +91,12 @@ fn descend(target: &Pose, mut q: Joints, o: &IkOptions) -> (Joints, f64, f64, us
     }
 }
 
-fn distance(a: &Joints, b: &Joints) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
+/// IK for a world-frame `panda_hand` target from `seed`, for a robot based at `base`; `None`
+/// when it does not converge.
+pub fn hand_ik_in_world(base: &Pose, target_world: &Pose, seed: &Joints) -> Option<Joints> {
+    let s =
+        solve_ik(&(base.inverse() * target_world), seed, &IkOptions { restarts: 4, ..Default::default() });
+    s.converged.then_some(s.q)
 }
 
 /// Solves for joints that put `o.link` at `target` (base frame), starting from `seed_q`.
@@ -113,7 +117,7 @@ pub fn solve_ik(target: &Pose, seed_q: &Joints, o: &IkOptions) -> IkSolution {
         let cand = IkSolution { q, position_error: pe, rotation_error: re, iterations: 0, converged };
         let better = match &best {
             None => true,
-            Some(b) if converged && b.converged => distance(&q, seed_q) < distance(&b.q, seed_q),
+            Some(b) if converged && b.converged => joint_distance(&q, seed_q) < joint_distance(&b.q, seed_q),
             Some(b) => {
                 converged || (!b.converged && pe + 0.1 * re < b.position_error + 0.1 * b.rotation_error)
             }
@@ -174,7 +178,7 @@ mod tests {
         let s = solve_ik(&target, &seed, &IkOptions { link: Link::Tcp, ..Default::default() });
         assert!(s.converged);
         // Redundancy leaves a circle of solutions; the one found stays by the seed.
-        assert!(distance(&s.q, &seed) <= 1.5 * distance(&q, &seed), "{:?}", s.q);
+        assert!(joint_distance(&s.q, &seed) <= 1.5 * joint_distance(&q, &seed), "{:?}", s.q);
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use std::sync::LazyLock;
 
-use nalgebra::{Matrix6xX, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, Translation3, UnitQuaternion, Vector3};
 
 /// A 6 x 7 Jacobian.
 pub type Jac = nalgebra::SMatrix<f64, 6, 7>;
@@ -119,22 +119,12 @@ pub fn jacobian(q: &Joints, link: Link) -> Jac {
 
 /// The Jacobian from an already computed FK (no repeated chain walk).
 pub fn jacobian_from_fk(f: &Fk, link: Link) -> Jac {
-    let p = f.pose(link).translation.vector;
-    let mut j = Jac::zeros();
-    for i in 0..link.moving_joints() {
-        let frame = &f.poses[i + 1];
-        let z = frame.rotation * Vector3::z();
-        let o = frame.translation.vector;
-        let lin = z.cross(&(p - o));
-        j.fixed_view_mut::<3, 1>(0, i).copy_from(&lin);
-        j.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
-    }
-    j
+    point_jacobian(f, link, &f.pose(link).translation.vector)
 }
 
-/// Jacobian of an arbitrary point rigidly attached to a link (base frame).
-pub fn point_jacobian(f: &Fk, link: Link, point: &Vector3<f64>) -> Matrix6xX<f64> {
-    let mut j = Matrix6xX::zeros(NUM_JOINTS);
+/// Jacobian of an arbitrary point (base frame) rigidly attached to a link.
+pub fn point_jacobian(f: &Fk, link: Link, point: &Vector3<f64>) -> Jac {
+    let mut j = Jac::zeros();
     for i in 0..link.moving_joints() {
         let frame = &f.poses[i + 1];
         let z = frame.rotation * Vector3::z();

@@ -7,7 +7,7 @@ mod ik;
 mod kinematics;
 
 pub use collision::{LinkSpheres, Sphere, gripper_compound, link_hull, link_mesh, sphere_model};
-pub use ik::{IkOptions, IkSolution, solve_ik};
+pub use ik::{IkOptions, IkSolution, hand_ik_in_world, solve_ik};
 pub use kinematics::{Fk, Jac, fk, fk_link, jacobian, jacobian_from_fk, point_jacobian};
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
@@ -150,6 +150,11 @@ pub fn validate_joints(q: &[f64]) -> Result<Joints, JointError> {
 
 pub fn validate_finger(w: f64) -> Result<f64, JointError> {
     if w.is_finite() && (0.0..=FINGER_MAX).contains(&w) { Ok(w) } else { Err(JointError::Finger(w)) }
+}
+
+/// Euclidean distance between two arm configurations.
+pub fn joint_distance(a: &Joints, b: &Joints) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt()
 }
 
 /// Clamps joints into the limits.

@@ -9,7 +9,7 @@ mod contacts;
 
 use std::sync::Arc;
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 use rapier3d::prelude::*;
 
 use crate::config::SimConfig;
@@ -502,15 +502,5 @@ impl World {
     /// Whether the world has reached an outcome.
     pub fn done(&self) -> bool {
         self.outcome.is_some()
-    }
-
-    /// The gripper's closing progress as the physics measures it.
-    pub fn hand_link_pose(&self) -> DPose {
-        geometry::from_pose(self.physics.bodies[*self.link_bodies.last().expect("hand")].position())
-    }
-
-    /// World-frame velocity of the object (for tests and records).
-    pub fn object_velocity(&self) -> Vector3<f64> {
-        geometry::from_vec(self.physics.bodies[self.object_body].linvel())
     }
 }
