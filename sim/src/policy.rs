@@ -86,6 +86,20 @@ pub fn delta_pose(translation: &[f64; 3], rotation: &[f64; 3]) -> Pose {
     Isometry3::from_parts(Translation3::from(t), q)
 }
 
+/// The inverse of [`delta_pose`] (without clipping): the translation and the XYZ-Euler angles
+/// of a pose, so that `delta_pose(t, r)` gives it back for angles within +-pi/2 about y.
+pub fn delta_components(delta: &Pose) -> ([f64; 3], [f64; 3]) {
+    let m = delta.rotation.to_rotation_matrix();
+    let m = m.matrix();
+    // R = Rx(a) Ry(b) Rz(c): m02 = sin b, m12 = -sin a cos b, m22 = cos a cos b,
+    // m01 = -cos b sin c, m00 = cos b cos c.
+    let b = m[(0, 2)].clamp(-1.0, 1.0).asin();
+    let a = (-m[(1, 2)]).atan2(m[(2, 2)]);
+    let c = (-m[(0, 1)]).atan2(m[(0, 0)]);
+    let t = delta.translation.vector;
+    ([t.x, t.y, t.z], [a, b, c])
+}
+
 /// A controller of the robot during one episode.
 pub trait Policy {
     /// What the policy is called in records and reports.
@@ -108,5 +122,25 @@ impl Policy for Idle {
     }
     fn act(&mut self, _obs: &Observation) -> Action {
         Action::hold()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn delta_components_invert_delta_pose() {
+        for (t, r) in [
+            ([0.01, -0.02, 0.03], [0.1, -0.2, 0.3]),
+            ([0.0, 0.0, 0.0], [-0.5, 0.5, -0.5]),
+            ([0.05, 0.0, 0.0], [0.0, 0.0, 0.0]),
+        ] {
+            let (t2, r2) = delta_components(&delta_pose(&t, &r));
+            for i in 0..3 {
+                assert!((t[i] - t2[i]).abs() < 1e-12, "translation {t:?} -> {t2:?}");
+                assert!((r[i] - r2[i]).abs() < 1e-12, "rotation {r:?} -> {r2:?}");
+            }
+        }
     }
 }

@@ -1,0 +1,6 @@
+//! h2r demonstrations on disk: the episode record, MCAP shards, and the SQLite index.
+
+pub mod index;
+pub mod pb;
+pub mod record;
+pub mod shard;

@@ -1,0 +1,365 @@
+//! Reading shards: the summary and episode table first, then only the chunks an episode spans.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use memmap2::Mmap;
+use prost::Message;
+use serde::Serialize;
+
+use super::encode::{
+    self, HAND_ENTITY, OBJECT_ENTITY, TOPIC_ACTION, TOPIC_CLOUD, TOPIC_INFO, TOPIC_OUTCOME, TOPIC_SCENE,
+    TOPIC_STATE,
+};
+use super::{EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, Result, SLOT_NS, ShardError, ShardMeta};
+use crate::pb::foxglove as fx;
+use crate::pb::from_pose;
+use crate::pb::h2r::v1 as h2rpb;
+use crate::record::{Episode, Geometry, Step, phase_from_pb};
+
+/// An open, complete shard.
+pub struct ShardReader {
+    path: PathBuf,
+    map: Mmap,
+    summary: mcap::Summary,
+    meta: BTreeMap<String, String>,
+    episodes: Vec<EpisodeEntry>,
+}
+
+fn map_file(path: &Path) -> Result<Mmap> {
+    let f = File::open(path).map_err(ShardError::io(path))?;
+    // SAFETY: shards are immutable once renamed into place; nothing writes a mapped file.
+    unsafe { Mmap::map(&f) }.map_err(ShardError::io(path))
+}
+
+impl ShardReader {
+    pub fn open(path: &Path) -> Result<ShardReader> {
+        let map = map_file(path)?;
+        if map.len() < 8 || &map[..8] != mcap::MAGIC {
+            return Err(ShardError::invalid(path, "not an MCAP file (bad magic at the start)"));
+        }
+        if &map[map.len() - 8..] != mcap::MAGIC {
+            return Err(ShardError::invalid(
+                path,
+                "truncated: no MCAP footer at the end (an interrupted write?); `recover` can salvage its complete episodes",
+            ));
+        }
+        let summary = mcap::Summary::read(&map)
+            .map_err(ShardError::mcap(path))?
+            .ok_or_else(|| ShardError::invalid(path, "no summary section; shards always have one"))?;
+        let mut meta = BTreeMap::new();
+        let mut episodes = None;
+        for idx in &summary.metadata_indexes {
+            let m = mcap::read::metadata(&map, idx).map_err(ShardError::mcap(path))?;
+            if m.name == META_SHARD {
+                meta = m.metadata;
+            } else if m.name == META_EPISODES {
+                let table = m.metadata.get("episodes").map(String::as_str).unwrap_or("");
+                episodes = Some(
+                    serde_json::from_str::<Vec<EpisodeEntry>>(table)
+                        .map_err(|e| ShardError::invalid(path, format!("bad {META_EPISODES} table: {e}")))?,
+                );
+            }
+        }
+        match meta.get("format") {
+            Some(f) if f == FORMAT => {}
+            Some(f) => {
+                return Err(ShardError::invalid(path, format!("shard format {f}, this h2r reads {FORMAT}")));
+            }
+            None => {
+                return Err(ShardError::invalid(path, format!("no {META_SHARD} metadata: not an h2r shard")));
+            }
+        }
+        let episodes =
+            episodes.ok_or_else(|| ShardError::invalid(path, format!("no {META_EPISODES} metadata")))?;
+        Ok(ShardReader { path: path.to_path_buf(), map, summary, meta, episodes })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub fn episodes(&self) -> &[EpisodeEntry] {
+        &self.episodes
+    }
+
+    pub fn meta(&self) -> ShardMeta {
+        ShardMeta {
+            campaign: self.meta.get("campaign").cloned().unwrap_or_default(),
+            writer: self.meta.get("writer").cloned().unwrap_or_default(),
+        }
+    }
+
+    /// The `h2r.shard` metadata record as written (format, versions, campaign).
+    pub fn metadata(&self) -> &BTreeMap<String, String> {
+        &self.meta
+    }
+
+    pub fn summary(&self) -> &mcap::Summary {
+        &self.summary
+    }
+
+    pub fn bytes(&self) -> u64 {
+        self.map.len() as u64
+    }
+
+    /// The whole file, for checksums.
+    pub fn data(&self) -> &[u8] {
+        &self.map
+    }
+
+    /// The episode of `seed`, read through the chunk index.
+    pub fn read_episode(&self, seed: u64) -> Result<Episode> {
+        let entry = self
+            .episodes
+            .iter()
+            .find(|e| e.seed == seed)
+            .ok_or_else(|| ShardError::NoEpisode { path: self.path.clone(), seed })?;
+        self.read_entry(entry)
+    }
+
+    pub fn read_entry(&self, entry: &EpisodeEntry) -> Result<Episode> {
+        let opts = IndexedReaderOptions::new().starting_at(entry.log_start).ending_before(entry.log_end + 1);
+        let mut reader =
+            IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
+        let mut asm = Assembler::default();
+        while let Some(event) = reader.next_event() {
+            match event.map_err(ShardError::mcap(&self.path))? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    let end = offset as usize + length;
+                    let Some(bytes) = self.map.get(offset as usize..end) else {
+                        return Err(ShardError::invalid(
+                            &self.path,
+                            format!("chunk at {offset} runs past the end"),
+                        ));
+                    };
+                    reader.insert_chunk_record_data(offset, bytes).map_err(ShardError::mcap(&self.path))?;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    let topic = self.topic(header.channel_id)?;
+                    asm.add(&topic, header.log_time, data).map_err(|w| ShardError::invalid(&self.path, w))?;
+                }
+            }
+        }
+        let ep = asm
+            .finish()
+            .map_err(|w| ShardError::invalid(&self.path, format!("episode of seed {}: {w}", entry.seed)))?;
+        if ep.info.seed != entry.seed {
+            return Err(ShardError::invalid(
+                &self.path,
+                format!("episode table says seed {} but the messages hold seed {}", entry.seed, ep.info.seed),
+            ));
+        }
+        Ok(ep)
+    }
+
+    /// Every episode in order.
+    pub fn iter(&self) -> impl Iterator<Item = Result<Episode>> + '_ {
+        self.episodes.iter().map(|e| self.read_entry(e))
+    }
+
+    fn topic(&self, channel: u16) -> Result<String> {
+        self.summary
+            .channels
+            .get(&channel)
+            .map(|c| c.topic.clone())
+            .ok_or_else(|| ShardError::invalid(&self.path, format!("message on unknown channel {channel}")))
+    }
+
+    /// Decodes every message of the file in one pass, checking chunk CRCs: the deep check.
+    pub fn validate(&self) -> Result<usize> {
+        let opts = mcap::read::Options::ValidateChunkCrcs.into();
+        let mut n = 0;
+        let mut asms: BTreeMap<u64, Assembler> = BTreeMap::new();
+        for m in
+            mcap::MessageStream::new_with_options(&self.map, opts).map_err(ShardError::mcap(&self.path))?
+        {
+            let m = m.map_err(ShardError::mcap(&self.path))?;
+            asms.entry(m.log_time / SLOT_NS)
+                .or_default()
+                .add(&m.channel.topic, m.log_time, &m.data)
+                .map_err(|w| ShardError::invalid(&self.path, w))?;
+            n += 1;
+        }
+        if asms.len() != self.episodes.len() {
+            return Err(ShardError::invalid(
+                &self.path,
+                format!(
+                    "{} episodes in the messages, {} in the episode table",
+                    asms.len(),
+                    self.episodes.len()
+                ),
+            ));
+        }
+        for (slot, a) in asms {
+            a.finish()
+                .map_err(|w| ShardError::invalid(&self.path, format!("episode in slot {slot}: {w}")))?;
+        }
+        Ok(n)
+    }
+
+    pub fn stats(&self) -> ShardStats {
+        let counts =
+            self.summary.stats.as_ref().map(|s| s.channel_message_counts.clone()).unwrap_or_default();
+        let mut topics: Vec<TopicStats> = self
+            .summary
+            .channels
+            .iter()
+            .map(|(id, c)| TopicStats {
+                topic: c.topic.clone(),
+                schema: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+                messages: counts.get(id).copied().unwrap_or(0),
+            })
+            .collect();
+        topics.sort_by(|a, b| a.topic.cmp(&b.topic));
+        let chunks = &self.summary.chunk_indexes;
+        ShardStats {
+            path: self.path.display().to_string(),
+            bytes: self.bytes(),
+            episodes: self.episodes.clone(),
+            messages: self.summary.stats.as_ref().map(|s| s.message_count).unwrap_or(0),
+            chunks: chunks.len(),
+            compressed_bytes: chunks.iter().map(|c| c.compressed_size).sum(),
+            uncompressed_bytes: chunks.iter().map(|c| c.uncompressed_size).sum(),
+            topics,
+            metadata: self.meta.clone(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct TopicStats {
+    pub topic: String,
+    pub schema: String,
+    pub messages: u64,
+}
+
+/// What `h2r shard inspect` shows.
+#[derive(Clone, Debug, Serialize)]
+pub struct ShardStats {
+    pub path: String,
+    pub bytes: u64,
+    pub episodes: Vec<EpisodeEntry>,
+    pub messages: u64,
+    pub chunks: usize,
+    pub compressed_bytes: u64,
+    pub uncompressed_bytes: u64,
+    pub topics: Vec<TopicStats>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// The complete episodes of a shard whose end is missing (an interrupted write): messages are
+/// read from the start until the first damaged record, and every episode with its outcome kept.
+pub fn recover(path: &Path) -> Result<Vec<Episode>> {
+    let map = map_file(path)?;
+    let opts = mcap::read::Options::IgnoreEndMagic | mcap::read::Options::ValidateChunkCrcs;
+    let mut asms: BTreeMap<u64, Assembler> = BTreeMap::new();
+    let stream = mcap::MessageStream::new_with_options(&map, opts).map_err(ShardError::mcap(path))?;
+    for m in stream {
+        let Ok(m) = m else { break };
+        if asms.entry(m.log_time / SLOT_NS).or_default().add(&m.channel.topic, m.log_time, &m.data).is_err() {
+            break;
+        }
+    }
+    Ok(asms.into_values().filter_map(|a| a.finish().ok()).collect())
+}
+
+#[derive(Default)]
+struct PartialStep {
+    state: Option<h2rpb::RobotState>,
+    action: Option<h2rpb::ExpertAction>,
+    cloud: Option<h2r_sim::camera::PointCloud>,
+}
+
+/// Collects one episode's messages (any order) into an [`Episode`].
+#[derive(Default)]
+struct Assembler {
+    info: Option<h2rpb::EpisodeInfo>,
+    geometry: Option<Geometry>,
+    steps: BTreeMap<u64, PartialStep>,
+    outcome: Option<h2rpb::EpisodeOutcome>,
+}
+
+fn decode<M: Message + Default>(topic: &str, data: &[u8]) -> std::result::Result<M, String> {
+    M::decode(data).map_err(|e| format!("undecodable message on {topic}: {e}"))
+}
+
+impl Assembler {
+    fn add(&mut self, topic: &str, t: u64, data: &[u8]) -> std::result::Result<(), String> {
+        match topic {
+            TOPIC_INFO => self.info = Some(decode(topic, data)?),
+            TOPIC_OUTCOME => self.outcome = Some(decode(topic, data)?),
+            TOPIC_SCENE => {
+                let u: fx::SceneUpdate = decode(topic, data)?;
+                let mesh = |id: &str| {
+                    u.entities
+                        .iter()
+                        .find(|e| e.id == id)
+                        .and_then(|e| e.triangles.first())
+                        .map(encode::mesh_of)
+                };
+                if let (Some(object), Some(hand)) = (mesh(OBJECT_ENTITY), mesh(HAND_ENTITY)) {
+                    self.geometry = Some(Geometry { object, hand });
+                }
+            }
+            TOPIC_STATE => self.steps.entry(t).or_default().state = Some(decode(topic, data)?),
+            TOPIC_ACTION => self.steps.entry(t).or_default().action = Some(decode(topic, data)?),
+            TOPIC_CLOUD => {
+                let c: fx::PointCloud = decode(topic, data)?;
+                let cloud = encode::cloud_of(&c)
+                    .ok_or_else(|| format!("point cloud on {topic} is not h2r's layout"))?;
+                self.steps.entry(t).or_default().cloud = Some(cloud);
+            }
+            // Transforms repeat what the robot state holds; viewers use them.
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> std::result::Result<Episode, String> {
+        let info = self.info.ok_or("no episode info message")?;
+        let outcome = self.outcome.ok_or("no outcome message (incomplete episode)")?;
+        let mut steps = Vec::with_capacity(self.steps.len());
+        for (t, p) in self.steps {
+            let (Some(s), Some(a), Some(cloud)) = (p.state, p.action, p.cloud) else {
+                return Err(format!("step at log time {t} lacks its state, action or cloud"));
+            };
+            let joints: [f64; 9] = s
+                .joints
+                .as_slice()
+                .try_into()
+                .map_err(|_| format!("step {}: {} joints, not 9", s.step, s.joints.len()))?;
+            let ee_delta: [f64; 6] = a
+                .ee_delta
+                .as_slice()
+                .try_into()
+                .map_err(|_| format!("step {}: action is not 6-D", s.step))?;
+            let joint_targets: [f64; 9] =
+                a.joint_targets.as_slice().try_into().map_err(|_| {
+                    format!("step {}: {} joint targets, not 9", s.step, a.joint_targets.len())
+                })?;
+            let phase = h2rpb::Phase::try_from(s.phase)
+                .ok()
+                .and_then(phase_from_pb)
+                .ok_or_else(|| format!("step {}: bad phase {}", s.step, s.phase))?;
+            steps.push(Step {
+                step: s.step,
+                time_s: s.time_s,
+                frame: s.frame,
+                phase,
+                joints,
+                ee_pose: from_pose(s.ee_pose.as_ref()),
+                object_pose: from_pose(s.object_pose.as_ref()),
+                hand_pose: from_pose(s.hand_pose.as_ref()),
+                ee_delta,
+                joint_targets,
+                close_gripper: a.close_gripper,
+                motion: a.motion,
+                cloud,
+            });
+        }
+        Ok(Episode { info, geometry: self.geometry, steps, outcome })
+    }
+}

@@ -1,0 +1,155 @@
+//! Shards round-trip real episodes, seek by seed, and reject damage with clear errors.
+
+mod common;
+
+use std::fs;
+use std::path::Path;
+
+use h2r_storage::record::Episode;
+use h2r_storage::shard::{ShardMeta, ShardOptions, ShardReader, ShardSet, ShardWriter, recover};
+
+fn meta() -> ShardMeta {
+    ShardMeta { campaign: "test".into(), writer: "tests".into() }
+}
+
+fn write(path: &Path, eps: &[Episode]) -> h2r_storage::shard::ShardInfo {
+    let mut w = ShardWriter::create(path, meta(), &ShardOptions::default()).unwrap();
+    for e in eps {
+        w.append(e).unwrap();
+    }
+    w.finish().unwrap()
+}
+
+fn assert_same(a: &Episode, b: &Episode) {
+    assert_eq!(a.info.seed, b.info.seed);
+    let mut ia = a.info.clone();
+    let mut ib = b.info.clone();
+    ia.timestamp = None;
+    ib.timestamp = None;
+    assert_eq!(ia, ib);
+    let mut oa = a.outcome.clone();
+    let mut ob = b.outcome.clone();
+    oa.timestamp = None;
+    ob.timestamp = None;
+    assert_eq!(oa, ob);
+    assert_eq!(a.steps.len(), b.steps.len());
+    for (x, y) in a.steps.iter().zip(&b.steps) {
+        assert_eq!(
+            (x.step, x.frame, x.phase, x.joints, x.ee_delta, x.joint_targets),
+            (y.step, y.frame, y.phase, y.joints, y.ee_delta, y.joint_targets)
+        );
+        assert_eq!(x.time_s, y.time_s);
+        assert!((x.ee_pose.translation.vector - y.ee_pose.translation.vector).norm() < 1e-12);
+        assert!(x.object_pose.rotation.angle_to(&y.object_pose.rotation) < 1e-9);
+        assert_eq!(x.cloud.points, y.cloud.points);
+        assert_eq!(x.cloud.labels, y.cloud.labels);
+        assert_eq!((x.close_gripper, &x.motion), (y.close_gripper, &y.motion));
+    }
+    let (ga, gb) = (a.geometry.as_ref().unwrap(), b.geometry.as_ref().unwrap());
+    assert_eq!(ga.object.vertices, gb.object.vertices);
+    assert_eq!(ga.hand.triangles, gb.hand.triangles);
+}
+
+#[test]
+fn episodes_round_trip_and_seek_by_seed() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = [3, 11, 7].into_iter().map(common::episode).collect();
+    assert!(eps.iter().all(|e| e.steps.len() > 5), "real episodes have steps");
+    let path = dir.path().join("a.mcap");
+    let info = write(&path, &eps);
+    assert_eq!(info.episodes.len(), 3);
+    assert_eq!(info.bytes, fs::metadata(&path).unwrap().len());
+    assert!(!dir.path().join(".a.mcap.partial").exists(), "the temporary file is renamed");
+    let r = ShardReader::open(&path).unwrap();
+    assert_eq!(r.episodes().iter().map(|e| e.seed).collect::<Vec<_>>(), vec![3, 11, 7]);
+    // Seek to the middle one, then read all in order.
+    assert_same(&r.read_episode(11).unwrap(), &eps[1]);
+    for (got, want) in r.iter().zip(&eps) {
+        assert_same(&got.unwrap(), want);
+    }
+    let err = r.read_episode(99).unwrap_err().to_string();
+    assert!(err.contains("a.mcap") && err.contains("99"), "{err}");
+    // Every message decodes and the chunk CRCs hold.
+    let n = r.validate().unwrap();
+    let steps: usize = eps.iter().map(|e| e.steps.len()).sum();
+    assert_eq!(n, 4 * steps + 3 * 3);
+    let stats = r.stats();
+    assert_eq!(stats.messages as usize, n);
+    assert!(stats.topics.iter().any(|t| t.topic == "/camera/points" && t.schema == "foxglove.PointCloud"));
+    // The recorded checksum is the file's.
+    use sha2::Digest;
+    assert_eq!(info.sha256, hex::encode(sha2::Sha256::digest(fs::read(&path).unwrap())));
+}
+
+#[test]
+fn same_episodes_give_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps = vec![common::episode(5)];
+    let a = write(&dir.path().join("a.mcap"), &eps);
+    let b = write(&dir.path().join("b.mcap"), &[common::episode(5)]);
+    assert_eq!(a.sha256, b.sha256);
+}
+
+#[test]
+fn damaged_shards_are_rejected_by_name_and_truncated_ones_recovered() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = [1, 2, 4].into_iter().map(common::episode).collect();
+    let path = dir.path().join("good.mcap");
+    // Small chunks, so a truncation leaves whole chunks before it.
+    let mut w =
+        ShardWriter::create(&path, meta(), &ShardOptions { chunk_size: 64 << 10, ..Default::default() })
+            .unwrap();
+    for e in &eps {
+        w.append(e).unwrap();
+    }
+    w.finish().unwrap();
+    let bytes = fs::read(&path).unwrap();
+
+    let truncated = dir.path().join("truncated.mcap");
+    fs::write(&truncated, &bytes[..bytes.len() * 3 / 4]).unwrap();
+    let err = ShardReader::open(&truncated).err().unwrap().to_string();
+    assert!(err.contains("truncated.mcap") && err.contains("truncated"), "{err}");
+    let saved = recover(&truncated).unwrap();
+    assert!(!saved.is_empty() && saved.len() < 3, "recovered {} of 3 episodes", saved.len());
+    for (s, e) in saved.iter().zip(&eps) {
+        assert_same(s, e);
+    }
+
+    let garbage = dir.path().join("garbage.mcap");
+    fs::write(&garbage, b"this is not an mcap file at all").unwrap();
+    let err = ShardReader::open(&garbage).err().unwrap().to_string();
+    assert!(err.contains("garbage.mcap") && err.contains("magic"), "{err}");
+
+    // A flipped byte inside a compressed chunk: the deep check names the file.
+    let flipped = dir.path().join("flipped.mcap");
+    let mut b = bytes.clone();
+    let mid = b.len() / 2;
+    b[mid] ^= 0xff;
+    fs::write(&flipped, &b).unwrap();
+    let result = ShardReader::open(&flipped).and_then(|r| r.validate());
+    let err = result.err().expect("a flipped byte is detected").to_string();
+    assert!(err.contains("flipped.mcap"), "{err}");
+}
+
+#[test]
+fn unfinished_writers_leave_nothing_and_sets_rotate() {
+    let dir = tempfile::tempdir().unwrap();
+    let e = common::episode(9);
+    {
+        let mut w =
+            ShardWriter::create(&dir.path().join("x.mcap"), meta(), &ShardOptions::default()).unwrap();
+        w.append(&e).unwrap();
+    }
+    assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0, "a dropped writer leaves no file");
+    let mut set =
+        ShardSet::new(dir.path(), "part", meta(), ShardOptions { max_episodes: 2, ..Default::default() });
+    for _ in 0..5 {
+        set.append(&e).unwrap();
+    }
+    let shards = set.finish().unwrap();
+    assert_eq!(shards.iter().map(|s| s.episodes.len()).collect::<Vec<_>>(), vec![2, 2, 1]);
+    assert!(shards[2].path.ends_with("part-000002.mcap"));
+    let err =
+        ShardWriter::create(&shards[0].path, meta(), &ShardOptions::default()).err().unwrap().to_string();
+    assert!(err.contains("already exists"), "{err}");
+}
