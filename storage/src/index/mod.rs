@@ -1,1 +1,205 @@
-pub fn _x() {}
+//! The dataset index in SQLite (sqlx): campaigns, shards, episodes.
+//!
+//! `DIR/index.sqlite` beside `DIR/shards/`. WAL mode, foreign keys on, `synchronous = FULL` so a
+//! committed shard survives a crash. Queries are checked at run time (`sqlx::query`), so the
+//! build needs no database.
+
+mod audit;
+mod query;
+mod rows;
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::time::Duration;
+
+use sqlx::sqlite::{
+    SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
+};
+use sqlx::{Row, Sqlite, Transaction};
+
+pub use audit::{Problem, RebuildReport, VerifyReport, file_sha256, rebuild, shard_files};
+pub use query::{Filter, Stats, StatsGroup};
+pub use rows::{EpisodeRow, IndexedEpisode, rows_of};
+
+use crate::campaign::CampaignSpec;
+use crate::shard::ShardInfo;
+
+pub const INDEX_FILE: &str = "index.sqlite";
+pub const SHARD_DIR: &str = "shards";
+
+static MIGRATOR: sqlx::migrate::Migrator = sqlx::migrate!("./migrations");
+
+#[derive(Debug, thiserror::Error)]
+pub enum IndexError {
+    #[error("{}: {source}", path.display())]
+    Db { path: PathBuf, source: sqlx::Error },
+    #[error("{}: migrating the index: {source}", path.display())]
+    Migrate { path: PathBuf, source: sqlx::migrate::MigrateError },
+    #[error("{}: {what}", path.display())]
+    Invalid { path: PathBuf, what: String },
+    #[error(transparent)]
+    Shard(#[from] crate::shard::ShardError),
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+}
+
+pub type Result<T> = std::result::Result<T, IndexError>;
+
+/// An open index of one data directory.
+#[derive(Clone)]
+pub struct Index {
+    pool: SqlitePool,
+    data: PathBuf,
+    file: PathBuf,
+}
+
+fn unix_now() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0)
+}
+
+impl Index {
+    /// Opens (creating if needed) the index of `data`, applying migrations.
+    pub async fn open(data: &Path) -> Result<Index> {
+        std::fs::create_dir_all(data.join(SHARD_DIR))
+            .map_err(|source| IndexError::Io { path: data.to_path_buf(), source })?;
+        Self::open_file(data, &data.join(INDEX_FILE), true).await
+    }
+
+    /// Opens the index of `data`, which must exist.
+    pub async fn open_existing(data: &Path) -> Result<Index> {
+        let file = data.join(INDEX_FILE);
+        if !file.exists() {
+            return Err(IndexError::Invalid {
+                path: data.to_path_buf(),
+                what: format!(
+                    "no {INDEX_FILE} here (not an h2r data directory? `h2r index rebuild` makes one from shards)"
+                ),
+            });
+        }
+        Self::open_file(data, &file, false).await
+    }
+
+    async fn open_file(data: &Path, file: &Path, create: bool) -> Result<Index> {
+        let db = |source| IndexError::Db { path: file.to_path_buf(), source };
+        let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", file.display()))
+            .map_err(db)?
+            .create_if_missing(create)
+            .journal_mode(SqliteJournalMode::Wal)
+            .synchronous(SqliteSynchronous::Full)
+            .foreign_keys(true)
+            .busy_timeout(Duration::from_secs(30));
+        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await.map_err(db)?;
+        MIGRATOR
+            .run(&pool)
+            .await
+            .map_err(|source| IndexError::Migrate { path: file.to_path_buf(), source })?;
+        Ok(Index { pool, data: data.to_path_buf(), file: file.to_path_buf() })
+    }
+
+    pub fn pool(&self) -> &SqlitePool {
+        &self.pool
+    }
+
+    pub fn data_dir(&self) -> &Path {
+        &self.data
+    }
+
+    pub fn file(&self) -> &Path {
+        &self.file
+    }
+
+    pub(crate) fn db(&self) -> impl FnOnce(sqlx::Error) -> IndexError + '_ {
+        move |source| IndexError::Db { path: self.file.clone(), source }
+    }
+
+    pub async fn close(self) {
+        self.pool.close().await;
+    }
+
+    /// The id of the campaign named `spec.name`, inserting it if new.
+    pub async fn ensure_campaign(&self, spec: &CampaignSpec) -> Result<i64> {
+        let mut tx = self.pool.begin().await.map_err(self.db())?;
+        let id = ensure_campaign_tx(&mut tx, spec).await.map_err(self.db())?;
+        tx.commit().await.map_err(self.db())?;
+        Ok(id)
+    }
+
+    pub async fn campaign_id(&self, name: &str) -> Result<Option<i64>> {
+        let row = sqlx::query("SELECT id FROM campaigns WHERE name = ?")
+            .bind(name)
+            .fetch_optional(&self.pool)
+            .await
+            .map_err(self.db())?;
+        Ok(row.map(|r| r.get(0)))
+    }
+
+    /// Indexes a finished shard and its episodes in one transaction.
+    pub async fn add_shard(&self, campaign_id: i64, shard: &ShardInfo, rows: &[EpisodeRow]) -> Result<i64> {
+        let mut tx = self.pool.begin().await.map_err(self.db())?;
+        let id = add_shard_tx(&mut tx, &self.data, campaign_id, shard, rows).await.map_err(self.db())?;
+        tx.commit().await.map_err(self.db())?;
+        Ok(id)
+    }
+}
+
+/// Inserts the campaign if its name is new; returns its id.
+pub async fn ensure_campaign_tx(tx: &mut Transaction<'_, Sqlite>, spec: &CampaignSpec) -> sqlx::Result<i64> {
+    if let Some(r) = sqlx::query("SELECT id FROM campaigns WHERE name = ?")
+        .bind(&spec.name)
+        .fetch_optional(&mut **tx)
+        .await?
+    {
+        return Ok(r.get(0));
+    }
+    let r = sqlx::query(
+        "INSERT INTO campaigns (name, preset, planner, planner_params, seed_start, seed_end, unit_size, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(&spec.name)
+    .bind(&spec.preset)
+    .bind(&spec.planner)
+    .bind(&spec.planner_params)
+    .bind(spec.seed_start as i64)
+    .bind(spec.seed_end as i64)
+    .bind(spec.unit_size as i64)
+    .bind(unix_now())
+    .fetch_one(&mut **tx)
+    .await?;
+    Ok(r.get(0))
+}
+
+/// The path a shard is indexed under: relative to the data directory when inside it.
+pub fn relative_path(data: &Path, path: &Path) -> String {
+    path.strip_prefix(data).unwrap_or(path).to_string_lossy().into_owned()
+}
+
+/// Inserts a shard row and its episode rows inside `tx`; returns the shard id.
+pub async fn add_shard_tx(
+    tx: &mut Transaction<'_, Sqlite>,
+    data: &Path,
+    campaign_id: i64,
+    shard: &ShardInfo,
+    rows: &[EpisodeRow],
+) -> sqlx::Result<i64> {
+    let (log_start, log_end) = shard.log_range();
+    let r = sqlx::query(
+        "INSERT INTO shards (campaign_id, path, bytes, sha256, episodes, log_start, log_end, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+    )
+    .bind(campaign_id)
+    .bind(relative_path(data, &shard.path))
+    .bind(shard.bytes as i64)
+    .bind(&shard.sha256)
+    .bind(shard.episodes.len() as i64)
+    .bind(log_start as i64)
+    .bind(log_end as i64)
+    .bind(unix_now())
+    .fetch_one(&mut **tx)
+    .await?;
+    let shard_id: i64 = r.get(0);
+    rows::insert_episodes(tx, campaign_id, shard_id, rows).await?;
+    Ok(shard_id)
+}

@@ -31,6 +31,8 @@ pub struct ShardMeta {
     pub campaign: String,
     /// Free-form origin: `episode`, `worker HOST`, `bench`.
     pub writer: String,
+    /// The whole campaign, so that an index can be rebuilt from shards alone.
+    pub spec: Option<crate::campaign::CampaignSpec>,
 }
 
 /// One episode's place in a shard.

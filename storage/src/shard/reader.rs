@@ -17,7 +17,7 @@ use super::{EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, Result, SLOT_NS, Sh
 use crate::pb::foxglove as fx;
 use crate::pb::from_pose;
 use crate::pb::h2r::v1 as h2rpb;
-use crate::record::{Episode, Geometry, Step, phase_from_pb};
+use crate::record::{Episode, EpisodeInfo, EpisodeOutcome, Geometry, Step, phase_from_pb};
 
 /// An open, complete shard.
 pub struct ShardReader {
@@ -89,6 +89,7 @@ impl ShardReader {
         ShardMeta {
             campaign: self.meta.get("campaign").cloned().unwrap_or_default(),
             writer: self.meta.get("writer").cloned().unwrap_or_default(),
+            spec: self.meta.get("campaign_spec").and_then(|s| serde_json::from_str(s).ok()),
         }
     }
 
@@ -153,6 +154,51 @@ impl ShardReader {
             ));
         }
         Ok(ep)
+    }
+
+    /// Each episode's info and outcome (only the chunks holding them are read), in table order.
+    pub fn summaries(&self) -> Result<Vec<(EpisodeInfo, EpisodeOutcome)>> {
+        let opts = IndexedReaderOptions::new().include_topics([TOPIC_INFO, TOPIC_OUTCOME]);
+        let mut reader =
+            IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
+        let mut infos: BTreeMap<u64, EpisodeInfo> = BTreeMap::new();
+        let mut outcomes: BTreeMap<u64, EpisodeOutcome> = BTreeMap::new();
+        while let Some(event) = reader.next_event() {
+            match event.map_err(ShardError::mcap(&self.path))? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    let Some(bytes) = self.map.get(offset as usize..offset as usize + length) else {
+                        return Err(ShardError::invalid(
+                            &self.path,
+                            format!("chunk at {offset} runs past the end"),
+                        ));
+                    };
+                    reader.insert_chunk_record_data(offset, bytes).map_err(ShardError::mcap(&self.path))?;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    let topic = self.topic(header.channel_id)?;
+                    let slot = header.log_time / SLOT_NS;
+                    let bad = |w| ShardError::invalid(&self.path, w);
+                    if topic == TOPIC_INFO {
+                        infos.insert(slot, decode(&topic, data).map_err(bad)?);
+                    } else if topic == TOPIC_OUTCOME {
+                        outcomes.insert(slot, decode(&topic, data).map_err(bad)?);
+                    }
+                }
+            }
+        }
+        self.episodes
+            .iter()
+            .map(|e| {
+                let slot = e.log_start / SLOT_NS;
+                match (infos.remove(&slot), outcomes.remove(&slot)) {
+                    (Some(i), Some(o)) if i.seed == e.seed => Ok((i, o)),
+                    _ => Err(ShardError::invalid(
+                        &self.path,
+                        format!("episode of seed {} lacks its info or outcome", e.seed),
+                    )),
+                }
+            })
+            .collect()
     }
 
     /// Every episode in order.

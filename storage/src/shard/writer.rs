@@ -102,6 +102,10 @@ impl ShardWriter {
             ("campaign".to_string(), meta.campaign.clone()),
             ("writer".to_string(), meta.writer.clone()),
         ]);
+        let mut shard_meta = shard_meta;
+        if let Some(spec) = &meta.spec {
+            shard_meta.insert("campaign_spec".into(), serde_json::to_string(spec).expect("spec serialises"));
+        }
         w.write_metadata(&Metadata { name: META_SHARD.into(), metadata: shard_meta })
             .map_err(ShardError::mcap(&tmp))?;
         Ok(ShardWriter {

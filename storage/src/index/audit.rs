@@ -1,0 +1,233 @@
+//! `verify` (the index and the shards agree) and `rebuild` (the index from shards alone).
+
+use std::collections::{BTreeSet, HashSet};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+use sha2::{Digest, Sha256};
+use sqlx::Row;
+
+use super::{
+    INDEX_FILE, Index, IndexError, Result, SHARD_DIR, add_shard_tx, ensure_campaign_tx, relative_path,
+    rows_of,
+};
+use crate::campaign::CampaignSpec;
+use crate::shard::{ShardInfo, ShardReader};
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Problem {
+    pub shard: String,
+    pub what: String,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct VerifyReport {
+    pub shards: u64,
+    pub episodes: u64,
+    pub bytes: u64,
+    pub problems: Vec<Problem>,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RebuildReport {
+    pub campaigns: u64,
+    pub shards: u64,
+    pub episodes: u64,
+    /// Shards left out: unreadable, or holding seeds another shard already gave.
+    pub skipped: Vec<Problem>,
+}
+
+/// Hex SHA-256 of a file, streamed.
+pub fn file_sha256(path: &Path) -> std::io::Result<String> {
+    let mut f = std::fs::File::open(path)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex::encode(h.finalize()))
+}
+
+/// Every complete shard file under `DIR/shards`, sorted (temporary `.partial` files excluded).
+pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
+    let dir = data.join(SHARD_DIR);
+    let io = |source| IndexError::Io { path: dir.clone(), source };
+    let mut files = Vec::new();
+    if !dir.exists() {
+        return Ok(files);
+    }
+    for e in std::fs::read_dir(&dir).map_err(io)? {
+        let p = e.map_err(io)?.path();
+        if p.extension().is_some_and(|x| x == "mcap")
+            && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        {
+            files.push(p);
+        }
+    }
+    files.sort();
+    Ok(files)
+}
+
+impl Index {
+    /// Checks that every indexed shard exists with its size and checksum, holds exactly its
+    /// indexed episodes, and that every shard on disk is indexed.
+    pub async fn verify(&self) -> Result<VerifyReport> {
+        let mut rep = VerifyReport::default();
+        let shards = sqlx::query("SELECT id, path, bytes, sha256 FROM shards ORDER BY id")
+            .fetch_all(self.pool())
+            .await
+            .map_err(self.db())?;
+        let mut indexed = HashSet::new();
+        for r in shards {
+            let (id, rel, bytes, sha): (i64, String, i64, String) = (r.get(0), r.get(1), r.get(2), r.get(3));
+            let path = self.data_dir().join(&rel);
+            indexed.insert(path.clone());
+            rep.shards += 1;
+            let mut problem = |what: String| rep.problems.push(Problem { shard: rel.clone(), what });
+            let Ok(m) = std::fs::metadata(&path) else {
+                problem("indexed but missing on disk".into());
+                continue;
+            };
+            if m.len() != bytes as u64 {
+                problem(format!("size {} bytes, the index says {bytes}", m.len()));
+                continue;
+            }
+            let p = path.clone();
+            let got =
+                tokio::task::spawn_blocking(move || file_sha256(&p)).await.expect("hashing does not panic");
+            match got {
+                Err(e) => {
+                    problem(format!("unreadable: {e}"));
+                    continue;
+                }
+                Ok(h) if h != sha => {
+                    problem(format!("checksum mismatch: the index says {sha}, the file hashes to {h}"));
+                    continue;
+                }
+                Ok(_) => {}
+            }
+            let seeds: BTreeSet<u64> = sqlx::query("SELECT seed FROM episodes WHERE shard_id = ?")
+                .bind(id)
+                .fetch_all(self.pool())
+                .await
+                .map_err(self.db())?
+                .iter()
+                .map(|r| r.get::<i64, _>(0) as u64)
+                .collect();
+            rep.episodes += seeds.len() as u64;
+            rep.bytes += bytes as u64;
+            match ShardReader::open(&path) {
+                Err(e) => problem(format!("unreadable shard: {e}")),
+                Ok(reader) => {
+                    let in_file: BTreeSet<u64> = reader.episodes().iter().map(|e| e.seed).collect();
+                    if in_file != seeds {
+                        problem(format!(
+                            "holds {} episodes, {} indexed; seeds differ",
+                            in_file.len(),
+                            seeds.len()
+                        ));
+                    }
+                }
+            }
+        }
+        for f in shard_files(self.data_dir())? {
+            if !indexed.contains(&f) {
+                rep.problems.push(Problem {
+                    shard: relative_path(self.data_dir(), &f),
+                    what: "on disk but not indexed".into(),
+                });
+            }
+        }
+        Ok(rep)
+    }
+}
+
+/// Rebuilds `DIR/index.sqlite` from the shards in `DIR/shards` alone, replacing the old index
+/// only once the new one is complete.
+pub async fn rebuild(data: &Path) -> Result<RebuildReport> {
+    let tmp = data.join(format!(".{INDEX_FILE}.rebuild"));
+    remove_db(&tmp);
+    let files = shard_files(data)?;
+    let index = Index::open_file(data, &tmp, true).await?;
+    let mut rep = RebuildReport::default();
+    let mut seen: HashSet<(i64, u64)> = HashSet::new();
+    let mut campaigns = HashSet::new();
+    for f in files {
+        let rel = relative_path(data, &f);
+        let skip = |what: String| Problem { shard: rel.clone(), what };
+        let reader = match ShardReader::open(&f) {
+            Ok(r) => r,
+            Err(e) => {
+                rep.skipped.push(skip(e.to_string()));
+                continue;
+            }
+        };
+        let summaries = match reader.summaries() {
+            Ok(s) => s,
+            Err(e) => {
+                rep.skipped.push(skip(e.to_string()));
+                continue;
+            }
+        };
+        let meta = reader.meta();
+        let rows = rows_of(&summaries, reader.episodes());
+        let spec = meta.spec.clone().unwrap_or_else(|| {
+            let first = summaries.first().map(|(i, _)| i.clone()).unwrap_or_default();
+            let lo = rows.iter().map(|r| r.seed).min().unwrap_or(0);
+            let hi = rows.iter().map(|r| r.seed).max().unwrap_or(0);
+            CampaignSpec {
+                name: if meta.campaign.is_empty() { "unnamed".into() } else { meta.campaign.clone() },
+                preset: first.preset,
+                planner: first.planner,
+                planner_params: first.planner_params_json,
+                seed_start: lo,
+                seed_end: hi + 1,
+                unit_size: rows.len().max(1) as u64,
+            }
+        });
+        let sha256 = hex::encode(Sha256::digest(reader.data()));
+        let info = ShardInfo {
+            path: f.clone(),
+            bytes: reader.bytes(),
+            sha256,
+            episodes: reader.episodes().to_vec(),
+            meta,
+            payload_bytes: 0,
+        };
+        let mut tx = index.pool().begin().await.map_err(index.db())?;
+        let cid = ensure_campaign_tx(&mut tx, &spec).await.map_err(index.db())?;
+        if let Some(r) = rows.iter().find(|r| seen.contains(&(cid, r.seed))) {
+            rep.skipped.push(skip(format!(
+                "seed {} of campaign {} is already in an earlier shard",
+                r.seed, spec.name
+            )));
+            continue;
+        }
+        add_shard_tx(&mut tx, data, cid, &info, &rows).await.map_err(index.db())?;
+        tx.commit().await.map_err(index.db())?;
+        seen.extend(rows.iter().map(|r| (cid, r.seed)));
+        campaigns.insert(cid);
+        rep.shards += 1;
+        rep.episodes += rows.len() as u64;
+    }
+    rep.campaigns = campaigns.len() as u64;
+    index.close().await;
+    let target = data.join(INDEX_FILE);
+    remove_db(&target);
+    std::fs::rename(&tmp, &target).map_err(|source| IndexError::Io { path: target.clone(), source })?;
+    Ok(rep)
+}
+
+/// Removes an SQLite file and its WAL companions.
+fn remove_db(file: &Path) {
+    for suffix in ["", "-wal", "-shm"] {
+        let mut p = file.as_os_str().to_owned();
+        p.push(suffix);
+        let _ = std::fs::remove_file(PathBuf::from(p));
+    }
+}

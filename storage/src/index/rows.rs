@@ -1,0 +1,116 @@
+//! Episode rows: what the index keeps of each episode.
+
+use serde::Serialize;
+use sqlx::{QueryBuilder, Sqlite, Transaction};
+
+use crate::record::{EpisodeInfo, EpisodeOutcome};
+use crate::shard::EpisodeEntry;
+
+/// The index's columns for one episode (ids aside).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EpisodeRow {
+    pub seed: u64,
+    pub scene_id: u64,
+    pub split: String,
+    pub preset: String,
+    pub object_family: String,
+    pub object_index: u64,
+    pub hand_side: String,
+    pub planner: String,
+    pub status: String,
+    pub status_code: u32,
+    pub time_s: f64,
+    pub steps: u32,
+    pub log_start: u64,
+    pub log_end: u64,
+    pub wall_s: f64,
+}
+
+impl EpisodeRow {
+    pub fn new(info: &EpisodeInfo, outcome: &EpisodeOutcome, entry: &EpisodeEntry) -> EpisodeRow {
+        let object = info.object.clone().unwrap_or_default();
+        EpisodeRow {
+            seed: info.seed,
+            scene_id: info.scene_id,
+            split: info.split.clone(),
+            preset: info.preset.clone(),
+            object_family: object.family,
+            object_index: object.index,
+            hand_side: info.hand.as_ref().map(|h| h.side.clone()).unwrap_or_default(),
+            planner: info.planner.clone(),
+            status: outcome.status.clone(),
+            status_code: outcome.status_code,
+            time_s: outcome.time_s,
+            steps: entry.steps,
+            log_start: entry.log_start,
+            log_end: entry.log_end,
+            wall_s: outcome.wall_time_s,
+        }
+    }
+}
+
+/// The rows of a shard's episodes, in its table order.
+pub fn rows_of(summaries: &[(EpisodeInfo, EpisodeOutcome)], entries: &[EpisodeEntry]) -> Vec<EpisodeRow> {
+    summaries.iter().zip(entries).map(|((i, o), e)| EpisodeRow::new(i, o, e)).collect()
+}
+
+/// A row as a query returns it: with its campaign and shard.
+#[derive(Clone, Debug, PartialEq, Serialize, sqlx::FromRow)]
+pub struct IndexedEpisode {
+    pub seed: i64,
+    pub campaign: String,
+    pub split: String,
+    pub planner: String,
+    pub status: String,
+    pub time_s: f64,
+    pub shard: String,
+    pub preset: String,
+    pub scene_id: i64,
+    pub object_family: String,
+    pub object_index: i64,
+    pub hand_side: String,
+    pub status_code: i64,
+    pub steps: i64,
+    pub log_start: i64,
+    pub log_end: i64,
+    pub wall_s: f64,
+}
+
+const COLUMNS: usize = 17;
+/// SQLite's default limit on bound parameters is 32766.
+const ROWS_PER_STATEMENT: usize = 32766 / COLUMNS;
+
+pub(crate) async fn insert_episodes(
+    tx: &mut Transaction<'_, Sqlite>,
+    campaign_id: i64,
+    shard_id: i64,
+    rows: &[EpisodeRow],
+) -> sqlx::Result<()> {
+    for batch in rows.chunks(ROWS_PER_STATEMENT) {
+        let mut q = QueryBuilder::<Sqlite>::new(
+            "INSERT INTO episodes (campaign_id, shard_id, seed, scene_id, split, preset, object_family, object_index, \
+             hand_side, planner, status, status_code, time_s, steps, log_start, log_end, wall_s) ",
+        );
+        q.push_values(batch, |mut b, r| {
+            b.push_bind(campaign_id)
+                .push_bind(shard_id)
+                .push_bind(r.seed as i64)
+                .push_bind(r.scene_id as i64)
+                .push_bind(&r.split)
+                .push_bind(&r.preset)
+                .push_bind(&r.object_family)
+                .push_bind(r.object_index as i64)
+                .push_bind(&r.hand_side)
+                .push_bind(&r.planner)
+                .push_bind(&r.status)
+                .push_bind(i64::from(r.status_code))
+                .push_bind(r.time_s)
+                .push_bind(i64::from(r.steps))
+                .push_bind(r.log_start as i64)
+                .push_bind(r.log_end as i64)
+                .push_bind(r.wall_s);
+        });
+        q.build().execute(&mut **tx).await?;
+    }
+    Ok(())
+}
