@@ -2,6 +2,8 @@
 //! robot description (franka_panda/panda.urdf from pybullet_data), over random configurations.
 //! Skips with a message where pybullet is missing, unless H2R_REQUIRE_CROSSCHECKS=1 (CI).
 
+mod common;
+
 use std::io::Write;
 use std::process::{Command, Stdio};
 
@@ -9,24 +11,9 @@ use h2r_sim::math::pose_from_array;
 use h2r_sim::robot::{self, LOWER, Link, UPPER};
 use rand::{Rng, SeedableRng};
 
-fn python_has(module: &str) -> bool {
-    Command::new("python3")
-        .args(["-c", &format!("import {module}")])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .map(|s| s.success())
-        .unwrap_or(false)
-}
-
 #[test]
 fn fk_matches_two_independent_implementations() {
-    if !python_has("pybullet") {
-        assert!(
-            std::env::var("H2R_REQUIRE_CROSSCHECKS").is_err(),
-            "pybullet is required (pip install pybullet numpy)"
-        );
-        eprintln!("SKIPPED: pybullet not installed (pip install pybullet numpy)");
+    if !common::crosscheck_available("pybullet", "pip install pybullet numpy") {
         return;
     }
     let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(2026);

@@ -3,11 +3,13 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use h2r_sim::episode::{EpisodeOptions, run_episode};
 use h2r_sim::expert::{Expert, ExpertParams, Variant};
 use h2r_sim::policy::{Idle, Policy};
 use h2r_sim::scripted::ScriptedGrasp;
+use h2r_storage::record::{Provenance, from_sim};
+use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
 use serde::Serialize;
 
 use crate::output::{Format, print_json};
@@ -21,6 +23,9 @@ pub struct Args {
     /// object pose, for tests) or `idle` (never moves).
     #[arg(long, default_value = "landmark")]
     planner: String,
+    /// Write the episode, every step with its point cloud, as a one-episode MCAP shard.
+    #[arg(long, value_name = "FILE.mcap")]
+    record: Option<std::path::PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -44,15 +49,27 @@ struct Report {
     contact_link: Option<&'static str>,
     object_family: &'static str,
     wall_ms: f64,
+    /// The shard written by `--record`.
+    record: Option<Recorded>,
 }
 
-pub fn make_policy(name: &str) -> anyhow::Result<Box<dyn Policy>> {
+#[derive(Serialize)]
+struct Recorded {
+    path: String,
+    bytes: u64,
+    sha256: String,
+}
+
+/// The policy called `name`, and its parameters as JSON (for records).
+pub fn make_policy(name: &str) -> anyhow::Result<(Box<dyn Policy>, String)> {
     if let Some(variant) = Variant::parse(name) {
-        return Ok(Box::new(Expert::new(ExpertParams { variant, ..Default::default() })));
+        let params = ExpertParams { variant, ..Default::default() };
+        let json = serde_json::to_string(&params)?;
+        return Ok((Box::new(Expert::new(params)), json));
     }
     match name {
-        "scripted" => Ok(Box::new(ScriptedGrasp::default())),
-        "idle" => Ok(Box::new(Idle)),
+        "scripted" => Ok((Box::new(ScriptedGrasp::default()), "{}".into())),
+        "idle" => Ok((Box::new(Idle), "{}".into())),
         other => bail!(
             "--planner '{other}': unknown planner (known: landmark, dense, destination, dense-foresight, sparse, scripted, idle)"
         ),
@@ -60,13 +77,33 @@ pub fn make_policy(name: &str) -> anyhow::Result<Box<dyn Policy>> {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let mut policy = make_policy(&a.planner)?;
+    let (mut policy, params) = make_policy(&a.planner)?;
     let (preset, scene) = a.scene.synthesize()?;
+    if let Some(p) = &a.record {
+        check_record_path(p)?;
+    }
     let scene = Arc::new(scene);
     let start = Instant::now();
-    let r =
-        run_episode(scene.clone(), policy.as_mut(), &EpisodeOptions { record: false, ..Default::default() });
+    let opts = EpisodeOptions { record: a.record.is_some(), ..Default::default() };
+    let r = run_episode(scene.clone(), policy.as_mut(), &opts);
     let wall_ms = start.elapsed().as_secs_f64() * 1e3;
+    let record = match &a.record {
+        None => None,
+        Some(path) => {
+            let prov = Provenance {
+                campaign: String::new(),
+                planner_params_json: params,
+                wall_time_s: wall_ms / 1e3,
+            };
+            let ep = from_sim(&scene, &r, &opts.config, &prov);
+            let meta = ShardMeta { campaign: String::new(), writer: "h2r episode".into(), spec: None };
+            let mut w = ShardWriter::create(path, meta, &ShardOptions::default())
+                .with_context(|| format!("--record {}", path.display()))?;
+            w.append(&ep)?;
+            let info = w.finish()?;
+            Some(Recorded { path: path.display().to_string(), bytes: info.bytes, sha256: info.sha256 })
+        }
+    };
     let rep = Report {
         seed: a.scene.seed,
         benchmark: preset.name.clone(),
@@ -87,6 +124,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         contact_link: r.human_contact_link.map(|l| l.name()),
         object_family: scene.object.family.name(),
         wall_ms,
+        record,
     };
     match a.format {
         Format::Json => print_json(&rep),
@@ -103,7 +141,25 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 rep.planner,
                 rep.wall_ms
             );
+            if let Some(r) = &rep.record {
+                println!("recorded {} ({} bytes, sha256 {})", r.path, r.bytes, r.sha256);
+            }
             Ok(())
         }
     }
+}
+
+/// Refuses a record path before minutes of simulation are spent, not after.
+fn check_record_path(p: &std::path::Path) -> anyhow::Result<()> {
+    if p.extension().is_none_or(|e| e != "mcap") {
+        bail!("--record {}: the file name must end in .mcap", p.display());
+    }
+    if p.exists() {
+        bail!("--record {}: already exists; shards are never overwritten", p.display());
+    }
+    let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        bail!("--record {}: directory {} does not exist", p.display(), dir.display());
+    }
+    Ok(())
 }

@@ -4,8 +4,10 @@ mod bench;
 mod bench_expert;
 mod episode;
 mod grasps;
+mod index;
 mod robot;
 mod scene;
+mod shard;
 
 use clap::{Parser, Subcommand};
 
@@ -27,6 +29,12 @@ enum Command {
     Grasps(grasps::Args),
     /// Simulate one handover episode to its outcome.
     Episode(episode::Args),
+    /// The dataset index of a data directory.
+    #[command(subcommand)]
+    Index(index::IndexCmd),
+    /// MCAP shards.
+    #[command(subcommand)]
+    Shard(shard::Shard),
     /// Benchmarks measured on this machine.
     #[command(subcommand)]
     Bench(bench::Bench),
@@ -38,8 +46,19 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Robot(r) => robot::run(r),
         Command::Grasps(g) => grasps::run(g),
         Command::Episode(e) => episode::run(e),
+        Command::Index(c) => index::run(c),
+        Command::Shard(s) => shard::run(s),
         Command::Bench(b) => bench::run(b),
     }
+}
+
+/// Runs async code (the index, the services) on a tokio runtime from synchronous commands.
+pub fn block_on<F: std::future::Future>(f: F) -> F::Output {
+    tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .expect("a tokio runtime starts")
+        .block_on(f)
 }
 
 /// Which scene: shared by every command that simulates one scene.

@@ -127,7 +127,7 @@ fn damaged_shards_are_rejected_by_name_and_truncated_ones_recovered() {
     b[mid] ^= 0xff;
     fs::write(&flipped, &b).unwrap();
     let result = ShardReader::open(&flipped).and_then(|r| r.validate());
-    let err = result.err().expect("a flipped byte is detected").to_string();
+    let err = result.expect_err("a flipped byte is detected").to_string();
     assert!(err.contains("flipped.mcap"), "{err}");
 }
 

@@ -250,7 +250,7 @@ pub fn mesh_of(t: &fx::TriangleListPrimitive) -> Mesh {
 
 /// The cloud back from Foxglove's packed layout; `None` when the layout is not h2r's.
 pub fn cloud_of(c: &fx::PointCloud) -> Option<PointCloud> {
-    if c.point_stride as usize != POINT_STRIDE || c.data.len() % POINT_STRIDE != 0 {
+    if c.point_stride as usize != POINT_STRIDE || !c.data.len().is_multiple_of(POINT_STRIDE) {
         return None;
     }
     let n = c.data.len() / POINT_STRIDE;

@@ -1,0 +1,260 @@
+//! `h2r index query|stats|verify|rebuild`: the dataset index of a data directory.
+
+use std::path::PathBuf;
+
+use anyhow::bail;
+use clap::ValueEnum;
+use h2r_storage::index::{Filter, Index, IndexedEpisode, rebuild};
+
+use crate::output::{Format, print_json};
+
+#[derive(clap::Subcommand, Debug)]
+pub enum IndexCmd {
+    /// Episodes matching filters.
+    Query(QueryArgs),
+    /// Counts, success rate and success-time histogram by preset and planner.
+    Stats(StatsArgs),
+    /// Check that every indexed episode is in its shard and every shard's checksum holds.
+    Verify(DataArgs),
+    /// Rebuild the index from the shards alone.
+    Rebuild(DataArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DataArgs {
+    /// The data directory (index.sqlite and shards/).
+    #[arg(long)]
+    data: PathBuf,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct FilterArgs {
+    #[arg(long)]
+    campaign: Option<String>,
+    /// train, val or test.
+    #[arg(long)]
+    split: Option<String>,
+    /// success, human_contact, object_drop or timeout.
+    #[arg(long)]
+    status: Option<String>,
+    #[arg(long)]
+    planner: Option<String>,
+    /// Benchmark preset.
+    #[arg(long)]
+    benchmark: Option<String>,
+    /// Object family (box, cylinder, ...).
+    #[arg(long)]
+    family: Option<String>,
+    /// Time to the outcome at least / at most this (seconds).
+    #[arg(long)]
+    min_time: Option<f64>,
+    #[arg(long)]
+    max_time: Option<f64>,
+}
+
+impl FilterArgs {
+    fn filter(&self) -> anyhow::Result<Filter> {
+        if let Some(s) = &self.split
+            && !["train", "val", "test"].contains(&s.as_str())
+        {
+            bail!("--split '{s}': expected train, val or test");
+        }
+        if let Some(s) = &self.status
+            && h2r_sim::rules::Status::parse(s).is_none()
+        {
+            bail!("--status '{s}': expected success, human_contact, object_drop or timeout");
+        }
+        for (flag, v) in [("--min-time", self.min_time), ("--max-time", self.max_time)] {
+            if let Some(t) = v
+                && !(t.is_finite() && t >= 0.0)
+            {
+                bail!("{flag} {t}: expected a non-negative number of seconds");
+            }
+        }
+        Ok(Filter {
+            campaign: self.campaign.clone(),
+            split: self.split.clone(),
+            status: self.status.clone(),
+            planner: self.planner.clone(),
+            preset: self.benchmark.clone(),
+            family: self.family.clone(),
+            min_time: self.min_time,
+            max_time: self.max_time,
+            limit: None,
+        })
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum QueryFormat {
+    #[default]
+    Table,
+    Json,
+    Csv,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct QueryArgs {
+    #[arg(long)]
+    data: PathBuf,
+    #[command(flatten)]
+    filters: FilterArgs,
+    #[arg(long)]
+    limit: Option<u64>,
+    #[arg(long, value_enum, default_value_t)]
+    format: QueryFormat,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StatsArgs {
+    #[arg(long)]
+    data: PathBuf,
+    #[command(flatten)]
+    filters: FilterArgs,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+pub fn run(c: IndexCmd) -> anyhow::Result<()> {
+    super::block_on(async {
+        match c {
+            IndexCmd::Query(a) => query(a).await,
+            IndexCmd::Stats(a) => stats(a).await,
+            IndexCmd::Verify(a) => verify(a).await,
+            IndexCmd::Rebuild(a) => rebuild_cmd(a).await,
+        }
+    })
+}
+
+async fn query(a: QueryArgs) -> anyhow::Result<()> {
+    let mut f = a.filters.filter()?;
+    f.limit = a.limit;
+    let index = Index::open_existing(&a.data).await?;
+    let rows = index.query(&f).await?;
+    index.close().await;
+    match a.format {
+        QueryFormat::Json => print_json(&rows),
+        QueryFormat::Csv => {
+            println!(
+                "seed,campaign,split,planner,status,time_s,shard,preset,object_family,object_index,hand_side,steps"
+            );
+            for r in &rows {
+                println!(
+                    "{},{},{},{},{},{},{},{},{},{},{},{}",
+                    r.seed,
+                    csv(&r.campaign),
+                    r.split,
+                    csv(&r.planner),
+                    r.status,
+                    r.time_s,
+                    csv(&r.shard),
+                    csv(&r.preset),
+                    r.object_family,
+                    r.object_index,
+                    r.hand_side,
+                    r.steps
+                );
+            }
+            Ok(())
+        }
+        QueryFormat::Table => {
+            print_table(&rows);
+            Ok(())
+        }
+    }
+}
+
+/// A CSV field, quoted when it needs to be.
+fn csv(s: &str) -> String {
+    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+}
+
+fn print_table(rows: &[IndexedEpisode]) {
+    println!(
+        "{:>8}  {:<12} {:<5}  {:<11} {:<13} {:>7}  {:<10} shard",
+        "seed", "campaign", "split", "planner", "status", "time_s", "family"
+    );
+    for r in rows {
+        println!(
+            "{:>8}  {:<12} {:<5}  {:<11} {:<13} {:>7.3}  {:<10} {}",
+            r.seed, r.campaign, r.split, r.planner, r.status, r.time_s, r.object_family, r.shard
+        );
+    }
+    println!("{} episodes", rows.len());
+}
+
+async fn stats(a: StatsArgs) -> anyhow::Result<()> {
+    let f = a.filters.filter()?;
+    let index = Index::open_existing(&a.data).await?;
+    let st = index.stats(&f).await?;
+    index.close().await;
+    if a.format == Format::Json {
+        return print_json(&st);
+    }
+    println!(
+        "{} episodes in {} shards ({} bytes), {} campaigns; success rate {:.2} %",
+        st.episodes,
+        st.shards,
+        st.shard_bytes,
+        st.campaigns,
+        100.0 * st.success_rate
+    );
+    for (k, v) in &st.outcomes {
+        println!("  {k:<14} {v}");
+    }
+    for g in &st.groups {
+        println!(
+            "{} / {}: {} episodes, success {:.2} %, mean time to success {}",
+            g.preset,
+            g.planner,
+            g.episodes,
+            100.0 * g.success_rate,
+            g.mean_success_time_s.map(|t| format!("{t:.2} s")).unwrap_or_else(|| "-".into())
+        );
+        let max = g.success_time_histogram.iter().copied().max().unwrap_or(0).max(1);
+        for (i, n) in g.success_time_histogram.iter().enumerate() {
+            let bar = "#".repeat((40 * n / max) as usize);
+            println!("  {i:>2}-{:<2} s {n:>8} {bar}", i + 1);
+        }
+    }
+    Ok(())
+}
+
+async fn verify(a: DataArgs) -> anyhow::Result<()> {
+    let index = Index::open_existing(&a.data).await?;
+    let rep = index.verify().await?;
+    index.close().await;
+    if a.format == Format::Json {
+        print_json(&rep)?;
+    } else {
+        println!("{} shards, {} episodes, {} bytes checked", rep.shards, rep.episodes, rep.bytes);
+        for p in &rep.problems {
+            println!("  {}: {}", p.shard, p.what);
+        }
+    }
+    if !rep.problems.is_empty() {
+        bail!("{}: {} problems found", a.data.display(), rep.problems.len());
+    }
+    Ok(())
+}
+
+async fn rebuild_cmd(a: DataArgs) -> anyhow::Result<()> {
+    if !a.data.is_dir() {
+        bail!("--data {}: not a directory", a.data.display());
+    }
+    let rep = rebuild(&a.data).await?;
+    if a.format == Format::Json {
+        print_json(&rep)?;
+    } else {
+        println!("rebuilt: {} campaigns, {} shards, {} episodes", rep.campaigns, rep.shards, rep.episodes);
+        for p in &rep.skipped {
+            println!("  skipped {}: {}", p.shard, p.what);
+        }
+    }
+    if !rep.skipped.is_empty() {
+        bail!("{}: {} shards could not be indexed", a.data.display(), rep.skipped.len());
+    }
+    Ok(())
+}
