@@ -20,6 +20,10 @@ pub enum Bench {
     Sim(SimArgs),
     /// The expert over many scenes on all cores: S, T, AS, outcomes, plan times.
     Expert(super::bench_expert::Args),
+    /// Shard writing throughput and random episode reads from a large shard.
+    Shard(super::bench_storage::ShardArgs),
+    /// The SQLite index at scale: insertion, filtered queries, stats.
+    Index(super::bench_storage::IndexArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -139,10 +143,10 @@ pub struct RobotArgs {
 }
 
 #[derive(Serialize)]
-struct Percentiles {
-    p50: f64,
-    p99: f64,
-    mean: f64,
+pub struct Percentiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub mean: f64,
 }
 
 /// The `q` quantile (nearest rank) of a sorted sample; 0 for an empty one.
@@ -153,7 +157,7 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
-fn percentiles(mut v: Vec<f64>) -> Percentiles {
+pub fn percentiles(mut v: Vec<f64>) -> Percentiles {
     v.sort_by(f64::total_cmp);
     Percentiles {
         p50: quantile(&v, 0.5),
@@ -297,6 +301,8 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
         Bench::Scene(a) => scene_bench(a),
         Bench::Robot(a) => robot_bench(a),
         Bench::Sim(a) => sim_bench(a),
+        Bench::Shard(a) => super::bench_storage::shard_bench(a),
+        Bench::Index(a) => super::bench_storage::index_bench(a),
         Bench::Expert(a) => super::bench_expert::run(a),
     }
 }

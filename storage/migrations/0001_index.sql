@@ -51,10 +51,24 @@ CREATE TABLE episodes (
     UNIQUE (campaign_id, seed)
 );
 
--- The trainer's and the CLI's filters: campaign, split, status, planner, family, time.
+-- Few indexes, each earning its insertion cost (low-cardinality keys, so inserts append):
+-- the trainer's query (campaign, split, status, planner), family filters, per-shard checks.
+-- Filters without a usable prefix scan in row order and stop at the limit.
 CREATE INDEX episodes_by_filter ON episodes (campaign_id, split, status, planner);
-CREATE INDEX episodes_by_status ON episodes (status, split, planner);
 CREATE INDEX episodes_by_family ON episodes (object_family, status);
-CREATE INDEX episodes_by_time ON episodes (time_s);
 CREATE INDEX episodes_by_shard ON episodes (shard_id);
+
+-- Episode counts and summed times per group and whole second of time, kept with every shard
+-- insert, so that stats over millions of episodes read a few hundred rows.
+CREATE TABLE episode_counts (
+    campaign_id INTEGER NOT NULL REFERENCES campaigns (id),
+    preset TEXT NOT NULL,
+    planner TEXT NOT NULL,
+    split TEXT NOT NULL,
+    status TEXT NOT NULL,
+    second INTEGER NOT NULL,
+    n INTEGER NOT NULL,
+    time_sum REAL NOT NULL,
+    PRIMARY KEY (campaign_id, preset, planner, split, status, second)
+);
 CREATE INDEX shards_by_campaign ON shards (campaign_id);

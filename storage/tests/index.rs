@@ -86,6 +86,16 @@ async fn queries_stats_verify_and_rebuild() {
     assert_eq!((st.episodes, st.shards, st.campaigns), (4, 2, 1));
     assert_eq!(st.outcomes.get("success").copied().unwrap_or(0) as usize, success.len());
     assert_eq!(st.groups[0].success_time_histogram.iter().sum::<u64>() as usize, success.len());
+    // The kept counts and a pass over the episodes agree.
+    let family = eps[0].info.object.as_ref().unwrap().family.clone();
+    let n_family = eps.iter().filter(|e| e.info.object.as_ref().unwrap().family == family).count();
+    let sf = index.stats(&Filter { family: Some(family), ..Default::default() }).await.unwrap();
+    assert_eq!(sf.episodes as usize, n_family);
+    let by_split = index.stats(&Filter { split: Some("train".into()), ..Default::default() }).await.unwrap();
+    assert_eq!(by_split.episodes as usize, eps.iter().filter(|e| e.info.split == "train").count());
+    let scan = index.stats(&Filter { min_time: Some(0.0), ..Default::default() }).await.unwrap();
+    assert_eq!(scan.groups[0].success_time_histogram, st.groups[0].success_time_histogram);
+    assert_eq!(scan.groups[0].mean_success_time_s, st.groups[0].mean_success_time_s);
 
     // Each seed of a campaign once: a second shard with the same seed is refused.
     let dup = index.data_dir().join("shards").join("dup.mcap");

@@ -90,7 +90,10 @@ impl Index {
             .journal_mode(SqliteJournalMode::Wal)
             .synchronous(SqliteSynchronous::Full)
             .foreign_keys(true)
-            .busy_timeout(Duration::from_secs(30));
+            .busy_timeout(Duration::from_secs(30))
+            // 64 MiB of page cache: index updates of large batches stay in memory.
+            .pragma("cache_size", "-65536")
+            .pragma("temp_store", "memory");
         let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await.map_err(db)?;
         MIGRATOR
             .run(&pool)
@@ -201,5 +204,6 @@ pub async fn add_shard_tx(
     .await?;
     let shard_id: i64 = r.get(0);
     rows::insert_episodes(tx, campaign_id, shard_id, rows).await?;
+    rows::count_episodes(tx, campaign_id, rows).await?;
     Ok(shard_id)
 }

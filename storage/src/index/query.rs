@@ -81,34 +81,58 @@ pub struct Stats {
 }
 
 /// Histogram bins: 0..1 s up to 12..13 s (the episode limit), later times in the last.
-const BINS: usize = 13;
+pub(crate) const BINS: usize = 13;
 
 impl Index {
-    /// Episodes matching `f`, in index order, with their campaign and shard.
+    /// Episodes matching `f`, with their campaign and shard.
     pub async fn query(&self, f: &Filter) -> Result<Vec<IndexedEpisode>> {
+        // SQLite builds one JSON array of all rows: sqlx's SQLite driver hands rows one by one
+        // across threads, which costs more than the query itself for thousands of rows.
         let mut q = QueryBuilder::<Sqlite>::new(
-            "SELECT e.seed, c.name AS campaign, e.split, e.planner, e.status, e.time_s, s.path AS shard, e.preset, \
+            "SELECT COALESCE(json_group_array(json_object('seed', seed, 'campaign', campaign, 'split', split, \
+             'planner', planner, 'status', status, 'time_s', time_s, 'shard', shard, 'preset', preset, \
+             'scene_id', scene_id, 'object_family', object_family, 'object_index', object_index, \
+             'hand_side', hand_side, 'status_code', status_code, 'steps', steps, 'log_start', log_start, \
+             'log_end', log_end, 'wall_s', wall_s)), '[]') FROM (\
+             SELECT e.seed, c.name AS campaign, e.split, e.planner, e.status, e.time_s, s.path AS shard, e.preset, \
              e.scene_id, e.object_family, e.object_index, e.hand_side, e.status_code, e.steps, e.log_start, \
              e.log_end, e.wall_s FROM episodes e JOIN campaigns c ON c.id = e.campaign_id \
              JOIN shards s ON s.id = e.shard_id",
         );
         f.push_where(&mut q);
-        q.push(" ORDER BY e.id");
+        // No ORDER BY: rows come in the order of the index SQLite picks (deterministic for a
+        // given index file), so a LIMIT stops early instead of sorting every match.
         if let Some(n) = f.limit {
             q.push(" LIMIT ").push_bind(n.min(i64::MAX as u64) as i64);
         }
-        q.build_query_as::<IndexedEpisode>().fetch_all(self.pool()).await.map_err(self.db())
+        q.push(")");
+        let row = q.build().fetch_one(self.pool()).await.map_err(self.db())?;
+        let json: String = row.get(0);
+        serde_json::from_str(&json).map_err(|e| super::IndexError::Invalid {
+            path: self.file().to_path_buf(),
+            what: format!("query result is not the expected JSON: {e}"),
+        })
     }
 
     pub async fn stats(&self, f: &Filter) -> Result<Stats> {
-        let mut q = QueryBuilder::<Sqlite>::new(
-            "SELECT e.preset, e.planner, e.status, MIN(CAST(e.time_s AS INTEGER), ",
-        );
-        q.push(BINS as i64 - 1);
-        q.push(") AS bin, COUNT(*), SUM(e.time_s) FROM episodes e");
-        f.push_where(&mut q);
-        q.push(" GROUP BY 1, 2, 3, 4");
-        let rows = q.build().fetch_all(self.pool()).await.map_err(self.db())?;
+        let rows = if f.family.is_none() && f.min_time.is_none() && f.max_time.is_none() {
+            // The kept counts answer filters on their own columns.
+            let mut q = QueryBuilder::<Sqlite>::new(
+                "SELECT e.preset, e.planner, e.status, e.second, SUM(e.n), SUM(e.time_sum) FROM episode_counts e",
+            );
+            f.push_where(&mut q);
+            q.push(" GROUP BY 1, 2, 3, 4");
+            q.build().fetch_all(self.pool()).await.map_err(self.db())?
+        } else {
+            let mut q = QueryBuilder::<Sqlite>::new(
+                "SELECT e.preset, e.planner, e.status, MIN(CAST(e.time_s AS INTEGER), ",
+            );
+            q.push(BINS as i64 - 1);
+            q.push(") AS bin, COUNT(*), SUM(e.time_s) FROM episodes e");
+            f.push_where(&mut q);
+            q.push(" GROUP BY 1, 2, 3, 4");
+            q.build().fetch_all(self.pool()).await.map_err(self.db())?
+        };
         let mut groups: BTreeMap<(String, String), (StatsGroup, f64)> = BTreeMap::new();
         let mut st = Stats::default();
         for r in rows {

@@ -1,6 +1,6 @@
 //! Episode rows: what the index keeps of each episode.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sqlx::{QueryBuilder, Sqlite, Transaction};
 
 use crate::record::{EpisodeInfo, EpisodeOutcome};
@@ -55,7 +55,7 @@ pub fn rows_of(summaries: &[(EpisodeInfo, EpisodeOutcome)], entries: &[EpisodeEn
 }
 
 /// A row as a query returns it: with its campaign and shard.
-#[derive(Clone, Debug, PartialEq, Serialize, sqlx::FromRow)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct IndexedEpisode {
     pub seed: i64,
     pub campaign: String,
@@ -111,6 +111,41 @@ pub(crate) async fn insert_episodes(
                 .push_bind(r.wall_s);
         });
         q.build().execute(&mut **tx).await?;
+    }
+    Ok(())
+}
+
+/// Adds the rows to the per-group counts that `stats` reads.
+pub(crate) async fn count_episodes(
+    tx: &mut Transaction<'_, Sqlite>,
+    campaign_id: i64,
+    rows: &[EpisodeRow],
+) -> sqlx::Result<()> {
+    let mut groups: std::collections::BTreeMap<(&str, &str, &str, &str, i64), (i64, f64)> =
+        Default::default();
+    for r in rows {
+        let second = (r.time_s.max(0.0) as i64).min(super::query::BINS as i64 - 1);
+        let g = groups.entry((&r.preset, &r.planner, &r.split, &r.status, second)).or_default();
+        g.0 += 1;
+        g.1 += r.time_s;
+    }
+    for ((preset, planner, split, status, second), (n, sum)) in groups {
+        sqlx::query(
+            "INSERT INTO episode_counts (campaign_id, preset, planner, split, status, second, n, time_sum) \
+             VALUES (?, ?, ?, ?, ?, ?, ?, ?) \
+             ON CONFLICT (campaign_id, preset, planner, split, status, second) \
+             DO UPDATE SET n = n + excluded.n, time_sum = time_sum + excluded.time_sum",
+        )
+        .bind(campaign_id)
+        .bind(preset)
+        .bind(planner)
+        .bind(split)
+        .bind(status)
+        .bind(second)
+        .bind(n)
+        .bind(sum)
+        .execute(&mut **tx)
+        .await?;
     }
     Ok(())
 }
