@@ -121,8 +121,9 @@ pub(crate) async fn count_episodes(
     campaign_id: i64,
     rows: &[EpisodeRow],
 ) -> sqlx::Result<()> {
-    let mut groups: std::collections::BTreeMap<(&str, &str, &str, &str, i64), (i64, f64)> =
-        Default::default();
+    // (preset, planner, split, status, second) -> (episodes, summed time)
+    type Key<'a> = (&'a str, &'a str, &'a str, &'a str, i64);
+    let mut groups: std::collections::BTreeMap<Key, (i64, f64)> = Default::default();
     for r in rows {
         let second = (r.time_s.max(0.0) as i64).min(super::query::BINS as i64 - 1);
         let g = groups.entry((&r.preset, &r.planner, &r.split, &r.status, second)).or_default();
