@@ -193,7 +193,7 @@ fn synthetic_shard(i: u64, per_shard: u64, rng: &mut impl Rng) -> (ShardInfo, Ve
             preset: "t0".into(),
             object_family: FAMILIES[(object % 8) as usize].into(),
             object_index: object,
-            hand_side: if seed % 2 == 0 { "left" } else { "right" }.into(),
+            hand_side: if seed.is_multiple_of(2) { "left" } else { "right" }.into(),
             planner: "landmark".into(),
             status: status.into(),
             status_code: 1,
