@@ -18,10 +18,11 @@ pub fn print_json<T: Serialize>(value: &T) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Logs go to stderr, filtered by `RUST_LOG` (default: warnings).
-pub fn init_logging() {
+/// Logs go to stderr, filtered by `RUST_LOG` (default: warnings; services also log progress).
+pub fn init_logging(service: bool) {
+    let default = if service { "warn,h2r_coordinator=info,h2r_worker=info" } else { "warn" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
 }
 

@@ -5,9 +5,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use h2r_sim::episode::{EpisodeOptions, run_episode};
-use h2r_sim::expert::{Expert, ExpertParams, Variant};
-use h2r_sim::policy::{Idle, Policy};
-use h2r_sim::scripted::ScriptedGrasp;
+use h2r_sim::policy::Policy;
 use h2r_storage::record::{Provenance, from_sim};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
 use serde::Serialize;
@@ -60,20 +58,9 @@ struct Recorded {
     sha256: String,
 }
 
-/// The policy called `name`, and its parameters as JSON (for records).
+/// The policy called `name` at its default parameters, and those parameters as JSON.
 pub fn make_policy(name: &str) -> anyhow::Result<(Box<dyn Policy>, String)> {
-    if let Some(variant) = Variant::parse(name) {
-        let params = ExpertParams { variant, ..Default::default() };
-        let json = serde_json::to_string(&params)?;
-        return Ok((Box::new(Expert::new(params)), json));
-    }
-    match name {
-        "scripted" => Ok((Box::new(ScriptedGrasp::default()), "{}".into())),
-        "idle" => Ok((Box::new(Idle), "{}".into())),
-        other => bail!(
-            "--planner '{other}': unknown planner (known: landmark, dense, destination, dense-foresight, sparse, scripted, idle)"
-        ),
-    }
+    h2r_worker::policies::make_policy(name, "{}").map_err(|e| anyhow::anyhow!("--planner '{name}': {e}"))
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {

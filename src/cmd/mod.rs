@@ -4,10 +4,12 @@ mod bench;
 mod bench_expert;
 mod bench_storage;
 mod episode;
+mod generate;
 mod grasps;
 mod index;
 mod robot;
 mod scene;
+mod service;
 mod shard;
 
 use clap::{Parser, Subcommand};
@@ -30,6 +32,17 @@ enum Command {
     Grasps(grasps::Args),
     /// Simulate one handover episode to its outcome.
     Episode(episode::Args),
+    /// The embedded default: a coordinator and K workers in one process, writing --out.
+    Generate(generate::Args),
+    /// The coordinator service.
+    Coordinator(service::CoordinatorArgs),
+    /// A worker process.
+    Worker(service::WorkerArgs),
+    /// Queue, list and cancel campaigns.
+    #[command(subcommand)]
+    Campaign(service::Campaign),
+    /// Campaign progress.
+    Status(service::StatusArgs),
     /// The dataset index of a data directory.
     #[command(subcommand)]
     Index(index::IndexCmd),
@@ -41,20 +54,41 @@ enum Command {
     Bench(bench::Bench),
 }
 
+impl Cli {
+    /// Long-running services log their progress at info level by default.
+    pub fn is_service(&self) -> bool {
+        matches!(self.command, Command::Coordinator(_) | Command::Worker(_))
+    }
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Scene(a) => scene::run(a),
         Command::Robot(r) => robot::run(r),
         Command::Grasps(g) => grasps::run(g),
         Command::Episode(e) => episode::run(e),
+        Command::Generate(g) => generate::run(g),
+        Command::Coordinator(c) => service::coordinator(c),
+        Command::Worker(w) => service::worker(w),
+        Command::Campaign(c) => service::campaign(c),
+        Command::Status(s) => service::status(s),
         Command::Index(c) => index::run(c),
         Command::Shard(s) => shard::run(s),
         Command::Bench(b) => bench::run(b),
     }
 }
 
-/// Runs async code (the index, the services) on a tokio runtime from synchronous commands.
+/// Runs async client code (the index, RPCs) on a single-threaded tokio runtime.
 pub fn block_on<F: std::future::Future>(f: F) -> F::Output {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .expect("a tokio runtime starts")
+        .block_on(f)
+}
+
+/// Runs the services on a multi-threaded runtime (episodes themselves run on blocking threads).
+pub fn block_on_multi<F: std::future::Future>(f: F) -> F::Output {
     tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

@@ -1,0 +1,149 @@
+//! h2r's coordinator: campaigns split into units of seeds, leased to workers over gRPC; shards
+//! taken in, checked and indexed in the same transaction that marks their unit done.
+
+pub mod book;
+mod metrics;
+pub mod service;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+use h2r_proto::v1::admin_server::AdminServer;
+use h2r_proto::v1::worker_server::WorkerServer;
+use h2r_proto::{FILE_DESCRIPTOR_SET, MAX_MESSAGE_BYTES};
+use h2r_storage::index::Index;
+use tokio::net::TcpListener;
+use tonic::{Request, Status};
+
+pub use book::Book;
+pub use service::{Metrics, Service};
+
+#[derive(Clone, Debug)]
+pub struct Config {
+    pub data: PathBuf,
+    /// Every RPC must carry `authorization: Bearer TOKEN` when set.
+    pub token: Option<String>,
+    pub lease: Duration,
+    /// Prometheus text metrics served here when set.
+    pub metrics: Option<SocketAddr>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error(transparent)]
+    Index(#[from] h2r_storage::index::IndexError),
+    #[error("{0}")]
+    Io(String),
+    #[error("gRPC server: {0}")]
+    Transport(#[from] tonic::transport::Error),
+}
+
+/// Removes what a crash can leave: partial uploads, and unit shards that were moved into place
+/// but never committed to the index (never acknowledged to their worker).
+async fn clean_up(index: &Index) -> Result<(), ServeError> {
+    let incoming = index.data_dir().join("incoming");
+    if let Ok(entries) = std::fs::read_dir(&incoming) {
+        for e in entries.flatten() {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+    let indexed: std::collections::HashSet<String> =
+        sqlx::query_scalar::<_, String>("SELECT path FROM shards")
+            .fetch_all(index.pool())
+            .await
+            .map_err(|e| ServeError::Io(format!("{}: {e}", index.file().display())))?
+            .into_iter()
+            .collect();
+    let shards = index.data_dir().join(h2r_storage::index::SHARD_DIR);
+    for campaign in std::fs::read_dir(&shards).into_iter().flatten().flatten() {
+        if !campaign.path().is_dir() {
+            continue;
+        }
+        for f in std::fs::read_dir(campaign.path()).into_iter().flatten().flatten() {
+            let rel = h2r_storage::index::relative_path(index.data_dir(), &f.path());
+            let name = f.file_name().to_string_lossy().into_owned();
+            if name.starts_with("unit-") && name.ends_with(".mcap") && !indexed.contains(&rel) {
+                tracing::warn!(shard = %rel, "removing a shard that was never committed");
+                let _ = std::fs::remove_file(f.path());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn check_token(expected: &Option<String>, req: &Request<()>) -> Result<(), Status> {
+    let Some(t) = expected else { return Ok(()) };
+    let got = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
+    match got {
+        Some(v)
+            if v.strip_prefix("Bearer ").is_some_and(|g| constant_time_eq(g.as_bytes(), t.as_bytes())) =>
+        {
+            Ok(())
+        }
+        Some(_) => Err(Status::unauthenticated("bad bearer token")),
+        None => Err(Status::unauthenticated(
+            "this coordinator needs `authorization: Bearer TOKEN` (--token-file)",
+        )),
+    }
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Serves on `listener` until `shutdown` resolves.
+pub async fn serve(
+    config: Config,
+    listener: TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let index = Index::open(&config.data).await?;
+    clean_up(&index).await?;
+    let lease_ms = config.lease.as_millis() as i64;
+    let book = Arc::new(Book::new(index, lease_ms));
+    let metrics = Arc::new(Metrics::default());
+    let heartbeat_seconds = (config.lease.as_secs() / 4).max(1) as u32;
+    let svc = || Service { book: book.clone(), metrics: metrics.clone(), heartbeat_seconds };
+    if let Some(addr) = config.metrics {
+        let m =
+            TcpListener::bind(addr).await.map_err(|e| ServeError::Io(format!("--metrics {addr}: {e}")))?;
+        tokio::spawn(metrics::serve(m, book.clone(), metrics.clone()));
+    }
+    let (health, health_svc) = tonic_health::server::health_reporter();
+    health.set_serving::<WorkerServer<Service>>().await;
+    health.set_serving::<AdminServer<Service>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| ServeError::Io(format!("reflection: {e}")))?;
+    let t1 = config.token.clone();
+    let t2 = config.token.clone();
+    let t3 = config.token.clone();
+    let t4 = config.token.clone();
+    let worker = WorkerServer::new(svc())
+        .max_decoding_message_size(MAX_MESSAGE_BYTES)
+        .max_encoding_message_size(MAX_MESSAGE_BYTES);
+    let admin = AdminServer::new(svc()).max_decoding_message_size(MAX_MESSAGE_BYTES);
+    tracing::info!(addr = ?listener.local_addr().ok(), data = %config.data.display(), "coordinator serving");
+    tonic::transport::Server::builder()
+        .add_service(tonic::service::interceptor::InterceptedService::new(worker, move |r: Request<()>| {
+            check_token(&t1, &r).map(|_| r)
+        }))
+        .add_service(tonic::service::interceptor::InterceptedService::new(admin, move |r: Request<()>| {
+            check_token(&t2, &r).map(|_| r)
+        }))
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            health_svc,
+            move |r: Request<()>| check_token(&t3, &r).map(|_| r),
+        ))
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            reflection,
+            move |r: Request<()>| check_token(&t4, &r).map(|_| r),
+        ))
+        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown)
+        .await?;
+    Ok(())
+}

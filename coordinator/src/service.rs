@@ -1,0 +1,308 @@
+//! The gRPC services: every request validated, book errors mapped to gRPC codes.
+
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use h2r_proto::v1 as pb;
+use h2r_proto::v1::admin_server::Admin;
+use h2r_proto::v1::worker_server::Worker;
+use h2r_storage::campaign::CampaignSpec;
+use sha2::{Digest, Sha256};
+use tokio_stream::StreamExt;
+use tonic::{Request, Response, Status, Streaming};
+
+use crate::book::{Book, BookError, Completion};
+
+/// Counters for `/metrics`.
+#[derive(Default)]
+pub struct Metrics {
+    pub intake_bytes: AtomicU64,
+    pub completions: AtomicU64,
+    pub duplicates: AtomicU64,
+    pub failures: AtomicU64,
+}
+
+pub struct Service {
+    pub book: Arc<Book>,
+    pub metrics: Arc<Metrics>,
+    pub heartbeat_seconds: u32,
+}
+
+fn status_of(e: BookError) -> Status {
+    match e {
+        BookError::Invalid(m) => Status::invalid_argument(m),
+        BookError::NotFound(m) => Status::not_found(m),
+        BookError::Conflict(m) => Status::already_exists(m),
+        other => {
+            tracing::error!("internal error: {other}");
+            Status::internal(other.to_string())
+        }
+    }
+}
+
+fn require(cond: bool, msg: impl Into<String>) -> Result<(), Status> {
+    if cond { Ok(()) } else { Err(Status::invalid_argument(msg)) }
+}
+
+fn check_lease_id(id: &str) -> Result<(), Status> {
+    require(
+        id.len() == 32 && id.chars().all(|c| c.is_ascii_hexdigit()),
+        format!("lease_id '{id}': expected 32 hex digits"),
+    )
+}
+
+fn spec_from(p: Option<pb::CampaignSpec>) -> Result<CampaignSpec, Status> {
+    let p = p.ok_or_else(|| Status::invalid_argument("spec: missing"))?;
+    let spec = CampaignSpec {
+        name: p.name,
+        preset: p.preset,
+        planner: p.planner,
+        planner_params: if p.planner_params.is_empty() { "{}".into() } else { p.planner_params },
+        seed_start: p.seed_start,
+        seed_end: p.seed_end,
+        unit_size: p.unit_size,
+    };
+    spec.validate().map_err(|m| Status::invalid_argument(format!("spec: {m}")))?;
+    require(
+        ["t0", "simultaneous", "sequential"].contains(&spec.preset.as_str()),
+        format!("spec.preset '{}': expected t0, simultaneous or sequential", spec.preset),
+    )?;
+    require(
+        ["landmark", "dense", "destination", "dense-foresight", "sparse", "scripted", "idle"]
+            .contains(&spec.planner.as_str()),
+        format!("spec.planner '{}': unknown planner", spec.planner),
+    )?;
+    require(
+        serde_json::from_str::<serde_json::Value>(&spec.planner_params).is_ok_and(|v| v.is_object()),
+        "spec.planner_params: expected a JSON object",
+    )?;
+    Ok(spec)
+}
+
+pub fn spec_to(s: &CampaignSpec) -> pb::CampaignSpec {
+    pb::CampaignSpec {
+        name: s.name.clone(),
+        preset: s.preset.clone(),
+        planner: s.planner.clone(),
+        planner_params: s.planner_params.clone(),
+        seed_start: s.seed_start,
+        seed_end: s.seed_end,
+        unit_size: s.unit_size,
+    }
+}
+
+#[tonic::async_trait]
+impl Worker for Service {
+    async fn register(
+        &self,
+        req: Request<pb::RegisterRequest>,
+    ) -> Result<Response<pb::RegisterResponse>, Status> {
+        let r = req.into_inner();
+        require(!r.hostname.is_empty() && r.hostname.len() <= 255, "hostname: must be 1 to 255 characters")?;
+        require((1..=4096).contains(&r.threads), format!("threads {}: must be 1 to 4096", r.threads))?;
+        let worker_id = self.book.register(&r.hostname, r.threads, &r.version).await.map_err(status_of)?;
+        tracing::info!(worker = %worker_id, host = %r.hostname, threads = r.threads, "worker registered");
+        Ok(Response::new(pb::RegisterResponse { worker_id, heartbeat_seconds: self.heartbeat_seconds }))
+    }
+
+    async fn acquire(
+        &self,
+        req: Request<pb::AcquireRequest>,
+    ) -> Result<Response<pb::AcquireResponse>, Status> {
+        let r = req.into_inner();
+        require(!r.worker_id.is_empty(), "worker_id: missing (register first)")?;
+        require((1..=64).contains(&r.max_units), format!("max_units {}: must be 1 to 64", r.max_units))?;
+        let (leases, drained) = self.book.acquire(&r.worker_id, r.max_units).await.map_err(status_of)?;
+        let leases = leases
+            .into_iter()
+            .map(|l| {
+                let seeds = l.spec.unit_seeds(l.unit);
+                tracing::debug!(worker = %r.worker_id, campaign = %l.spec.name, unit = l.unit, "leased");
+                pb::Lease {
+                    lease_id: l.lease_id,
+                    campaign: l.spec.name.clone(),
+                    unit: l.unit,
+                    seed_start: seeds.start,
+                    seed_end: seeds.end,
+                    preset: l.spec.preset.clone(),
+                    planner: l.spec.planner.clone(),
+                    planner_params: l.spec.planner_params.clone(),
+                    deadline_ms: l.deadline_ms,
+                    attempt: l.attempt,
+                }
+            })
+            .collect();
+        Ok(Response::new(pb::AcquireResponse { leases, drained }))
+    }
+
+    async fn heartbeat(
+        &self,
+        req: Request<pb::HeartbeatRequest>,
+    ) -> Result<Response<pb::HeartbeatResponse>, Status> {
+        let r = req.into_inner();
+        check_lease_id(&r.lease_id)?;
+        let d = self.book.heartbeat(&r.lease_id).await.map_err(status_of)?;
+        Ok(Response::new(pb::HeartbeatResponse { lost: d.is_none(), deadline_ms: d.unwrap_or(0) }))
+    }
+
+    async fn complete(
+        &self,
+        req: Request<Streaming<pb::CompleteChunk>>,
+    ) -> Result<Response<pb::CompleteResponse>, Status> {
+        let mut stream = req.into_inner();
+        let first =
+            stream.next().await.ok_or_else(|| Status::invalid_argument("empty completion stream"))??;
+        let Some(pb::complete_chunk::Part::Header(h)) = first.part else {
+            return Err(Status::invalid_argument("the first CompleteChunk must be the header"));
+        };
+        check_lease_id(&h.lease_id)?;
+        require(
+            h.sha256.len() == 64 && h.sha256.chars().all(|c| c.is_ascii_hexdigit()),
+            "sha256: expected 64 hex digits",
+        )?;
+        require(h.bytes > 0 && h.bytes <= 8 << 30, format!("bytes {}: must be 1 byte to 8 GiB", h.bytes))?;
+        // Fails early for an unknown lease, before any bytes are stored.
+        self.book.lease_unit(&h.lease_id).await.map_err(status_of)?;
+        let incoming = self.book.index.data_dir().join("incoming");
+        std::fs::create_dir_all(&incoming)
+            .map_err(|e| Status::internal(format!("{}: {e}", incoming.display())))?;
+        // The file name is the coordinator's own; nothing from the client becomes a path.
+        let path = incoming.join(format!("{}-{:016x}.partial", h.lease_id, rand::random::<u64>()));
+        let result = self.receive(&mut stream, &h, &path).await;
+        let out = match result {
+            Ok(()) => self.book.complete(&h.lease_id, &path, &h.sha256).await.map_err(status_of),
+            Err(e) => Err(e),
+        };
+        let _ = std::fs::remove_file(&path);
+        match out? {
+            Completion::Accepted { shard } => {
+                self.metrics.completions.fetch_add(1, Ordering::Relaxed);
+                self.metrics.intake_bytes.fetch_add(h.bytes, Ordering::Relaxed);
+                tracing::info!(lease = %h.lease_id, %shard, bytes = h.bytes, "unit done");
+                Ok(Response::new(pb::CompleteResponse { result: "accepted".into(), shard }))
+            }
+            Completion::Duplicate => {
+                self.metrics.duplicates.fetch_add(1, Ordering::Relaxed);
+                tracing::info!(lease = %h.lease_id, "duplicate completion dropped");
+                Ok(Response::new(pb::CompleteResponse { result: "duplicate".into(), shard: String::new() }))
+            }
+        }
+    }
+
+    async fn fail(&self, req: Request<pb::FailRequest>) -> Result<Response<pb::FailResponse>, Status> {
+        let r = req.into_inner();
+        check_lease_id(&r.lease_id)?;
+        let error: String = r.error.chars().take(4000).collect();
+        let parked = self.book.fail(&r.lease_id, &error).await.map_err(status_of)?;
+        self.metrics.failures.fetch_add(1, Ordering::Relaxed);
+        tracing::warn!(lease = %r.lease_id, parked, error = %error, "unit failed");
+        Ok(Response::new(pb::FailResponse { parked }))
+    }
+}
+
+impl Service {
+    /// Streams the shard's bytes to `path`, checking size and checksum, then syncs it.
+    async fn receive(
+        &self,
+        stream: &mut Streaming<pb::CompleteChunk>,
+        h: &pb::CompleteHeader,
+        path: &std::path::Path,
+    ) -> Result<(), Status> {
+        let io = |e: std::io::Error| Status::internal(format!("{}: {e}", path.display()));
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+        let mut hasher = Sha256::new();
+        let mut n = 0u64;
+        while let Some(chunk) = stream.next().await {
+            match chunk?.part {
+                Some(pb::complete_chunk::Part::Data(d)) => {
+                    n += d.len() as u64;
+                    require(n <= h.bytes, format!("more than the announced {} bytes", h.bytes))?;
+                    hasher.update(&d);
+                    f.write_all(&d).map_err(io)?;
+                }
+                _ => return Err(Status::invalid_argument("only data chunks may follow the header")),
+            }
+        }
+        require(n == h.bytes, format!("received {n} bytes, the header announced {}", h.bytes))?;
+        let got = hex::encode(hasher.finalize());
+        require(
+            got == h.sha256.to_ascii_lowercase(),
+            format!("checksum mismatch: header {}, received bytes hash to {got}", h.sha256),
+        )?;
+        let f = f.into_inner().map_err(|e| io(e.into_error()))?;
+        f.sync_all().map_err(io)?;
+        Ok(())
+    }
+}
+
+#[tonic::async_trait]
+impl Admin for Service {
+    async fn create_campaign(
+        &self,
+        req: Request<pb::CreateCampaignRequest>,
+    ) -> Result<Response<pb::CreateCampaignResponse>, Status> {
+        let spec = spec_from(req.into_inner().spec)?;
+        let created = self.book.create_campaign(&spec).await.map_err(status_of)?;
+        tracing::info!(campaign = %spec.name, seeds = spec.seeds(), units = spec.units(), created, "campaign");
+        Ok(Response::new(pb::CreateCampaignResponse { created }))
+    }
+
+    async fn list_campaigns(
+        &self,
+        _: Request<pb::ListCampaignsRequest>,
+    ) -> Result<Response<pb::ListCampaignsResponse>, Status> {
+        let list = self.book.list().await.map_err(status_of)?;
+        Ok(Response::new(pb::ListCampaignsResponse {
+            campaigns: list.iter().map(|(s, _)| spec_to(s)).collect(),
+            states: list.into_iter().map(|(_, st)| st).collect(),
+        }))
+    }
+
+    async fn cancel_campaign(
+        &self,
+        req: Request<pb::CancelCampaignRequest>,
+    ) -> Result<Response<pb::CancelCampaignResponse>, Status> {
+        let name = req.into_inner().name;
+        require(!name.is_empty(), "name: missing")?;
+        self.book.cancel(&name).await.map_err(status_of)?;
+        Ok(Response::new(pb::CancelCampaignResponse {}))
+    }
+
+    async fn status(&self, req: Request<pb::StatusRequest>) -> Result<Response<pb::StatusResponse>, Status> {
+        let c = req.into_inner().campaign;
+        let list = self.book.status(if c.is_empty() { None } else { Some(&c) }).await.map_err(status_of)?;
+        let counts = |c: &crate::book::Counts| pb::Counts {
+            total: c.total,
+            pending: c.pending,
+            leased: c.leased,
+            done: c.done,
+            parked: c.parked,
+        };
+        Ok(Response::new(pb::StatusResponse {
+            campaigns: list
+                .iter()
+                .map(|s| pb::CampaignStatus {
+                    name: s.name.clone(),
+                    state: s.state.clone(),
+                    seeds: Some(counts(&s.seeds)),
+                    units: Some(counts(&s.units)),
+                    seeds_per_second: s.seeds_per_second,
+                    eta_s: s.eta_s,
+                    parked: s
+                        .parked
+                        .iter()
+                        .map(|p| pb::ParkedUnit {
+                            unit: p.unit,
+                            seed_start: p.seeds.start,
+                            seed_end: p.seeds.end,
+                            attempts: p.attempts,
+                            error: p.error.clone(),
+                        })
+                        .collect(),
+                    lease_expiries: s.lease_expiries,
+                })
+                .collect(),
+        }))
+    }
+}

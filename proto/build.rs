@@ -1,0 +1,19 @@
+//! Compiles `h2r/v1/coordinator.proto` with protox (no `protoc` needed) into tonic/prost code,
+//! and keeps the descriptor set for gRPC server reflection.
+
+use std::path::PathBuf;
+
+use prost::Message;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    println!("cargo:rerun-if-changed=h2r");
+    let fds = protox::Compiler::new(["."])?
+        .include_imports(true)
+        .include_source_info(false)
+        .open_files(["h2r/v1/coordinator.proto"])?
+        .file_descriptor_set();
+    let out = PathBuf::from(std::env::var("OUT_DIR")?);
+    std::fs::write(out.join("coordinator_descriptor_set.bin"), fds.encode_to_vec())?;
+    tonic_prost_build::configure().compile_fds(fds)?;
+    Ok(())
+}

@@ -1,0 +1,205 @@
+//! `h2r generate`: the embedded default. A coordinator on a loopback port and K workers in one
+//! process, writing into `--out`; run again, it resumes where it stopped.
+
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use h2r_proto::v1 as pb;
+use h2r_storage::index::{Filter, Index};
+use serde::Serialize;
+
+use super::service::{cores, scratch_dir, signalled, status_json};
+use crate::output::{Format, print_json};
+
+/// The campaign `generate` runs in its directory.
+pub const CAMPAIGN: &str = "generate";
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The data directory to write (created if needed; resumed if it holds this campaign).
+    #[arg(long)]
+    out: PathBuf,
+    /// Half-open seed range A..B (scene ids of the preset).
+    #[arg(long, default_value = "0..64")]
+    seeds: String,
+    #[arg(long, default_value = "t0")]
+    benchmark: String,
+    #[arg(long, default_value = "landmark")]
+    planner: String,
+    /// Worker tasks, one episode thread each (default: all cores).
+    #[arg(long)]
+    workers: Option<usize>,
+    #[arg(long, default_value_t = 32)]
+    unit_size: u64,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(Serialize)]
+struct Report {
+    out: String,
+    campaign: String,
+    seeds: u64,
+    done: u64,
+    parked: u64,
+    episodes_indexed: u64,
+    success_rate: f64,
+    shards: u64,
+    shard_bytes: u64,
+    seconds: f64,
+    seeds_per_second: f64,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let range = crate::seeds::parse_range(&a.seeds)?;
+    h2r_sim::scene::Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+    h2r_worker::policies::make_policy(&a.planner, "{}")
+        .map_err(|e| anyhow::anyhow!("--planner {}: {e}", a.planner))?;
+    let workers = a.workers.unwrap_or_else(cores);
+    if workers == 0 {
+        bail!("--workers must be at least 1");
+    }
+    if a.unit_size == 0 {
+        bail!("--unit-size must be at least 1");
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
+    super::block_on_multi(async move {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let url = format!("http://{}", listener.local_addr()?);
+        let config = h2r_coordinator::Config {
+            data: a.out.clone(),
+            token: None,
+            lease: Duration::from_secs(60),
+            metrics: None,
+        };
+        let (stop_server, server_stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
+            let _ = server_stopped.await;
+        }));
+        let mut admin = loop {
+            match h2r_worker::client::admin(&url, None).await {
+                Ok(c) => break c,
+                Err(e) if server.is_finished() => bail!("coordinator: {e}"),
+                Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
+            }
+        };
+        let spec = pb::CampaignSpec {
+            name: CAMPAIGN.into(),
+            preset: a.benchmark.clone(),
+            planner: a.planner.clone(),
+            planner_params: "{}".into(),
+            seed_start: range.start,
+            seed_end: range.end,
+            unit_size: a.unit_size,
+        };
+        admin.create_campaign(pb::CreateCampaignRequest { spec: Some(spec) }).await.map_err(|s| {
+            anyhow::anyhow!(
+                "--out {}: {} (use a new --out for a different campaign)",
+                a.out.display(),
+                s.message()
+            )
+        })?;
+        let stop = Arc::new(AtomicBool::new(false));
+        {
+            let stop = stop.clone();
+            tokio::spawn(async move {
+                signalled().await;
+                eprintln!("stopping: finishing the units in hand; run again to resume");
+                stop.store(true, Ordering::Relaxed);
+            });
+        }
+        let start = Instant::now();
+        let mut tasks = Vec::new();
+        for i in 0..workers {
+            let cfg = h2r_worker::WorkerConfig {
+                url: url.clone(),
+                token: None,
+                threads: 1,
+                scratch: scratch_dir(&a.out, i),
+                exit_when_drained: true,
+                hostname: format!("generate-{i}"),
+            };
+            tasks.push(tokio::spawn(h2r_worker::run(cfg, stop.clone())));
+        }
+        let bar = std::io::stderr().is_terminal().then(|| {
+            let b = indicatif::ProgressBar::new(range.end - range.start);
+            b.set_style(
+                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} seeds  {per_sec}  eta {eta}")
+                    .expect("a valid template"),
+            );
+            b
+        });
+        while !tasks.iter().all(|t| t.is_finished()) {
+            tokio::time::sleep(Duration::from_millis(250)).await;
+            if let Some(b) = &bar
+                && let Ok(r) = admin.status(pb::StatusRequest { campaign: CAMPAIGN.into() }).await
+                && let Some(c) = r.into_inner().campaigns.first()
+            {
+                b.set_position(c.seeds.as_ref().map(|s| s.done).unwrap_or(0));
+            }
+        }
+        if let Some(b) = bar {
+            b.finish_and_clear();
+        }
+        for t in tasks {
+            t.await.context("worker task")??;
+        }
+        let st = admin
+            .status(pb::StatusRequest { campaign: CAMPAIGN.into() })
+            .await
+            .map_err(|s| anyhow::anyhow!("{}", s.message()))?;
+        let st = status_json(st.into_inner());
+        let _ = stop_server.send(());
+        server.await.context("coordinator task")??;
+        let _ = std::fs::remove_dir_all(a.out.join(".scratch"));
+        let c = &st.campaigns[0];
+        let index = Index::open_existing(&a.out).await?;
+        let stats = index.stats(&Filter { campaign: Some(CAMPAIGN.into()), ..Default::default() }).await?;
+        index.close().await;
+        let seconds = start.elapsed().as_secs_f64();
+        let rep = Report {
+            out: a.out.display().to_string(),
+            campaign: CAMPAIGN.into(),
+            seeds: c.seeds.total,
+            done: c.seeds.done,
+            parked: c.seeds.parked,
+            episodes_indexed: stats.episodes,
+            success_rate: stats.success_rate,
+            shards: stats.shards,
+            shard_bytes: stats.shard_bytes,
+            seconds,
+            seeds_per_second: stats.episodes as f64 / seconds,
+        };
+        if a.format == Format::Json {
+            print_json(&rep)?;
+        } else {
+            println!(
+                "{}: {}/{} seeds done ({} parked), {} episodes indexed in {} shards ({:.1} MiB), success {:.1} %, {:.1} s",
+                rep.out,
+                rep.done,
+                rep.seeds,
+                rep.parked,
+                rep.episodes_indexed,
+                rep.shards,
+                rep.shard_bytes as f64 / 1048576.0,
+                100.0 * rep.success_rate,
+                rep.seconds
+            );
+        }
+        if rep.parked > 0 {
+            bail!("{} seeds are parked after repeated failures (see `h2r status`)", rep.parked);
+        }
+        if rep.done < rep.seeds && stop.load(Ordering::Relaxed) {
+            bail!(
+                "interrupted: {} of {} seeds done; run the same command again to resume",
+                rep.done,
+                rep.seeds
+            );
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,403 @@
+//! The service commands: `coordinator`, `worker`, `campaign`, `status`.
+
+use std::io::Write;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use h2r_proto::v1 as pb;
+use serde::Serialize;
+
+use crate::output::{Format, print_json};
+
+/// Reads a bearer token: the file's first line, which must not be empty.
+pub fn read_token(path: &Option<PathBuf>) -> anyhow::Result<Option<String>> {
+    let Some(p) = path else { return Ok(None) };
+    let s = std::fs::read_to_string(p).with_context(|| format!("--token-file {}", p.display()))?;
+    let t = s.lines().next().unwrap_or("").trim().to_string();
+    if t.is_empty() {
+        bail!("--token-file {}: the file is empty", p.display());
+    }
+    if !t.chars().all(|c| c.is_ascii_graphic()) {
+        bail!("--token-file {}: the token must be printable ASCII without spaces", p.display());
+    }
+    Ok(Some(t))
+}
+
+/// `host:port` or a URL; plain addresses get `http://`.
+pub fn url(s: &str) -> String {
+    if s.contains("://") { s.to_string() } else { format!("http://{s}") }
+}
+
+/// Resolves when SIGINT or SIGTERM arrives.
+pub async fn signalled() {
+    let mut term =
+        tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()).expect("signal handler");
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CoordinatorArgs {
+    /// Address to serve gRPC on (port 0: any free port, printed on stdout).
+    #[arg(long, default_value = "0.0.0.0:50051")]
+    listen: String,
+    /// The data directory: index.sqlite and shards/.
+    #[arg(long)]
+    data: PathBuf,
+    /// A file whose first line is the bearer token every RPC must carry.
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Lease duration; workers heartbeat every quarter of it.
+    #[arg(long, default_value_t = 60.0)]
+    lease_seconds: f64,
+    /// Serve Prometheus metrics on this address.
+    #[arg(long)]
+    metrics: Option<SocketAddr>,
+}
+
+pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
+    let token = read_token(&a.token_file)?;
+    if !(a.lease_seconds.is_finite() && (1.0..=86400.0).contains(&a.lease_seconds)) {
+        bail!("--lease-seconds {}: must be 1 to 86400", a.lease_seconds);
+    }
+    let addr: SocketAddr =
+        a.listen.parse().with_context(|| format!("--listen '{}': expected HOST:PORT", a.listen))?;
+    super::block_on_multi(async move {
+        let listener =
+            tokio::net::TcpListener::bind(addr).await.with_context(|| format!("--listen {addr}"))?;
+        let local = listener.local_addr()?;
+        println!("listening {local}");
+        std::io::stdout().flush()?;
+        let config = h2r_coordinator::Config {
+            data: a.data.clone(),
+            token,
+            lease: Duration::from_secs_f64(a.lease_seconds),
+            metrics: a.metrics,
+        };
+        h2r_coordinator::serve(config, listener, signalled())
+            .await
+            .with_context(|| format!("--data {}", a.data.display()))?;
+        Ok(())
+    })
+}
+
+#[derive(clap::Args, Debug)]
+pub struct WorkerArgs {
+    /// The coordinator: HOST:PORT or http://HOST:PORT.
+    #[arg(long)]
+    coordinator: String,
+    /// Episode threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Where shards wait for upload (default: a directory under the system's temporary one).
+    #[arg(long)]
+    scratch: Option<PathBuf>,
+    /// Exit once every campaign is finished instead of waiting for more.
+    #[arg(long)]
+    exit_when_drained: bool,
+}
+
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
+    let token = read_token(&a.token_file)?;
+    let threads = a.threads.unwrap_or_else(cores);
+    if threads == 0 {
+        bail!("--threads must be at least 1");
+    }
+    let scratch =
+        a.scratch.unwrap_or_else(|| std::env::temp_dir().join(format!("h2r-worker-{}", std::process::id())));
+    let cfg = h2r_worker::WorkerConfig {
+        url: url(&a.coordinator),
+        token,
+        threads,
+        scratch: scratch.clone(),
+        exit_when_drained: a.exit_when_drained,
+        hostname: hostname(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let rep = super::block_on_multi(async move {
+        let s = stop.clone();
+        tokio::spawn(async move {
+            signalled().await;
+            eprintln!("stopping after the unit in hand");
+            s.store(true, Ordering::Relaxed);
+        });
+        h2r_worker::run(cfg, stop).await
+    });
+    let _ = std::fs::remove_dir_all(&scratch);
+    let rep = rep?;
+    eprintln!(
+        "worker done: {} units, {} seeds, {} duplicates, {} failed",
+        rep.units, rep.seeds, rep.duplicates, rep.failed
+    );
+    Ok(())
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum Campaign {
+    /// Queue a campaign (idempotent for the same spec).
+    Create(CreateArgs),
+    /// Every campaign and its spec.
+    List(ClientArgs),
+    /// Stop leasing a campaign's units.
+    Cancel(CancelArgs),
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct ClientArgs {
+    #[arg(long)]
+    coordinator: String,
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CreateArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    #[arg(long)]
+    name: String,
+    /// Half-open seed range A..B.
+    #[arg(long)]
+    seeds: String,
+    #[arg(long, default_value = "t0")]
+    benchmark: String,
+    #[arg(long, default_value = "landmark")]
+    planner: String,
+    /// The planner's parameters as a JSON object (defaults for missing keys).
+    #[arg(long, default_value = "{}")]
+    planner_params: String,
+    #[arg(long, default_value_t = 32)]
+    unit_size: u64,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CancelArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    name: String,
+}
+
+async fn admin(c: &ClientArgs) -> anyhow::Result<h2r_worker::client::Admin> {
+    let token = read_token(&c.token_file)?;
+    h2r_worker::client::admin(&url(&c.coordinator), token.as_deref()).await.map_err(anyhow::Error::msg)
+}
+
+fn rpc(s: tonic::Status) -> anyhow::Error {
+    anyhow::anyhow!("coordinator: {} ({:?})", s.message(), s.code())
+}
+
+pub fn campaign(c: Campaign) -> anyhow::Result<()> {
+    super::block_on(async move {
+        match c {
+            Campaign::Create(a) => {
+                let range = crate::seeds::parse_range(&a.seeds)?;
+                h2r_sim::scene::Preset::by_name(&a.benchmark)
+                    .with_context(|| format!("--benchmark {}", a.benchmark))?;
+                h2r_worker::policies::make_policy(&a.planner, &a.planner_params).map_err(|e| {
+                    anyhow::anyhow!("--planner {} --planner-params {}: {e}", a.planner, a.planner_params)
+                })?;
+                let spec = pb::CampaignSpec {
+                    name: a.name.clone(),
+                    preset: a.benchmark,
+                    planner: a.planner,
+                    planner_params: a.planner_params,
+                    seed_start: range.start,
+                    seed_end: range.end,
+                    unit_size: a.unit_size,
+                };
+                let r = admin(&a.client)
+                    .await?
+                    .create_campaign(pb::CreateCampaignRequest { spec: Some(spec) })
+                    .await
+                    .map_err(rpc)?;
+                let created = r.into_inner().created;
+                if a.client.format == Format::Json {
+                    print_json(&serde_json::json!({ "name": a.name, "created": created }))
+                } else {
+                    println!("campaign {}: {}", a.name, if created { "created" } else { "already queued" });
+                    Ok(())
+                }
+            }
+            Campaign::List(a) => {
+                let r = admin(&a)
+                    .await?
+                    .list_campaigns(pb::ListCampaignsRequest {})
+                    .await
+                    .map_err(rpc)?
+                    .into_inner();
+                let list: Vec<serde_json::Value> = r
+                    .campaigns
+                    .iter()
+                    .zip(&r.states)
+                    .map(|(c, s)| {
+                        serde_json::json!({"name": c.name, "state": s, "benchmark": c.preset, "planner": c.planner,
+                            "planner_params": c.planner_params, "seeds": format!("{}..{}", c.seed_start, c.seed_end), "unit_size": c.unit_size})
+                    })
+                    .collect();
+                if a.format == Format::Json {
+                    return print_json(&serde_json::json!({ "campaigns": list }));
+                }
+                for c in &list {
+                    println!(
+                        "{} [{}] {} / {} seeds {} unit {}",
+                        c["name"], c["state"], c["benchmark"], c["planner"], c["seeds"], c["unit_size"]
+                    );
+                }
+                Ok(())
+            }
+            Campaign::Cancel(a) => {
+                admin(&a.client)
+                    .await?
+                    .cancel_campaign(pb::CancelCampaignRequest { name: a.name.clone() })
+                    .await
+                    .map_err(rpc)?;
+                println!("campaign {}: cancelled", a.name);
+                Ok(())
+            }
+        }
+    })
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StatusArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    #[arg(long)]
+    campaign: Option<String>,
+    /// Refresh every 2 seconds until interrupted.
+    #[arg(long)]
+    watch: bool,
+}
+
+#[derive(Serialize)]
+pub struct CountsJson {
+    pub total: u64,
+    pub pending: u64,
+    pub leased: u64,
+    pub done: u64,
+    pub parked: u64,
+}
+
+#[derive(Serialize)]
+pub struct ParkedJson {
+    pub unit: u64,
+    pub seeds: String,
+    pub attempts: u32,
+    pub error: String,
+}
+
+#[derive(Serialize)]
+pub struct CampaignJson {
+    pub name: String,
+    pub state: String,
+    pub seeds: CountsJson,
+    pub units: CountsJson,
+    pub seeds_per_second: f64,
+    pub eta_s: Option<f64>,
+    pub lease_expiries: u64,
+    pub parked: Vec<ParkedJson>,
+}
+
+#[derive(Serialize)]
+pub struct StatusJson {
+    pub campaigns: Vec<CampaignJson>,
+}
+
+pub fn status_json(r: pb::StatusResponse) -> StatusJson {
+    let counts = |c: Option<pb::Counts>| {
+        let c = c.unwrap_or_default();
+        CountsJson { total: c.total, pending: c.pending, leased: c.leased, done: c.done, parked: c.parked }
+    };
+    StatusJson {
+        campaigns: r
+            .campaigns
+            .into_iter()
+            .map(|c| CampaignJson {
+                name: c.name,
+                state: c.state,
+                seeds: counts(c.seeds),
+                units: counts(c.units),
+                seeds_per_second: c.seeds_per_second,
+                eta_s: (c.eta_s >= 0.0).then_some(c.eta_s),
+                lease_expiries: c.lease_expiries,
+                parked: c
+                    .parked
+                    .into_iter()
+                    .map(|p| ParkedJson {
+                        unit: p.unit,
+                        seeds: format!("{}..{}", p.seed_start, p.seed_end),
+                        attempts: p.attempts,
+                        error: p.error,
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
+pub fn status(a: StatusArgs) -> anyhow::Result<()> {
+    super::block_on(async move {
+        let mut c = admin(&a.client).await?;
+        loop {
+            let r = c
+                .status(pb::StatusRequest { campaign: a.campaign.clone().unwrap_or_default() })
+                .await
+                .map_err(rpc)?
+                .into_inner();
+            let s = status_json(r);
+            if a.client.format == Format::Json {
+                print_json(&s)?;
+            } else {
+                for c in &s.campaigns {
+                    println!(
+                        "{} [{}]: {}/{} seeds done, {} leased, {} pending, {} parked; {:.2} seeds/s, eta {}",
+                        c.name,
+                        c.state,
+                        c.seeds.done,
+                        c.seeds.total,
+                        c.seeds.leased,
+                        c.seeds.pending,
+                        c.seeds.parked,
+                        c.seeds_per_second,
+                        c.eta_s.map(|e| format!("{e:.0} s")).unwrap_or_else(|| "-".into())
+                    );
+                    for p in &c.parked {
+                        println!(
+                            "  parked unit {} (seeds {}, {} attempts): {}",
+                            p.unit, p.seeds, p.attempts, p.error
+                        );
+                    }
+                }
+            }
+            if !a.watch {
+                return Ok(());
+            }
+            tokio::time::sleep(Duration::from_secs(2)).await;
+        }
+    })
+}
+
+/// A fresh scratch directory for in-process workers.
+pub fn scratch_dir(out: &Path, i: usize) -> PathBuf {
+    out.join(".scratch").join(format!("worker-{i}"))
+}

@@ -1,0 +1,308 @@
+//! The pull loop: lease a unit, run its episodes on K threads, write one shard, upload it.
+
+use std::panic::AssertUnwindSafe;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+use h2r_proto::v1 as pb;
+use h2r_sim::episode::{EpisodeOptions, run_episode};
+use h2r_sim::objects::ObjectSource;
+use h2r_sim::scene::{Preset, synthesize};
+use h2r_storage::campaign::CampaignSpec;
+use h2r_storage::record::{Episode, Provenance, VERSION, from_sim};
+use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
+use tonic::Code;
+
+use crate::client;
+use crate::policies::make_policy;
+
+#[derive(Clone, Debug)]
+pub struct WorkerConfig {
+    pub url: String,
+    pub token: Option<String>,
+    pub threads: usize,
+    /// Where shards wait for upload.
+    pub scratch: PathBuf,
+    /// Stop once the coordinator says every campaign is finished (else wait for more work).
+    pub exit_when_drained: bool,
+    pub hostname: String,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct WorkerReport {
+    pub units: u64,
+    pub seeds: u64,
+    pub duplicates: u64,
+    pub failed: u64,
+}
+
+/// Runs until `stop` is set (the unit in hand is finished first) or, with
+/// `exit_when_drained`, until there is no work left. Reconnects with backoff.
+pub async fn run(cfg: WorkerConfig, stop: Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {
+    std::fs::create_dir_all(&cfg.scratch).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.scratch.display()))?;
+    let mut report = WorkerReport::default();
+    let mut backoff = Duration::from_millis(200);
+    while !stop.load(Ordering::Relaxed) {
+        match session(&cfg, &stop, &mut report).await {
+            Ok(()) => return Ok(report),
+            Err(Fatal(e)) => return Err(e),
+            Err(Retry(e)) => {
+                tracing::warn!("coordinator unreachable ({e}); retrying in {backoff:?}");
+                tokio::time::sleep(backoff).await;
+                backoff = (backoff * 2).min(Duration::from_secs(10));
+            }
+        }
+    }
+    Ok(report)
+}
+
+enum SessionError {
+    /// The coordinator is away: reconnect.
+    Retry(String),
+    Fatal(anyhow::Error),
+}
+use SessionError::{Fatal, Retry};
+
+fn classify(s: tonic::Status) -> SessionError {
+    match s.code() {
+        Code::Unavailable
+        | Code::Unknown
+        | Code::Cancelled
+        | Code::DeadlineExceeded
+        | Code::Aborted
+        | Code::Internal => Retry(s.to_string()),
+        _ => Fatal(anyhow::anyhow!("coordinator refused: {}", s.message())),
+    }
+}
+
+async fn session(
+    cfg: &WorkerConfig,
+    stop: &AtomicBool,
+    report: &mut WorkerReport,
+) -> Result<(), SessionError> {
+    let mut c = client::worker(&cfg.url, cfg.token.as_deref()).await.map_err(Retry)?;
+    let reg = c
+        .register(pb::RegisterRequest {
+            hostname: cfg.hostname.clone(),
+            threads: cfg.threads as u32,
+            version: VERSION.into(),
+        })
+        .await
+        .map_err(classify)?
+        .into_inner();
+    tracing::info!(worker = %reg.worker_id, "registered");
+    let mut idle = Duration::from_millis(100);
+    while !stop.load(Ordering::Relaxed) {
+        let resp = c
+            .acquire(pb::AcquireRequest { worker_id: reg.worker_id.clone(), max_units: 1 })
+            .await
+            .map_err(classify)?
+            .into_inner();
+        let Some(lease) = resp.leases.into_iter().next() else {
+            if resp.drained && cfg.exit_when_drained {
+                return Ok(());
+            }
+            tokio::time::sleep(idle).await;
+            idle = (idle * 2).min(Duration::from_secs(2));
+            continue;
+        };
+        idle = Duration::from_millis(100);
+        work(cfg, &mut c, &lease, reg.heartbeat_seconds, report).await?;
+    }
+    Ok(())
+}
+
+fn spec_of(l: &pb::Lease) -> CampaignSpec {
+    CampaignSpec {
+        name: l.campaign.clone(),
+        preset: l.preset.clone(),
+        planner: l.planner.clone(),
+        planner_params: l.planner_params.clone(),
+        seed_start: l.seed_start,
+        seed_end: l.seed_end,
+        unit_size: l.seed_end - l.seed_start,
+    }
+}
+
+/// One leased unit, start to acknowledgement.
+async fn work(
+    cfg: &WorkerConfig,
+    c: &mut client::Worker,
+    lease: &pb::Lease,
+    heartbeat_s: u32,
+    report: &mut WorkerReport,
+) -> Result<(), SessionError> {
+    let started = Instant::now();
+    let done = Arc::new(AtomicU32::new(0));
+    let hb = {
+        let (mut c, id, done) = (c.clone(), lease.lease_id.clone(), done.clone());
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(u64::from(heartbeat_s.max(1))));
+            tick.tick().await;
+            loop {
+                tick.tick().await;
+                let r = c
+                    .heartbeat(pb::HeartbeatRequest {
+                        lease_id: id.clone(),
+                        seeds_done: done.load(Ordering::Relaxed),
+                    })
+                    .await;
+                match r {
+                    Ok(r) if r.get_ref().lost => {
+                        tracing::warn!(lease = %id, "lease lost; finishing anyway (the coordinator decides)")
+                    }
+                    Ok(_) => {}
+                    Err(e) => tracing::warn!(lease = %id, "heartbeat failed: {}", e.message()),
+                }
+            }
+        })
+    };
+    let path = cfg.scratch.join(format!("{}-{:08}-{}.mcap", lease.campaign, lease.unit, lease.lease_id));
+    let (threads, l, p, d) = (cfg.threads, lease.clone(), path.clone(), done.clone());
+    let result = tokio::task::spawn_blocking(move || produce(&l, threads, &p, &d)).await;
+    hb.abort();
+    let result = result.unwrap_or_else(|e| Err(format!("episode pool panicked: {e}")));
+    let (sha256, bytes) = match result {
+        Ok(x) => x,
+        Err(error) => {
+            tracing::error!(lease = %lease.lease_id, "unit failed: {error}");
+            report.failed += 1;
+            let _ = std::fs::remove_file(&path);
+            c.fail(pb::FailRequest { lease_id: lease.lease_id.clone(), error }).await.map_err(classify)?;
+            return Ok(());
+        }
+    };
+    let outcome = upload(c, lease, &path, &sha256, bytes).await;
+    let _ = std::fs::remove_file(&path);
+    let r = outcome?;
+    report.units += 1;
+    if r.result == "duplicate" {
+        report.duplicates += 1;
+    } else {
+        report.seeds += lease.seed_end - lease.seed_start;
+    }
+    tracing::info!(
+        campaign = %lease.campaign,
+        unit = lease.unit,
+        seeds = lease.seed_end - lease.seed_start,
+        result = %r.result,
+        seconds = started.elapsed().as_secs_f64(),
+        "unit uploaded"
+    );
+    Ok(())
+}
+
+/// Streams the shard; retried on transport errors (the coordinator's fencing makes a repeat
+/// harmless).
+async fn upload(
+    c: &mut client::Worker,
+    lease: &pb::Lease,
+    path: &Path,
+    sha256: &str,
+    bytes: u64,
+) -> Result<pb::CompleteResponse, SessionError> {
+    let data = std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?;
+    let mut delay = Duration::from_millis(200);
+    for attempt in 0..6 {
+        let header = pb::CompleteHeader {
+            lease_id: lease.lease_id.clone(),
+            sha256: sha256.into(),
+            bytes,
+            outcomes: vec![],
+        };
+        let mut chunks = vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) }];
+        chunks.extend(
+            data.chunks(h2r_proto::CHUNK_BYTES)
+                .map(|d| pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d.to_vec())) }),
+        );
+        match c.complete(tokio_stream::iter(chunks)).await {
+            Ok(r) => return Ok(r.into_inner()),
+            Err(s) => match classify(s) {
+                Retry(e) if attempt < 5 => {
+                    tracing::warn!(lease = %lease.lease_id, "upload failed ({e}); retrying");
+                    tokio::time::sleep(delay).await;
+                    delay *= 2;
+                }
+                other => return Err(other),
+            },
+        }
+    }
+    Err(Retry("upload kept failing".into()))
+}
+
+/// Runs the unit's episodes on `threads` threads and writes them, in seed order, to `path`.
+fn produce(
+    lease: &pb::Lease,
+    threads: usize,
+    path: &Path,
+    done: &AtomicU32,
+) -> Result<(String, u64), String> {
+    let preset = Preset::by_name(&lease.preset).map_err(|e| e.to_string())?;
+    make_policy(&lease.planner, &lease.planner_params)?;
+    let seeds: Vec<u64> = (lease.seed_start..lease.seed_end).collect();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<(usize, Result<Episode, String>)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads.max(1))
+            .map(|_| {
+                s.spawn(|| {
+                    let mut out = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(&seed) = seeds.get(i) else { break };
+                        let r = std::panic::catch_unwind(AssertUnwindSafe(|| episode(&preset, lease, seed)))
+                            .unwrap_or_else(|p| {
+                                let msg = p
+                                    .downcast_ref::<String>()
+                                    .cloned()
+                                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()));
+                                Err(format!("seed {seed}: panic: {}", msg.unwrap_or_default()))
+                            });
+                        done.fetch_add(1, Ordering::Relaxed);
+                        let failed = r.is_err();
+                        out.push((i, r));
+                        if failed {
+                            break;
+                        }
+                    }
+                    out
+                })
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
+    });
+    let mut results = results;
+    results.sort_by_key(|r| r.0);
+    let meta = ShardMeta {
+        campaign: lease.campaign.clone(),
+        writer: "h2r worker".into(),
+        spec: Some(spec_of(lease)),
+    };
+    let mut w = ShardWriter::create(path, meta, &ShardOptions::default()).map_err(|e| e.to_string())?;
+    if results.len() != seeds.len() {
+        let err = results.into_iter().find_map(|(_, r)| r.err()).unwrap_or_else(|| "episodes missing".into());
+        return Err(err);
+    }
+    for (_, r) in results {
+        w.append(&r?).map_err(|e| e.to_string())?;
+    }
+    let info = w.finish().map_err(|e| e.to_string())?;
+    Ok((info.sha256, info.bytes))
+}
+
+fn episode(preset: &Preset, lease: &pb::Lease, seed: u64) -> Result<Episode, String> {
+    let scene = Arc::new(
+        synthesize(preset, seed, &ObjectSource::Procedural).map_err(|e| format!("seed {seed}: {e}"))?,
+    );
+    let (mut policy, params) = make_policy(&lease.planner, &lease.planner_params)?;
+    let opts = EpisodeOptions::default();
+    let t = Instant::now();
+    let r = run_episode(scene.clone(), policy.as_mut(), &opts);
+    let prov = Provenance {
+        campaign: lease.campaign.clone(),
+        planner_params_json: params,
+        wall_time_s: t.elapsed().as_secs_f64(),
+    };
+    Ok(from_sim(&scene, &r, &opts.config, &prov))
+}
