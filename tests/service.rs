@@ -1,0 +1,352 @@
+//! The service end to end: real `h2r coordinator` and `h2r worker` processes on loopback,
+//! killed and restarted; a raw gRPC client for duplicate and malformed completions. Every test
+//! ends by checking that each seed of the campaign is indexed exactly once and that every
+//! shard on disk is indexed and passes its checksum (`h2r index verify`).
+
+mod common;
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use common::{fails, json};
+
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn(args: &[&str]) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_h2r"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start h2r"),
+    )
+}
+
+/// Starts a coordinator on `listen` and returns it with the address it printed.
+fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
+    let mut p = spawn(&[
+        "coordinator",
+        "--listen",
+        listen,
+        "--data",
+        data.to_str().unwrap(),
+        "--lease-seconds",
+        "2",
+        "--token-file",
+        token.to_str().unwrap(),
+    ]);
+    let mut line = String::new();
+    BufReader::new(p.0.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
+    let addr = line
+        .trim()
+        .strip_prefix("listening ")
+        .unwrap_or_else(|| panic!("coordinator said {line:?}"))
+        .to_string();
+    (p, addr)
+}
+
+fn worker(addr: &str, token: &Path, scratch: &Path) -> Proc {
+    spawn(&[
+        "worker",
+        "--coordinator",
+        addr,
+        "--threads",
+        "1",
+        "--exit-when-drained",
+        "--token-file",
+        token.to_str().unwrap(),
+        "--scratch",
+        scratch.to_str().unwrap(),
+    ])
+}
+
+fn status(addr: &str, token: &Path) -> serde_json::Value {
+    json(&["status", "--coordinator", addr, "--token-file", token.to_str().unwrap(), "--format", "json"])
+}
+
+fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !cond() {
+        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Every seed of the range exactly once in the index, and the index and shards agree.
+fn assert_complete(data: &Path, seeds: std::ops::Range<i64>) {
+    let d = data.to_str().unwrap();
+    let rows = json(&["index", "query", "--data", d, "--format", "json"]);
+    let mut got: Vec<i64> = rows.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
+    got.sort_unstable();
+    assert_eq!(got, seeds.collect::<Vec<_>>(), "each seed indexed exactly once");
+    let v = json(&["index", "verify", "--data", d, "--format", "json"]);
+    assert_eq!(v["problems"].as_array().unwrap().len(), 0, "{v}");
+}
+
+#[test]
+fn workers_and_coordinator_survive_kills_and_restarts() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let token = dir.path().join("token");
+    std::fs::write(&token, "s3cret-token\n").unwrap();
+    let (c, addr) = coordinator(&data, "127.0.0.1:0", &token);
+    let t = token.to_str().unwrap();
+    let r = json(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--name",
+        "e2e",
+        "--seeds",
+        "0..24",
+        "--planner",
+        "scripted",
+        "--unit-size",
+        "2",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(r["created"], true);
+
+    // Three workers; one is killed with SIGKILL while it holds a lease.
+    let scratch = |i: usize| dir.path().join(format!("scratch{i}"));
+    let mut victim = worker(&addr, &token, &scratch(0));
+    let _w1 = worker(&addr, &token, &scratch(1));
+    let _w2 = worker(&addr, &token, &scratch(2));
+    wait_for("a lease", Duration::from_secs(30), || {
+        status(&addr, &token)["campaigns"][0]["units"]["leased"].as_u64().unwrap() > 0
+    });
+    victim.0.kill().unwrap();
+    victim.0.wait().unwrap();
+
+    // The coordinator is killed mid-campaign and restarted on the same address.
+    wait_for("some units done", Duration::from_secs(60), || {
+        status(&addr, &token)["campaigns"][0]["units"]["done"].as_u64().unwrap() >= 2
+    });
+    drop(c);
+    std::thread::sleep(Duration::from_millis(500));
+    let (_c, addr2) = coordinator(&data, &addr, &token);
+    assert_eq!(addr, addr2);
+
+    wait_for("the campaign", Duration::from_secs(120), || {
+        status(&addr, &token)["campaigns"][0]["seeds"]["done"].as_u64().unwrap() == 24
+    });
+    let s = status(&addr, &token);
+    let c0 = &s["campaigns"][0];
+    assert_eq!(c0["name"], "e2e");
+    assert_eq!(c0["seeds"]["total"], 24);
+    assert_eq!(c0["units"]["done"], 12);
+    assert_eq!(c0["seeds"]["parked"], 0);
+    assert!(c0.get("seeds_per_second").is_some() && c0.get("eta_s").is_some() && c0["parked"].is_array());
+    assert_complete(&data, 0..24);
+
+    // Tokens: a wrong one and none are refused.
+    let bad = dir.path().join("bad");
+    std::fs::write(&bad, "wrong\n").unwrap();
+    let err = fails(&["status", "--coordinator", &addr, "--token-file", bad.to_str().unwrap()]);
+    assert!(err.contains("bad bearer token"), "{err}");
+    let err = fails(&["status", "--coordinator", &addr]);
+    assert!(err.contains("Bearer"), "{err}");
+    // A malformed request gets INVALID_ARGUMENT naming the field.
+    let err = fails(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--name",
+        "x",
+        "--seeds",
+        "0..10",
+        "--unit-size",
+        "0",
+    ]);
+    assert!(err.contains("unit size 0") && err.contains("InvalidArgument"), "{err}");
+    let err = fails(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--name",
+        "bad name!",
+        "--seeds",
+        "0..10",
+    ]);
+    assert!(err.contains("campaign name"), "{err}");
+    // The same spec again is idempotent; a different one under the same name is refused.
+    let again = json(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--name",
+        "e2e",
+        "--seeds",
+        "0..24",
+        "--planner",
+        "scripted",
+        "--unit-size",
+        "2",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(again["created"], false);
+    let err = fails(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--name",
+        "e2e",
+        "--seeds",
+        "0..30",
+    ]);
+    assert!(err.contains("different spec"), "{err}");
+}
+
+#[test]
+fn duplicate_and_malformed_completions_are_fenced() {
+    use h2r_proto::v1 as pb;
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let token = dir.path().join("token");
+    std::fs::write(&token, "tok\n").unwrap();
+    let (_c, addr) = coordinator(&data, "127.0.0.1:0", &token);
+    let t = token.to_str().unwrap();
+    json(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--name",
+        "dup",
+        "--seeds",
+        "5..7",
+        "--planner",
+        "scripted",
+        "--unit-size",
+        "2",
+        "--format",
+        "json",
+    ]);
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let url = format!("http://{addr}");
+        let mut c = h2r_worker::client::worker(&url, Some("tok")).await.unwrap();
+        let id = c
+            .register(pb::RegisterRequest { hostname: "test".into(), threads: 1, version: "t".into() })
+            .await
+            .unwrap()
+            .into_inner()
+            .worker_id;
+        let lease = c
+            .acquire(pb::AcquireRequest { worker_id: id.clone(), max_units: 4 })
+            .await
+            .unwrap()
+            .into_inner()
+            .leases;
+        assert_eq!(lease.len(), 1);
+        let lease = &lease[0];
+        assert_eq!((lease.seed_start, lease.seed_end), (5, 7));
+
+        // A shard with the right seeds, made here with the real simulator.
+        let shard = |name: &str, seeds: &[u64]| {
+            let path = dir.path().join(name);
+            let spec = h2r_storage::campaign::CampaignSpec {
+                name: "dup".into(),
+                preset: "t0".into(),
+                planner: "scripted".into(),
+                planner_params: "{}".into(),
+                seed_start: 5,
+                seed_end: 7,
+                unit_size: 2,
+            };
+            let meta = h2r_storage::shard::ShardMeta {
+                campaign: "dup".into(),
+                writer: "test".into(),
+                spec: Some(spec),
+            };
+            let mut w = h2r_storage::shard::ShardWriter::create(&path, meta, &Default::default()).unwrap();
+            let preset = h2r_sim::scene::Preset::by_name("t0").unwrap();
+            for &s in seeds {
+                let scene = std::sync::Arc::new(
+                    h2r_sim::scene::synthesize(&preset, s, &h2r_sim::objects::ObjectSource::Procedural)
+                        .unwrap(),
+                );
+                let opts = h2r_sim::episode::EpisodeOptions::default();
+                let r = h2r_sim::episode::run_episode(
+                    scene.clone(),
+                    &mut h2r_sim::scripted::ScriptedGrasp::default(),
+                    &opts,
+                );
+                let ep = h2r_storage::record::from_sim(&scene, &r, &opts.config, &Default::default());
+                w.append(&ep).unwrap();
+            }
+            let info = w.finish().unwrap();
+            (std::fs::read(&path).unwrap(), info.sha256)
+        };
+        let send = |bytes: Vec<u8>, sha: String, lease_id: String| {
+            let mut c = c.clone();
+            async move {
+                let header =
+                    pb::CompleteHeader { lease_id, sha256: sha, bytes: bytes.len() as u64, outcomes: vec![] };
+                let mut chunks =
+                    vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) }];
+                chunks.extend(
+                    bytes.chunks(1 << 16).map(|d| pb::CompleteChunk {
+                        part: Some(pb::complete_chunk::Part::Data(d.to_vec())),
+                    }),
+                );
+                c.complete(tokio_stream::iter(chunks)).await
+            }
+        };
+        // Wrong seeds, and a bad checksum: INVALID_ARGUMENT, nothing indexed.
+        let (wrong, wsha) = shard("wrong.mcap", &[5]);
+        let e = send(wrong, wsha, lease.lease_id.clone()).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("seeds 5..7"), "{}", e.message());
+        let (good, sha) = shard("good.mcap", &[5, 6]);
+        let e = send(good.clone(), "0".repeat(64), lease.lease_id.clone()).await.unwrap_err();
+        assert!(e.message().contains("checksum mismatch"), "{}", e.message());
+        let e = send(good.clone(), sha.clone(), "f".repeat(32)).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::NotFound);
+        let e = send(good.clone(), sha.clone(), "../../etc/passwd".into()).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument);
+        // The real completion, then the same again: the second is answered as a duplicate.
+        let r = send(good.clone(), sha.clone(), lease.lease_id.clone()).await.unwrap().into_inner();
+        assert_eq!(r.result, "accepted");
+        let r = send(good, sha, lease.lease_id.clone()).await.unwrap().into_inner();
+        assert_eq!(r.result, "duplicate");
+        let hb = c
+            .heartbeat(pb::HeartbeatRequest { lease_id: lease.lease_id.clone(), seeds_done: 2 })
+            .await
+            .unwrap()
+            .into_inner();
+        assert!(hb.lost, "a done unit's lease is lost");
+        let e = c.acquire(pb::AcquireRequest { worker_id: id, max_units: 0 }).await.unwrap_err();
+        assert!(e.message().contains("max_units 0"), "{}", e.message());
+    });
+    assert_complete(&data, 5..7);
+}
