@@ -24,6 +24,8 @@ pub enum Bench {
     Shard(super::bench_storage::ShardArgs),
     /// The SQLite index at scale: insertion, filtered queries, stats.
     Index(super::bench_storage::IndexArgs),
+    /// The coordinator's lease cycle over gRPC with simulated workers; campaign creation.
+    Lease(super::bench_service::LeaseArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -303,6 +305,7 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
         Bench::Sim(a) => sim_bench(a),
         Bench::Shard(a) => super::bench_storage::shard_bench(a),
         Bench::Index(a) => super::bench_storage::index_bench(a),
+        Bench::Lease(a) => super::bench_service::lease_bench(a),
         Bench::Expert(a) => super::bench_expert::run(a),
     }
 }

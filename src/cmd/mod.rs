@@ -2,6 +2,7 @@
 
 mod bench;
 mod bench_expert;
+mod bench_service;
 mod bench_storage;
 mod episode;
 mod generate;

@@ -144,8 +144,12 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     let _ = std::fs::remove_dir_all(&scratch);
     let rep = rep?;
     eprintln!(
-        "worker done: {} units, {} seeds, {} duplicates, {} failed",
-        rep.units, rep.seeds, rep.duplicates, rep.failed
+        "worker done: {} units, {} seeds, {} duplicates, {} failed; peak memory {:.0} MiB",
+        rep.units,
+        rep.seeds,
+        rep.duplicates,
+        rep.failed,
+        super::bench_service::rss_mib("VmHWM:")
     );
     Ok(())
 }

@@ -1,0 +1,188 @@
+//! `h2r bench lease`: the coordinator's lease cycle over real gRPC on loopback, with simulated
+//! workers that complete 1-seed units with tiny (step-less) shards; campaign creation at scale.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+
+use h2r_proto::v1 as pb;
+use h2r_storage::record::{Episode, EpisodeInfo, EpisodeOutcome};
+use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
+use serde::Serialize;
+
+use crate::output::{Format, print_json};
+
+#[derive(clap::Args, Debug)]
+pub struct LeaseArgs {
+    /// Units (of one seed each) to cycle through.
+    #[arg(long, default_value_t = 2000)]
+    units: u64,
+    /// Simulated workers (concurrent clients).
+    #[arg(long, default_value_t = 8)]
+    workers: usize,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(Serialize)]
+struct LeaseBench {
+    units: u64,
+    workers: usize,
+    /// acquire + complete (shard upload, checks, durable index commit) per second.
+    cycles_per_second: f64,
+    seconds: f64,
+    /// Creating a 1,000,000-seed campaign (32-seed units) over gRPC.
+    create_1m_campaign_ms: f64,
+    /// Coordinator process resident memory after creating it (MiB; the process also ran this bench).
+    rss_mib: f64,
+}
+
+/// Resident memory of this process, from /proc (0 where unavailable).
+pub fn rss_mib(field: &str) -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with(field))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map(|kb| kb / 1024.0)
+        .unwrap_or(0.0)
+}
+
+fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(Vec<u8>, String)> {
+    let path = dir.join(format!("s{seed}.mcap"));
+    let e = Episode {
+        info: EpisodeInfo {
+            seed,
+            scene_id: seed,
+            campaign: "lease".into(),
+            preset: "t0".into(),
+            planner: "idle".into(),
+            split: "train".into(),
+            ..Default::default()
+        },
+        geometry: None,
+        steps: vec![],
+        outcome: EpisodeOutcome {
+            seed,
+            status: "timeout".into(),
+            status_code: 8,
+            time_s: 13.0,
+            ..Default::default()
+        },
+    };
+    let mut w = ShardWriter::create(&path, ShardMeta::default(), &ShardOptions::default())?;
+    w.append(&e)?;
+    let info = w.finish()?;
+    let bytes = std::fs::read(&path)?;
+    std::fs::remove_file(&path)?;
+    Ok((bytes, info.sha256))
+}
+
+pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
+    super::block_on_multi(async move {
+        let dir = tempfile::tempdir()?;
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let url = format!("http://{}", listener.local_addr()?);
+        let config = h2r_coordinator::Config {
+            data: dir.path().join("data"),
+            token: None,
+            lease: Duration::from_secs(60),
+            metrics: None,
+        };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
+            let _ = stopped.await;
+        }));
+        let mut admin = loop {
+            if let Ok(c) = h2r_worker::client::admin(&url, None).await {
+                break c;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        };
+        let spec = |name: &str, end: u64, unit: u64| pb::CampaignSpec {
+            name: name.into(),
+            preset: "t0".into(),
+            planner: "idle".into(),
+            planner_params: "{}".into(),
+            seed_start: 0,
+            seed_end: end,
+            unit_size: unit,
+        };
+        admin.create_campaign(pb::CreateCampaignRequest { spec: Some(spec("lease", a.units, 1)) }).await?;
+        let scratch = dir.path().join("scratch");
+        std::fs::create_dir_all(&scratch)?;
+        let done = Arc::new(AtomicU64::new(0));
+        let start = Instant::now();
+        let mut tasks = Vec::new();
+        for i in 0..a.workers {
+            let (url, done, scratch) = (url.clone(), done.clone(), scratch.clone());
+            tasks.push(tokio::spawn(async move {
+                let mut c = h2r_worker::client::worker(&url, None).await.map_err(anyhow::Error::msg)?;
+                let id = c
+                    .register(pb::RegisterRequest {
+                        hostname: format!("sim-{i}"),
+                        threads: 1,
+                        version: "bench".into(),
+                    })
+                    .await?
+                    .into_inner()
+                    .worker_id;
+                loop {
+                    let r = c
+                        .acquire(pb::AcquireRequest { worker_id: id.clone(), max_units: 1 })
+                        .await?
+                        .into_inner();
+                    let Some(l) = r.leases.into_iter().next() else { break };
+                    let (bytes, sha256) = tiny_shard(&scratch, l.seed_start)?;
+                    let header = pb::CompleteHeader {
+                        lease_id: l.lease_id,
+                        sha256,
+                        bytes: bytes.len() as u64,
+                        outcomes: vec![],
+                    };
+                    let chunks = vec![
+                        pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) },
+                        pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(bytes)) },
+                    ];
+                    c.complete(tokio_stream::iter(chunks)).await?;
+                    done.fetch_add(1, Ordering::Relaxed);
+                }
+                anyhow::Ok(())
+            }));
+        }
+        for t in tasks {
+            t.await??;
+        }
+        let seconds = start.elapsed().as_secs_f64();
+        anyhow::ensure!(done.load(Ordering::Relaxed) == a.units, "every unit completed once");
+        let t = Instant::now();
+        admin
+            .create_campaign(pb::CreateCampaignRequest { spec: Some(spec("million", 1_000_000, 32)) })
+            .await?;
+        let create_1m_campaign_ms = t.elapsed().as_secs_f64() * 1e3;
+        let rep = LeaseBench {
+            units: a.units,
+            workers: a.workers,
+            cycles_per_second: a.units as f64 / seconds,
+            seconds,
+            create_1m_campaign_ms,
+            rss_mib: rss_mib("VmRSS:"),
+        };
+        let _ = stop.send(());
+        server.await??;
+        if a.format == Format::Json {
+            return print_json(&rep);
+        }
+        println!(
+            "lease cycles: {} one-seed units by {} simulated workers in {:.1} s: {:.0} acquire+complete/s",
+            rep.units, rep.workers, rep.seconds, rep.cycles_per_second
+        );
+        println!(
+            "1,000,000-seed campaign created in {:.1} ms; process RSS {:.0} MiB",
+            rep.create_1m_campaign_ms, rep.rss_mib
+        );
+        Ok(())
+    })
+}
