@@ -7,7 +7,9 @@ use h2r_storage::index::{Index, add_shard_tx, ensure_campaign_tx, relative_path,
 use h2r_storage::shard::{ShardInfo, ShardReader};
 use rand::Rng;
 use sqlx::Row;
-use tokio::sync::Mutex;
+use std::sync::Arc;
+
+use tokio::sync::{Mutex, mpsc, oneshot};
 
 /// Attempts after which a unit is parked.
 pub const MAX_ATTEMPTS: i64 = 3;
@@ -88,9 +90,24 @@ pub enum Completion {
 pub struct Book {
     pub index: Index,
     /// SQLite has one writer; serialising writers here avoids lock-upgrade failures.
-    write: Mutex<()>,
+    write: Arc<Mutex<()>>,
     pub lease_ms: i64,
+    commits: mpsc::Sender<CommitJob>,
 }
+
+/// A verified shard waiting for the committer.
+struct CommitJob {
+    cid: i64,
+    unit: u64,
+    campaign: String,
+    file: PathBuf,
+    info: ShardInfo,
+    rows: Vec<h2r_storage::index::EpisodeRow>,
+    reply: oneshot::Sender<Result<Completion>>,
+}
+
+/// Most completions one durable commit takes.
+const COMMIT_BATCH: usize = 64;
 
 fn spec_of(r: &sqlx::sqlite::SqliteRow) -> CampaignSpec {
     CampaignSpec {
@@ -117,8 +134,15 @@ macro_rules! campaign_columns {
 }
 
 impl Book {
-    pub fn new(index: Index, lease_ms: i64) -> Book {
-        Book { index, write: Mutex::new(()), lease_ms }
+    /// The book of `index`, with its committer: shard intake is group-committed on a
+    /// connection of its own with `synchronous = FULL`, so one disk sync covers every
+    /// completion that arrived meanwhile, and each is durable before its reply.
+    pub async fn open(index: Index, lease_ms: i64) -> Result<Book> {
+        let conn = index.durable_connection().await?;
+        let write = Arc::new(Mutex::new(()));
+        let (commits, rx) = mpsc::channel(1024);
+        tokio::spawn(committer(conn, index.data_dir().to_path_buf(), write.clone(), rx));
+        Ok(Book { index, write, lease_ms, commits })
     }
 
     fn pool(&self) -> &sqlx::SqlitePool {
@@ -356,76 +380,29 @@ impl Book {
     /// the transaction that marks the unit done.
     pub async fn complete(&self, lease_id: &str, file: &Path, sha256: &str) -> Result<Completion> {
         let (cid, spec, unit) = self.lease_unit(lease_id).await?;
-        let seeds = spec.unit_seeds(unit);
-        let reader = ShardReader::open(file)
-            .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: {e}")))?;
-        let got: Vec<u64> = reader.episodes().iter().map(|e| e.seed).collect();
-        let mut sorted = got.clone();
-        sorted.sort_unstable();
-        if sorted != seeds.clone().collect::<Vec<_>>() {
-            return Err(BookError::Invalid(format!(
-                "shard for unit {unit} of '{}' must hold seeds {}..{} exactly once, holds {:?}",
-                spec.name, seeds.start, seeds.end, got
-            )));
-        }
-        let summaries = reader.summaries().map_err(|e| BookError::Invalid(e.to_string()))?;
-        if let Some((i, _)) =
-            summaries.iter().find(|(i, _)| i.preset != spec.preset || i.planner != spec.planner)
-        {
-            return Err(BookError::Invalid(format!(
-                "shard for unit {unit} was made with {} / {}, the campaign is {} / {}",
-                i.preset, i.planner, spec.preset, spec.planner
-            )));
-        }
-        let rows = rows_of(&summaries, reader.episodes());
-        let entries = reader.episodes().to_vec();
-        let meta = reader.meta();
-        let bytes = reader.bytes();
-        drop(reader);
+        // Reading and checking the file is blocking work: off the async threads.
+        let (path, sp, lid) = (file.to_path_buf(), spec.clone(), lease_id.to_string());
+        let checked = tokio::task::spawn_blocking(move || check_shard(&path, &sp, unit, &lid))
+            .await
+            .map_err(|e| BookError::Invalid(format!("checking the shard: {e}")))?;
+        let (rows, entries, meta, bytes) = checked?;
 
-        let _w = self.write.lock().await;
-        let state: String = sqlx::query("SELECT state FROM units WHERE campaign_id = ? AND unit = ?")
-            .bind(cid)
-            .bind(unit as i64)
-            .fetch_one(self.pool())
-            .await?
-            .get(0);
-        if state == "done" {
-            let _ = std::fs::remove_file(file);
-            return Ok(Completion::Duplicate);
-        }
-        let data = self.index.data_dir().to_path_buf();
-        let dir = data.join(h2r_storage::index::SHARD_DIR).join(&spec.name);
-        std::fs::create_dir_all(&dir).map_err(|source| BookError::Io { path: dir.clone(), source })?;
-        let target = dir.join(format!("unit-{unit:08}.mcap"));
-        // A file here that the index does not know is an orphan of a crash between move and
-        // commit: it was never acknowledged, and this shard replaces it.
-        std::fs::rename(file, &target).map_err(|source| BookError::Io { path: target.clone(), source })?;
-        if let Ok(d) = std::fs::File::open(&dir) {
-            let _ = d.sync_all();
-        }
         let info = ShardInfo {
-            path: target.clone(),
+            path: PathBuf::new(),
             bytes,
             sha256: sha256.into(),
             episodes: entries,
             meta,
             payload_bytes: 0,
         };
-        let mut tx = self.pool().begin().await?;
-        let shard_id = add_shard_tx(&mut tx, &data, cid, &info, &rows).await?;
-        sqlx::query(
-            "UPDATE units SET state = 'done', shard_id = ?, done_ms = ?, lease_id = NULL, deadline_ms = NULL \
-             WHERE campaign_id = ? AND unit = ?",
-        )
-        .bind(shard_id)
-        .bind(now_ms())
-        .bind(cid)
-        .bind(unit as i64)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(Completion::Accepted { shard: relative_path(&data, &target) })
+        let (reply, answer) = oneshot::channel();
+        let job =
+            CommitJob { cid, unit, campaign: spec.name.clone(), file: file.to_path_buf(), info, rows, reply };
+        self.commits
+            .send(job)
+            .await
+            .map_err(|_| BookError::Invalid("the coordinator is shutting down".into()))?;
+        answer.await.map_err(|_| BookError::Invalid("the coordinator is shutting down".into()))?
     }
 
     pub async fn status(&self, campaign: Option<&str>) -> Result<Vec<CampaignStatus>> {
@@ -512,4 +489,131 @@ impl Book {
         }
         Ok(out)
     }
+}
+
+/// Takes verified shards in batches: one transaction, one sync, then every reply.
+async fn committer(
+    mut conn: sqlx::SqliteConnection,
+    data: PathBuf,
+    write: Arc<Mutex<()>>,
+    mut rx: mpsc::Receiver<CommitJob>,
+) {
+    while let Some(first) = rx.recv().await {
+        let mut jobs = vec![first];
+        while jobs.len() < COMMIT_BATCH {
+            match rx.try_recv() {
+                Ok(j) => jobs.push(j),
+                Err(_) => break,
+            }
+        }
+        let _w = write.lock().await;
+        let mut moved = Vec::new();
+        let results = commit_batch(&mut conn, &data, &mut jobs, &mut moved).await;
+        match results {
+            Ok(results) => {
+                for (job, r) in jobs.into_iter().zip(results) {
+                    let _ = job.reply.send(Ok(r));
+                }
+            }
+            Err(e) => {
+                // Nothing was committed: files moved into place are not shards of the index
+                // (their workers still hold their copies and retry).
+                for m in moved {
+                    let _ = std::fs::remove_file(&m);
+                }
+                let msg = e.to_string();
+                tracing::error!("intake commit failed: {msg}");
+                for job in jobs {
+                    let _ = job.reply.send(Err(BookError::Invalid(format!("intake commit failed: {msg}"))));
+                }
+            }
+        }
+    }
+}
+
+async fn commit_batch(
+    conn: &mut sqlx::SqliteConnection,
+    data: &Path,
+    jobs: &mut [CommitJob],
+    moved: &mut Vec<PathBuf>,
+) -> Result<Vec<Completion>> {
+    use sqlx::Connection;
+    let mut tx = conn.begin().await?;
+    let mut results = Vec::with_capacity(jobs.len());
+    let mut dirs = std::collections::BTreeSet::new();
+    for job in jobs.iter_mut() {
+        let state: String = sqlx::query("SELECT state FROM units WHERE campaign_id = ? AND unit = ?")
+            .bind(job.cid)
+            .bind(job.unit as i64)
+            .fetch_one(&mut *tx)
+            .await?
+            .get(0);
+        if state == "done" {
+            let _ = std::fs::remove_file(&job.file);
+            results.push(Completion::Duplicate);
+            continue;
+        }
+        let dir = data.join(h2r_storage::index::SHARD_DIR).join(&job.campaign);
+        std::fs::create_dir_all(&dir).map_err(|source| BookError::Io { path: dir.clone(), source })?;
+        let target = dir.join(format!("unit-{:08}.mcap", job.unit));
+        // A file here that the index does not know is an orphan of a crash between move and
+        // commit: it was never acknowledged, and this shard replaces it.
+        std::fs::rename(&job.file, &target)
+            .map_err(|source| BookError::Io { path: target.clone(), source })?;
+        moved.push(target.clone());
+        dirs.insert(dir);
+        job.info.path = target.clone();
+        let shard_id = add_shard_tx(&mut tx, data, job.cid, &job.info, &job.rows).await?;
+        sqlx::query(
+            "UPDATE units SET state = 'done', shard_id = ?, done_ms = ?, lease_id = NULL, deadline_ms = NULL \
+             WHERE campaign_id = ? AND unit = ?",
+        )
+        .bind(shard_id)
+        .bind(now_ms())
+        .bind(job.cid)
+        .bind(job.unit as i64)
+        .execute(&mut *tx)
+        .await?;
+        results.push(Completion::Accepted { shard: relative_path(data, &target) });
+    }
+    // The renames must be on disk before the index says the shards exist.
+    for d in dirs {
+        if let Ok(f) = std::fs::File::open(&d) {
+            let _ = f.sync_all();
+        }
+    }
+    tx.commit().await?;
+    Ok(results)
+}
+
+type Checked = (
+    Vec<h2r_storage::index::EpisodeRow>,
+    Vec<h2r_storage::shard::EpisodeEntry>,
+    h2r_storage::shard::ShardMeta,
+    u64,
+);
+
+/// The shard holds exactly the unit's seeds, made with the campaign's preset and planner.
+fn check_shard(file: &Path, spec: &CampaignSpec, unit: u64, lease_id: &str) -> Result<Checked> {
+    let seeds = spec.unit_seeds(unit);
+    let reader = ShardReader::open(file)
+        .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: {e}")))?;
+    let got: Vec<u64> = reader.episodes().iter().map(|e| e.seed).collect();
+    let mut sorted = got.clone();
+    sorted.sort_unstable();
+    if sorted != seeds.clone().collect::<Vec<_>>() {
+        return Err(BookError::Invalid(format!(
+            "shard for unit {unit} of '{}' must hold seeds {}..{} exactly once, holds {:?}",
+            spec.name, seeds.start, seeds.end, got
+        )));
+    }
+    let summaries = reader.summaries().map_err(|e| BookError::Invalid(e.to_string()))?;
+    if let Some((i, _)) = summaries.iter().find(|(i, _)| i.preset != spec.preset || i.planner != spec.planner)
+    {
+        return Err(BookError::Invalid(format!(
+            "shard for unit {unit} was made with {} / {}, the campaign is {} / {}",
+            i.preset, i.planner, spec.preset, spec.planner
+        )));
+    }
+    Ok((rows_of(&summaries, reader.episodes()), reader.episodes().to_vec(), reader.meta(), reader.bytes()))
 }

@@ -99,10 +99,10 @@ pub async fn serve(
     listener: TcpListener,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
-    let index = Index::open(&config.data).await?;
+    let index = Index::open_for_service(&config.data).await?;
     clean_up(&index).await?;
     let lease_ms = config.lease.as_millis() as i64;
-    let book = Arc::new(Book::new(index, lease_ms));
+    let book = Arc::new(Book::open(index, lease_ms).await.map_err(|e| ServeError::Io(e.to_string()))?);
     let metrics = Arc::new(Metrics::default());
     let heartbeat_seconds = (config.lease.as_secs() / 4).max(1) as u32;
     let svc = || Service { book: book.clone(), metrics: metrics.clone(), heartbeat_seconds };

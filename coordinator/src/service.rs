@@ -231,7 +231,11 @@ impl Service {
             format!("checksum mismatch: header {}, received bytes hash to {got}", h.sha256),
         )?;
         let f = f.into_inner().map_err(|e| io(e.into_error()))?;
-        f.sync_all().map_err(io)?;
+        // The sync waits on the disk: off the async threads.
+        tokio::task::spawn_blocking(move || f.sync_all())
+            .await
+            .map_err(|e| Status::internal(e.to_string()))?
+            .map_err(io)?;
         Ok(())
     }
 }

@@ -113,11 +113,14 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         admin.create_campaign(pb::CreateCampaignRequest { spec: Some(spec("lease", a.units, 1)) }).await?;
         let scratch = dir.path().join("scratch");
         std::fs::create_dir_all(&scratch)?;
+        // The workers' shards are made before the clock starts: this measures the coordinator.
+        let shards: Arc<Vec<(Vec<u8>, String)>> =
+            Arc::new((0..a.units).map(|s| tiny_shard(&scratch, s)).collect::<anyhow::Result<_>>()?);
         let done = Arc::new(AtomicU64::new(0));
         let start = Instant::now();
         let mut tasks = Vec::new();
         for i in 0..a.workers {
-            let (url, done, scratch) = (url.clone(), done.clone(), scratch.clone());
+            let (url, done, shards) = (url.clone(), done.clone(), shards.clone());
             tasks.push(tokio::spawn(async move {
                 let mut c = h2r_worker::client::worker(&url, None).await.map_err(anyhow::Error::msg)?;
                 let id = c
@@ -135,7 +138,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
                         .await?
                         .into_inner();
                     let Some(l) = r.leases.into_iter().next() else { break };
-                    let (bytes, sha256) = tiny_shard(&scratch, l.seed_start)?;
+                    let (bytes, sha256) = shards[l.seed_start as usize].clone();
                     let header = pb::CompleteHeader {
                         lease_id: l.lease_id,
                         sha256,

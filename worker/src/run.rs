@@ -176,7 +176,17 @@ async fn work(
     };
     let outcome = upload(c, lease, &path, &sha256, bytes).await;
     let _ = std::fs::remove_file(&path);
-    let r = outcome?;
+    let r = match outcome {
+        Ok(r) => r,
+        // Refused (unknown lease, a check failed): the unit goes back to the queue by expiry;
+        // this worker goes on with other units.
+        Err(Fatal(e)) => {
+            tracing::error!(lease = %lease.lease_id, "upload refused: {e:#}");
+            report.failed += 1;
+            return Ok(());
+        }
+        Err(e) => return Err(e),
+    };
     report.units += 1;
     if r.result == "duplicate" {
         report.duplicates += 1;

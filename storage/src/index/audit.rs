@@ -153,7 +153,7 @@ pub async fn rebuild(data: &Path) -> Result<RebuildReport> {
     let tmp = data.join(format!(".{INDEX_FILE}.rebuild"));
     remove_db(&tmp);
     let files = shard_files(data)?;
-    let index = Index::open_file(data, &tmp, true).await?;
+    let index = Index::open_file(data, &tmp, true, sqlx::sqlite::SqliteSynchronous::Full).await?;
     let mut rep = RebuildReport::default();
     let mut seen: HashSet<(i64, u64)> = HashSet::new();
     let mut campaigns = HashSet::new();

@@ -49,6 +49,7 @@ pub type Result<T> = std::result::Result<T, IndexError>;
 #[derive(Clone)]
 pub struct Index {
     pool: SqlitePool,
+    options: SqliteConnectOptions,
     data: PathBuf,
     file: PathBuf,
 }
@@ -65,7 +66,22 @@ impl Index {
     pub async fn open(data: &Path) -> Result<Index> {
         std::fs::create_dir_all(data.join(SHARD_DIR))
             .map_err(|source| IndexError::Io { path: data.to_path_buf(), source })?;
-        Self::open_file(data, &data.join(INDEX_FILE), true).await
+        Self::open_file(data, &data.join(INDEX_FILE), true, SqliteSynchronous::Full).await
+    }
+
+    /// Like [`Index::open`], for a service: pooled connections commit with `synchronous =
+    /// NORMAL` (a commit survives the process being killed, not a power cut), and
+    /// [`Index::durable_connection`] gives `FULL` commits for what must survive anything.
+    pub async fn open_for_service(data: &Path) -> Result<Index> {
+        std::fs::create_dir_all(data.join(SHARD_DIR))
+            .map_err(|source| IndexError::Io { path: data.to_path_buf(), source })?;
+        Self::open_file(data, &data.join(INDEX_FILE), true, SqliteSynchronous::Normal).await
+    }
+
+    /// A connection of its own whose commits are synced to disk before they return.
+    pub async fn durable_connection(&self) -> Result<sqlx::SqliteConnection> {
+        use sqlx::ConnectOptions;
+        self.options.clone().synchronous(SqliteSynchronous::Full).connect().await.map_err(self.db())
     }
 
     /// Opens the index of `data`, which must exist.
@@ -79,27 +95,28 @@ impl Index {
                 ),
             });
         }
-        Self::open_file(data, &file, false).await
+        Self::open_file(data, &file, false, SqliteSynchronous::Full).await
     }
 
-    async fn open_file(data: &Path, file: &Path, create: bool) -> Result<Index> {
+    async fn open_file(data: &Path, file: &Path, create: bool, sync: SqliteSynchronous) -> Result<Index> {
         let db = |source| IndexError::Db { path: file.to_path_buf(), source };
         let opts = SqliteConnectOptions::from_str(&format!("sqlite://{}", file.display()))
             .map_err(db)?
             .create_if_missing(create)
             .journal_mode(SqliteJournalMode::Wal)
-            .synchronous(SqliteSynchronous::Full)
+            .synchronous(sync)
             .foreign_keys(true)
             .busy_timeout(Duration::from_secs(30))
             // 64 MiB of page cache: index updates of large batches stay in memory.
             .pragma("cache_size", "-65536")
             .pragma("temp_store", "memory");
-        let pool = SqlitePoolOptions::new().max_connections(4).connect_with(opts).await.map_err(db)?;
+        let pool =
+            SqlitePoolOptions::new().max_connections(4).connect_with(opts.clone()).await.map_err(db)?;
         MIGRATOR
             .run(&pool)
             .await
             .map_err(|source| IndexError::Migrate { path: file.to_path_buf(), source })?;
-        Ok(Index { pool, data: data.to_path_buf(), file: file.to_path_buf() })
+        Ok(Index { pool, options: opts, data: data.to_path_buf(), file: file.to_path_buf() })
     }
 
     pub fn pool(&self) -> &SqlitePool {
