@@ -254,7 +254,13 @@ fn duplicate_and_malformed_completions_are_fenced() {
     let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
     rt.block_on(async {
         let url = format!("http://{addr}");
-        let mut c = h2r_worker::client::worker(&url, Some("tok")).await.unwrap();
+        let mut c = h2r_worker::client::worker(&h2r_worker::client::Target {
+            url: url.clone(),
+            ca: None,
+            token: Some("tok".into()),
+        })
+        .await
+        .unwrap();
         let id = c
             .register(pb::RegisterRequest { hostname: "test".into(), threads: 1, version: "t".into() })
             .await
@@ -349,4 +355,88 @@ fn duplicate_and_malformed_completions_are_fenced() {
         assert!(e.message().contains("max_units 0"), "{}", e.message());
     });
     assert_complete(&data, 5..7);
+}
+
+#[test]
+fn tls_coordinator_talks_only_tls() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let run = |args: &[&str]| {
+        Command::new("openssl")
+            .args(args)
+            .current_dir(d)
+            .output()
+            .map(|o| o.status.success())
+            .unwrap_or(false)
+    };
+    let ext = d.join("ext.cnf");
+    std::fs::write(&ext, "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n").unwrap();
+    let made = run(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "ca.key",
+        "-out",
+        "ca.pem",
+        "-days",
+        "1",
+        "-subj",
+        "/CN=h2r-test-ca",
+    ]) && run(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-keyout",
+        "key.pem",
+        "-out",
+        "req.csr",
+        "-subj",
+        "/CN=localhost",
+    ]) && run(&[
+        "x509",
+        "-req",
+        "-in",
+        "req.csr",
+        "-CA",
+        "ca.pem",
+        "-CAkey",
+        "ca.key",
+        "-CAcreateserial",
+        "-out",
+        "cert.pem",
+        "-days",
+        "1",
+        "-extfile",
+        "ext.cnf",
+    ]);
+    if !made {
+        eprintln!("SKIPPED: openssl is needed to make test certificates");
+        return;
+    }
+    let data = d.join("data");
+    let mut p = spawn(&[
+        "coordinator",
+        "--listen",
+        "127.0.0.1:0",
+        "--data",
+        data.to_str().unwrap(),
+        "--tls-cert",
+        d.join("cert.pem").to_str().unwrap(),
+        "--tls-key",
+        d.join("key.pem").to_str().unwrap(),
+    ]);
+    let mut line = String::new();
+    BufReader::new(p.0.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
+    let port = line.trim().rsplit(':').next().unwrap().to_string();
+    let ca = d.join("ca.pem");
+    let https = format!("https://localhost:{port}");
+    let s = json(&["status", "--coordinator", &https, "--tls-ca", ca.to_str().unwrap(), "--format", "json"]);
+    assert!(s["campaigns"].as_array().unwrap().is_empty());
+    let err = fails(&["status", "--coordinator", &https]);
+    assert!(err.contains("--tls-ca"), "{err}");
+    fails(&["status", "--coordinator", &format!("http://127.0.0.1:{port}")]);
 }

@@ -28,6 +28,8 @@ pub struct Config {
     pub lease: Duration,
     /// Prometheus text metrics served here when set.
     pub metrics: Option<SocketAddr>,
+    /// TLS (rustls): the server's certificate chain and private key, PEM.
+    pub tls: Option<(Vec<u8>, Vec<u8>)>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -128,7 +130,12 @@ pub async fn serve(
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
     let admin = AdminServer::new(svc()).max_decoding_message_size(MAX_MESSAGE_BYTES);
     tracing::info!(addr = ?listener.local_addr().ok(), data = %config.data.display(), "coordinator serving");
-    tonic::transport::Server::builder()
+    let mut server = tonic::transport::Server::builder();
+    if let Some((cert, key)) = &config.tls {
+        let identity = tonic::transport::Identity::from_pem(cert, key);
+        server = server.tls_config(tonic::transport::ServerTlsConfig::new().identity(identity))?;
+    }
+    server
         .add_service(tonic::service::interceptor::InterceptedService::new(worker, move |r: Request<()>| {
             check_token(&t1, &r).map(|_| r)
         }))

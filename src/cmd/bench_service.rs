@@ -90,13 +90,19 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             token: None,
             lease: Duration::from_secs(60),
             metrics: None,
+            tls: None,
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
             let _ = stopped.await;
         }));
         let mut admin = loop {
-            if let Ok(c) = h2r_worker::client::admin(&url, None).await {
+            if let Ok(c) = h2r_worker::client::admin(&h2r_worker::client::Target {
+                url: url.clone(),
+                ..Default::default()
+            })
+            .await
+            {
                 break c;
             }
             tokio::time::sleep(Duration::from_millis(20)).await;
@@ -122,7 +128,12 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         for i in 0..a.workers {
             let (url, done, shards) = (url.clone(), done.clone(), shards.clone());
             tasks.push(tokio::spawn(async move {
-                let mut c = h2r_worker::client::worker(&url, None).await.map_err(anyhow::Error::msg)?;
+                let mut c = h2r_worker::client::worker(&h2r_worker::client::Target {
+                    url: url.clone(),
+                    ..Default::default()
+                })
+                .await
+                .map_err(anyhow::Error::msg)?;
                 let id = c
                     .register(pb::RegisterRequest {
                         hostname: format!("sim-{i}"),

@@ -75,13 +75,19 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             token: None,
             lease: Duration::from_secs(60),
             metrics: None,
+            tls: None,
         };
         let (stop_server, server_stopped) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
             let _ = server_stopped.await;
         }));
         let mut admin = loop {
-            match h2r_worker::client::admin(&url, None).await {
+            match h2r_worker::client::admin(&h2r_worker::client::Target {
+                url: url.clone(),
+                ..Default::default()
+            })
+            .await
+            {
                 Ok(c) => break c,
                 Err(e) if server.is_finished() => bail!("coordinator: {e}"),
                 Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
@@ -116,8 +122,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         let mut tasks = Vec::new();
         for i in 0..workers {
             let cfg = h2r_worker::WorkerConfig {
-                url: url.clone(),
-                token: None,
+                target: h2r_worker::client::Target { url: url.clone(), ..Default::default() },
                 threads: 1,
                 scratch: scratch_dir(&a.out, i),
                 exit_when_drained: true,

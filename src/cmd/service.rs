@@ -32,6 +32,18 @@ pub fn url(s: &str) -> String {
     if s.contains("://") { s.to_string() } else { format!("http://{s}") }
 }
 
+fn target(
+    coordinator: &str,
+    token: Option<String>,
+    ca: &Option<PathBuf>,
+) -> anyhow::Result<h2r_worker::client::Target> {
+    let ca = ca
+        .as_ref()
+        .map(|p| std::fs::read(p).with_context(|| format!("--tls-ca {}", p.display())))
+        .transpose()?;
+    Ok(h2r_worker::client::Target { url: url(coordinator), ca, token })
+}
+
 /// Resolves when SIGINT or SIGTERM arrives.
 pub async fn signalled() {
     let mut term =
@@ -59,6 +71,12 @@ pub struct CoordinatorArgs {
     /// Serve Prometheus metrics on this address.
     #[arg(long)]
     metrics: Option<SocketAddr>,
+    /// TLS: the server's certificate chain (PEM); needs --tls-key.
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// TLS: the server's private key (PEM).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
 }
 
 pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
@@ -68,6 +86,13 @@ pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
     }
     let addr: SocketAddr =
         a.listen.parse().with_context(|| format!("--listen '{}': expected HOST:PORT", a.listen))?;
+    let tls = match (&a.tls_cert, &a.tls_key) {
+        (Some(c), Some(k)) => Some((
+            std::fs::read(c).with_context(|| format!("--tls-cert {}", c.display()))?,
+            std::fs::read(k).with_context(|| format!("--tls-key {}", k.display()))?,
+        )),
+        _ => None,
+    };
     super::block_on_multi(async move {
         let listener =
             tokio::net::TcpListener::bind(addr).await.with_context(|| format!("--listen {addr}"))?;
@@ -79,6 +104,7 @@ pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
             token,
             lease: Duration::from_secs_f64(a.lease_seconds),
             metrics: a.metrics,
+            tls,
         };
         h2r_coordinator::serve(config, listener, signalled())
             .await
@@ -97,6 +123,9 @@ pub struct WorkerArgs {
     threads: Option<usize>,
     #[arg(long)]
     token_file: Option<PathBuf>,
+    /// The CA certificate (PEM) that signed the coordinator's, for https:// coordinators.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
     /// Where shards wait for upload (default: a directory under the system's temporary one).
     #[arg(long)]
     scratch: Option<PathBuf>,
@@ -124,8 +153,7 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     let scratch =
         a.scratch.unwrap_or_else(|| std::env::temp_dir().join(format!("h2r-worker-{}", std::process::id())));
     let cfg = h2r_worker::WorkerConfig {
-        url: url(&a.coordinator),
-        token,
+        target: target(&a.coordinator, token, &a.tls_ca)?,
         threads,
         scratch: scratch.clone(),
         exit_when_drained: a.exit_when_drained,
@@ -170,6 +198,9 @@ pub struct ClientArgs {
     coordinator: String,
     #[arg(long)]
     token_file: Option<PathBuf>,
+    /// The CA certificate (PEM) that signed the coordinator's, for https:// coordinators.
+    #[arg(long)]
+    tls_ca: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -203,7 +234,7 @@ pub struct CancelArgs {
 
 async fn admin(c: &ClientArgs) -> anyhow::Result<h2r_worker::client::Admin> {
     let token = read_token(&c.token_file)?;
-    h2r_worker::client::admin(&url(&c.coordinator), token.as_deref()).await.map_err(anyhow::Error::msg)
+    h2r_worker::client::admin(&target(&c.coordinator, token, &c.tls_ca)?).await.map_err(anyhow::Error::msg)
 }
 
 fn rpc(s: tonic::Status) -> anyhow::Error {

@@ -29,19 +29,41 @@ fn auth(token: Option<&str>) -> Result<Auth, String> {
         .map(Auth)
 }
 
-async fn channel(url: &str) -> Result<Channel, String> {
-    let ep = Endpoint::from_shared(url.to_string()).map_err(|e| format!("--coordinator {url}: {e}"))?;
+/// How to reach the coordinator: its URL (`https://` for TLS), the CA certificate (PEM) that
+/// signed its certificate, and the bearer token.
+#[derive(Clone, Debug, Default)]
+pub struct Target {
+    pub url: String,
+    pub ca: Option<Vec<u8>>,
+    pub token: Option<String>,
+}
+
+async fn channel(t: &Target) -> Result<Channel, String> {
+    let url = &t.url;
+    let mut ep = Endpoint::from_shared(url.to_string()).map_err(|e| format!("--coordinator {url}: {e}"))?;
+    if url.starts_with("https://") {
+        let mut tls = tonic::transport::ClientTlsConfig::new();
+        match &t.ca {
+            Some(ca) => tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(ca)),
+            None => {
+                return Err(format!(
+                    "--coordinator {url}: https needs --tls-ca (the CA certificate that signed the coordinator's)"
+                ));
+            }
+        }
+        ep = ep.tls_config(tls).map_err(|e| format!("--coordinator {url}: {e}"))?;
+    }
     ep.connect_timeout(std::time::Duration::from_secs(5))
         .connect()
         .await
         .map_err(|e| format!("--coordinator {url}: cannot connect: {e}"))
 }
 
-pub async fn worker(url: &str, token: Option<&str>) -> Result<Worker, String> {
-    let c = WorkerClient::with_interceptor(channel(url).await?, auth(token)?);
+pub async fn worker(t: &Target) -> Result<Worker, String> {
+    let c = WorkerClient::with_interceptor(channel(t).await?, auth(t.token.as_deref())?);
     Ok(c.max_decoding_message_size(MAX_MESSAGE_BYTES).max_encoding_message_size(MAX_MESSAGE_BYTES))
 }
 
-pub async fn admin(url: &str, token: Option<&str>) -> Result<Admin, String> {
-    Ok(AdminClient::with_interceptor(channel(url).await?, auth(token)?))
+pub async fn admin(t: &Target) -> Result<Admin, String> {
+    Ok(AdminClient::with_interceptor(channel(t).await?, auth(t.token.as_deref())?))
 }

@@ -20,8 +20,7 @@ use crate::policies::make_policy;
 
 #[derive(Clone, Debug)]
 pub struct WorkerConfig {
-    pub url: String,
-    pub token: Option<String>,
+    pub target: client::Target,
     pub threads: usize,
     /// Where shards wait for upload.
     pub scratch: PathBuf,
@@ -82,7 +81,7 @@ async fn session(
     stop: &AtomicBool,
     report: &mut WorkerReport,
 ) -> Result<(), SessionError> {
-    let mut c = client::worker(&cfg.url, cfg.token.as_deref()).await.map_err(Retry)?;
+    let mut c = client::worker(&cfg.target).await.map_err(Retry)?;
     let reg = c
         .register(pb::RegisterRequest {
             hostname: cfg.hostname.clone(),
