@@ -8,6 +8,7 @@ use h2r_storage::shard::{ShardInfo, ShardReader};
 use rand::Rng;
 use sqlx::Row;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicI64, Ordering};
 
 use tokio::sync::{Mutex, mpsc, oneshot};
 
@@ -93,6 +94,9 @@ pub struct Book {
     write: Arc<Mutex<()>>,
     pub lease_ms: i64,
     commits: mpsc::Sender<CommitJob>,
+    last_expiry: AtomicI64,
+    /// Campaign specs never change once created.
+    specs: Mutex<std::collections::HashMap<i64, CampaignSpec>>,
 }
 
 /// A verified shard waiting for the committer.
@@ -142,7 +146,7 @@ impl Book {
         let write = Arc::new(Mutex::new(()));
         let (commits, rx) = mpsc::channel(1024);
         tokio::spawn(committer(conn, index.data_dir().to_path_buf(), write.clone(), rx));
-        Ok(Book { index, write, lease_ms, commits })
+        Ok(Book { index, write, lease_ms, commits, last_expiry: AtomicI64::new(0), specs: Mutex::default() })
     }
 
     fn pool(&self) -> &sqlx::SqlitePool {
@@ -236,7 +240,11 @@ impl Book {
         let _w = self.write.lock().await;
         let now = now_ms();
         let mut tx = self.pool().begin().await?;
-        self.expire(&mut tx, now).await?;
+        // Expiry is a scan of the leased units: often enough at a tenth of a second.
+        if now - self.last_expiry.load(Ordering::Relaxed) >= 100 {
+            self.expire(&mut tx, now).await?;
+            self.last_expiry.store(now, Ordering::Relaxed);
+        }
         let mut picked: Vec<(i64, u64)> = sqlx::query(
             "SELECT u.campaign_id, u.unit FROM units u JOIN campaigns c ON c.id = u.campaign_id \
              WHERE u.state = 'pending' AND c.state = 'active' ORDER BY u.campaign_id, u.unit LIMIT ?",
@@ -303,17 +311,19 @@ impl Book {
             .bind(now)
             .execute(&mut *tx)
             .await?;
-            let spec = sqlx::query(concat!("SELECT ", campaign_columns!(), " FROM campaigns WHERE id = ?"))
-                .bind(cid)
-                .fetch_one(&mut *tx)
-                .await?;
-            leases.push(Lease {
-                lease_id: id,
-                spec: spec_of(&spec),
-                unit,
-                deadline_ms: deadline,
-                attempt: attempt as u32,
-            });
+            let spec = match self.specs.lock().await.get(&cid) {
+                Some(s) => s.clone(),
+                None => {
+                    let r =
+                        sqlx::query(concat!("SELECT ", campaign_columns!(), " FROM campaigns WHERE id = ?"))
+                            .bind(cid)
+                            .fetch_one(&mut *tx)
+                            .await?;
+                    spec_of(&r)
+                }
+            };
+            self.specs.lock().await.insert(cid, spec.clone());
+            leases.push(Lease { lease_id: id, spec, unit, deadline_ms: deadline, attempt: attempt as u32 });
         }
         let drained = if leases.is_empty() {
             let open: i64 = sqlx::query(
