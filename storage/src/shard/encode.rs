@@ -71,22 +71,10 @@ pub fn encode_episode(e: &Episode, base: u64) -> Vec<Encoded> {
 fn transforms(s: &Step, t: u64) -> fx::FrameTransforms {
     let q: robot::Joints = s.joints[..7].try_into().expect("7 arm joints");
     let fk = robot::fk(&q, s.joints[7]).in_frame(&robot::base_pose());
-    let links = [
-        Link::Link0,
-        Link::Link1,
-        Link::Link2,
-        Link::Link3,
-        Link::Link4,
-        Link::Link5,
-        Link::Link6,
-        Link::Link7,
-        Link::Link8,
-        Link::Hand,
-        Link::LeftFinger,
-        Link::RightFinger,
-    ];
+    // Every frame with a body: the chain up to the fingers (TCP and tip are only points).
+    let links = Link::ALL.iter().filter(|l| !matches!(l, Link::Tcp | Link::Tip));
     let mut transforms: Vec<fx::FrameTransform> =
-        links.iter().map(|l| transform(l.name(), fk.pose(*l), t)).collect();
+        links.map(|l| transform(l.name(), fk.pose(*l), t)).collect();
     transforms.push(transform("object", &s.object_pose, t));
     transforms.push(transform("human_hand", &s.hand_pose, t));
     fx::FrameTransforms { transforms }
@@ -185,24 +173,12 @@ fn entity(id: &str, frame: &str, t: u64) -> fx::SceneEntity {
 
 /// The robot's link surfaces, the same in every episode.
 static ROBOT_ENTITIES: LazyLock<Vec<(String, fx::TriangleListPrimitive)>> = LazyLock::new(|| {
-    [
-        Link::Link0,
-        Link::Link1,
-        Link::Link2,
-        Link::Link3,
-        Link::Link4,
-        Link::Link5,
-        Link::Link6,
-        Link::Link7,
-        Link::Hand,
-        Link::LeftFinger,
-        Link::RightFinger,
-    ]
-    .iter()
-    .filter_map(|l| {
-        robot::link_mesh(*l).map(|m| (l.name().to_string(), triangles(&m, color(0.9, 0.9, 0.92, 1.0))))
-    })
-    .collect()
+    Link::ALL
+        .iter()
+        .filter_map(|l| {
+            robot::link_mesh(*l).map(|m| (l.name().to_string(), triangles(&m, color(0.9, 0.9, 0.92, 1.0))))
+        })
+        .collect()
 });
 
 /// Entity ids of the scene update that carry the episode's own geometry.
