@@ -33,8 +33,10 @@ pub struct Args {
     /// Worker tasks, one episode thread each (default: all cores).
     #[arg(long)]
     workers: Option<usize>,
-    #[arg(long, default_value_t = 32)]
-    unit_size: u64,
+    /// Seeds per work unit (and shard). Default: a 64th of the seeds, 1 to 32, so that small
+    /// runs keep every worker busy to the end.
+    #[arg(long)]
+    unit_size: Option<u64>,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -63,7 +65,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if workers == 0 {
         bail!("--workers must be at least 1");
     }
-    if a.unit_size == 0 {
+    let unit_size = a.unit_size.unwrap_or(((range.end - range.start) / 64).clamp(1, 32));
+    if unit_size == 0 {
         bail!("--unit-size must be at least 1");
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
@@ -100,7 +103,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             planner_params: "{}".into(),
             seed_start: range.start,
             seed_end: range.end,
-            unit_size: a.unit_size,
+            unit_size,
         };
         admin.create_campaign(pb::CreateCampaignRequest { spec: Some(spec) }).await.map_err(|s| {
             anyhow::anyhow!(
