@@ -91,6 +91,20 @@ fn assert_complete(data: &Path, seeds: std::ops::Range<i64>) {
     assert_eq!(got, seeds.collect::<Vec<_>>(), "each seed indexed exactly once");
     let v = json(&["index", "verify", "--data", d, "--format", "json"]);
     assert_eq!(v["problems"].as_array().unwrap().len(), 0, "{v}");
+    // The shards alone give the same index.
+    let copy = tempfile::tempdir().unwrap();
+    let shards = copy.path().join("shards");
+    let status = Command::new("cp")
+        .args(["-r", data.join("shards").to_str().unwrap(), shards.to_str().unwrap()])
+        .status();
+    assert!(status.unwrap().success());
+    let c = copy.path().to_str().unwrap();
+    let r = json(&["index", "rebuild", "--data", c, "--format", "json"]);
+    assert_eq!(r["episodes"].as_i64().unwrap(), got.len() as i64, "{r}");
+    let rows2 = json(&["index", "query", "--data", c, "--format", "json"]);
+    let mut got2: Vec<i64> = rows2.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
+    got2.sort_unstable();
+    assert_eq!(got, got2);
 }
 
 #[test]

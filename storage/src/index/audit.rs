@@ -53,20 +53,26 @@ pub fn file_sha256(path: &Path) -> std::io::Result<String> {
     Ok(hex::encode(h.finalize()))
 }
 
-/// Every complete shard file under `DIR/shards`, sorted (temporary `.partial` files excluded).
+/// Every complete shard file under `DIR/shards` and its subdirectories (the coordinator files
+/// shards by campaign), sorted; hidden files (`.NAME.partial` while written) excluded.
 pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
-    let dir = data.join(SHARD_DIR);
-    let io = |source| IndexError::Io { path: dir.clone(), source };
     let mut files = Vec::new();
-    if !dir.exists() {
-        return Ok(files);
-    }
-    for e in std::fs::read_dir(&dir).map_err(io)? {
-        let p = e.map_err(io)?.path();
-        if p.extension().is_some_and(|x| x == "mcap")
-            && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
-        {
-            files.push(p);
+    let mut dirs = vec![data.join(SHARD_DIR)];
+    while let Some(dir) = dirs.pop() {
+        if !dir.exists() {
+            continue;
+        }
+        let io = |source| IndexError::Io { path: dir.clone(), source };
+        for e in std::fs::read_dir(&dir).map_err(io)? {
+            let p = e.map_err(io)?.path();
+            if p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
+                continue;
+            }
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|x| x == "mcap") {
+                files.push(p);
+            }
         }
     }
     files.sort();
