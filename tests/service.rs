@@ -94,10 +94,10 @@ fn assert_complete(data: &Path, seeds: std::ops::Range<i64>) {
     // The shards alone give the same index.
     let copy = tempfile::tempdir().unwrap();
     let shards = copy.path().join("shards");
-    let status = Command::new("cp")
+    let copied = Command::new("cp")
         .args(["-r", data.join("shards").to_str().unwrap(), shards.to_str().unwrap()])
         .status();
-    assert!(status.unwrap().success());
+    assert!(copied.unwrap().success());
     let c = copy.path().to_str().unwrap();
     let r = json(&["index", "rebuild", "--data", c, "--format", "json"]);
     assert_eq!(r["episodes"].as_i64().unwrap(), got.len() as i64, "{r}");
@@ -105,6 +105,14 @@ fn assert_complete(data: &Path, seeds: std::ops::Range<i64>) {
     let mut got2: Vec<i64> = rows2.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
     got2.sort_unstable();
     assert_eq!(got, got2);
+    // A coordinator on the rebuilt directory knows every unit is done: nothing to lease.
+    let token = copy.path().join("token");
+    std::fs::write(&token, "t\n").unwrap();
+    let (_c, addr) = coordinator(copy.path(), "127.0.0.1:0", &token);
+    let s = status(&addr, &token);
+    for c in s["campaigns"].as_array().unwrap() {
+        assert_eq!(c["seeds"]["done"], c["seeds"]["total"], "{c}");
+    }
 }
 
 #[test]

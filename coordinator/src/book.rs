@@ -518,26 +518,39 @@ async fn committer(
         }
         let _w = write.lock().await;
         let mut moved = Vec::new();
-        let results = commit_batch(&mut conn, &data, &mut jobs, &mut moved).await;
-        match results {
+        match commit_batch(&mut conn, &data, &mut jobs, &mut moved).await {
             Ok(results) => {
                 for (job, r) in jobs.into_iter().zip(results) {
                     let _ = job.reply.send(Ok(r));
                 }
             }
             Err(e) => {
-                // Nothing was committed: files moved into place are not shards of the index
-                // (their workers still hold their copies and retry).
-                for m in moved {
-                    let _ = std::fs::remove_file(&m);
-                }
-                let msg = e.to_string();
-                tracing::error!("intake commit failed: {msg}");
+                // Nothing was committed: the files go back where they were received, and each
+                // job is tried alone so that one bad shard does not fail the others.
+                undo(&moved);
+                tracing::warn!("intake batch of {} failed ({e}); committing one by one", jobs.len());
                 for job in jobs {
-                    let _ = job.reply.send(Err(BookError::Invalid(format!("intake commit failed: {msg}"))));
+                    let mut one = [job];
+                    let mut m = Vec::new();
+                    let r = commit_batch(&mut conn, &data, &mut one, &mut m).await;
+                    if r.is_err() {
+                        undo(&m);
+                    }
+                    let [job] = one;
+                    let _ = job.reply.send(r.map(|mut v| v.remove(0)).map_err(|e| {
+                        tracing::error!("intake commit failed: {e}");
+                        BookError::Invalid(format!("intake commit failed: {e}"))
+                    }));
                 }
             }
         }
+    }
+}
+
+/// Moves shards back from where an uncommitted batch put them.
+fn undo(moved: &[(PathBuf, PathBuf)]) {
+    for (target, original) in moved {
+        let _ = std::fs::rename(target, original);
     }
 }
 
@@ -545,7 +558,7 @@ async fn commit_batch(
     conn: &mut sqlx::SqliteConnection,
     data: &Path,
     jobs: &mut [CommitJob],
-    moved: &mut Vec<PathBuf>,
+    moved: &mut Vec<(PathBuf, PathBuf)>,
 ) -> Result<Vec<Completion>> {
     use sqlx::Connection;
     let mut tx = conn.begin().await?;
@@ -570,7 +583,7 @@ async fn commit_batch(
         // commit: it was never acknowledged, and this shard replaces it.
         std::fs::rename(&job.file, &target)
             .map_err(|source| BookError::Io { path: target.clone(), source })?;
-        moved.push(target.clone());
+        moved.push((target.clone(), job.file.clone()));
         dirs.insert(dir);
         job.info.path = target.clone();
         let shard_id = add_shard_tx(&mut tx, data, job.cid, &job.info, &job.rows).await?;

@@ -222,6 +222,7 @@ pub async fn rebuild(data: &Path) -> Result<RebuildReport> {
         rep.episodes += rows.len() as u64;
     }
     rep.campaigns = campaigns.len() as u64;
+    restore_units(&index).await.map_err(index.db())?;
     index.close().await;
     let target = data.join(INDEX_FILE);
     remove_db(&target);
@@ -236,4 +237,52 @@ fn remove_db(file: &Path) {
         p.push(suffix);
         let _ = std::fs::remove_file(PathBuf::from(p));
     }
+}
+
+/// The coordinator's unit table from the shards: a shard holding exactly one unit of its
+/// campaign marks that unit done; units below the last done one without a shard are pending.
+async fn restore_units(index: &Index) -> sqlx::Result<()> {
+    let rows = sqlx::query(
+        "SELECT c.id, c.seed_start, c.seed_end, c.unit_size, s.id, MIN(e.seed), MAX(e.seed), COUNT(*) \
+         FROM shards s JOIN campaigns c ON c.id = s.campaign_id JOIN episodes e ON e.shard_id = s.id GROUP BY s.id",
+    )
+    .fetch_all(index.pool())
+    .await?;
+    let mut done: std::collections::BTreeMap<i64, BTreeSet<i64>> = Default::default();
+    let mut tx = index.pool().begin().await?;
+    for r in rows {
+        let (cid, start, end, size, shard): (i64, i64, i64, i64, i64) =
+            (r.get(0), r.get(1), r.get(2), r.get(3), r.get(4));
+        let (lo, hi, n): (i64, i64, i64) = (r.get(5), r.get(6), r.get(7));
+        if size <= 0 || lo < start || (lo - start) % size != 0 {
+            continue;
+        }
+        let unit = (lo - start) / size;
+        let unit_end = (lo + size).min(end);
+        if hi != unit_end - 1 || n != unit_end - lo || !done.entry(cid).or_default().insert(unit) {
+            continue;
+        }
+        sqlx::query("INSERT INTO units (campaign_id, unit, state, attempts, shard_id, done_ms) VALUES (?, ?, 'done', 1, ?, 0)")
+            .bind(cid)
+            .bind(unit)
+            .bind(shard)
+            .execute(&mut *tx)
+            .await?;
+    }
+    for (cid, units) in done {
+        let next = units.last().map(|u| u + 1).unwrap_or(0);
+        for u in (0..next).filter(|u| !units.contains(u)) {
+            sqlx::query("INSERT INTO units (campaign_id, unit, state) VALUES (?, ?, 'pending')")
+                .bind(cid)
+                .bind(u)
+                .execute(&mut *tx)
+                .await?;
+        }
+        sqlx::query("UPDATE campaigns SET next_unit = ? WHERE id = ?")
+            .bind(next)
+            .bind(cid)
+            .execute(&mut *tx)
+            .await?;
+    }
+    tx.commit().await
 }
