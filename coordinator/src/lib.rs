@@ -30,6 +30,9 @@ pub struct Config {
     pub metrics: Option<SocketAddr>,
     /// TLS (rustls): the server's certificate chain and private key, PEM.
     pub tls: Option<(Vec<u8>, Vec<u8>)>,
+    /// Return every lease to the queue at start: for `h2r generate`, whose workers live and
+    /// die with the coordinator, so leases found at start belong to no one.
+    pub reclaim_leases: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -104,6 +107,14 @@ pub async fn serve(
     let index = Index::open_for_service(&config.data).await?;
     clean_up(&index).await?;
     let lease_ms = config.lease.as_millis() as i64;
+    if config.reclaim_leases {
+        sqlx::query(
+            "UPDATE units SET state = 'pending', lease_id = NULL, deadline_ms = NULL WHERE state = 'leased'",
+        )
+        .execute(index.pool())
+        .await
+        .map_err(|e| ServeError::Io(format!("{}: {e}", index.file().display())))?;
+    }
     let book = Arc::new(Book::open(index, lease_ms).await.map_err(|e| ServeError::Io(e.to_string()))?);
     let metrics = Arc::new(Metrics::default());
     let heartbeat_seconds = (config.lease.as_secs() / 4).max(1) as u32;

@@ -91,6 +91,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             lease: Duration::from_secs(60),
             metrics: None,
             tls: None,
+            reclaim_leases: false,
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {

@@ -79,6 +79,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             lease: Duration::from_secs(60),
             metrics: None,
             tls: None,
+            reclaim_leases: true,
         };
         let (stop_server, server_stopped) = tokio::sync::oneshot::channel::<()>();
         let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {

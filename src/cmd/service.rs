@@ -105,6 +105,7 @@ pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
             lease: Duration::from_secs_f64(a.lease_seconds),
             metrics: a.metrics,
             tls,
+            reclaim_leases: false,
         };
         h2r_coordinator::serve(config, listener, signalled())
             .await
