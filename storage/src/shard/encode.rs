@@ -171,12 +171,21 @@ fn entity(id: &str, frame: &str, t: u64) -> fx::SceneEntity {
     }
 }
 
-/// The robot's link surfaces, the same in every episode.
+/// The robot's links as the simulator sees them, the same in every episode: the convex hulls
+/// the physics uses (a small fraction of the full collision meshes' bytes, in every episode).
 static ROBOT_ENTITIES: LazyLock<Vec<(String, fx::TriangleListPrimitive)>> = LazyLock::new(|| {
     Link::ALL
         .iter()
         .filter_map(|l| {
-            robot::link_mesh(*l).map(|m| (l.name().to_string(), triangles(&m, color(0.9, 0.9, 0.92, 1.0))))
+            let (points, tris) = robot::link_hull(*l)?.to_trimesh();
+            let mesh = Mesh {
+                vertices: points
+                    .iter()
+                    .map(|p| Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)))
+                    .collect(),
+                triangles: tris,
+            };
+            Some((l.name().to_string(), triangles(&mesh, color(0.9, 0.9, 0.92, 1.0))))
         })
         .collect()
 });
