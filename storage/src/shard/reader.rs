@@ -123,27 +123,10 @@ impl ShardReader {
 
     pub fn read_entry(&self, entry: &EpisodeEntry) -> Result<Episode> {
         let opts = IndexedReaderOptions::new().starting_at(entry.log_start).ending_before(entry.log_end + 1);
-        let mut reader =
-            IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
         let mut asm = Assembler::default();
-        while let Some(event) = reader.next_event() {
-            match event.map_err(ShardError::mcap(&self.path))? {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    let end = offset as usize + length;
-                    let Some(bytes) = self.map.get(offset as usize..end) else {
-                        return Err(ShardError::invalid(
-                            &self.path,
-                            format!("chunk at {offset} runs past the end"),
-                        ));
-                    };
-                    reader.insert_chunk_record_data(offset, bytes).map_err(ShardError::mcap(&self.path))?;
-                }
-                IndexedReadEvent::Message { header, data } => {
-                    let topic = self.topic(header.channel_id)?;
-                    asm.add(&topic, header.log_time, data).map_err(|w| ShardError::invalid(&self.path, w))?;
-                }
-            }
-        }
+        self.indexed(opts, |topic, t, data| {
+            asm.add(topic, t, data).map_err(|w| ShardError::invalid(&self.path, w))
+        })?;
         let ep = asm
             .finish()
             .map_err(|w| ShardError::invalid(&self.path, format!("episode of seed {}: {w}", entry.seed)))?;
@@ -159,33 +142,18 @@ impl ShardReader {
     /// Each episode's info and outcome (only the chunks holding them are read), in table order.
     pub fn summaries(&self) -> Result<Vec<(EpisodeInfo, EpisodeOutcome)>> {
         let opts = IndexedReaderOptions::new().include_topics([TOPIC_INFO, TOPIC_OUTCOME]);
-        let mut reader =
-            IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
         let mut infos: BTreeMap<u64, EpisodeInfo> = BTreeMap::new();
         let mut outcomes: BTreeMap<u64, EpisodeOutcome> = BTreeMap::new();
-        while let Some(event) = reader.next_event() {
-            match event.map_err(ShardError::mcap(&self.path))? {
-                IndexedReadEvent::ReadChunkRequest { offset, length } => {
-                    let Some(bytes) = self.map.get(offset as usize..offset as usize + length) else {
-                        return Err(ShardError::invalid(
-                            &self.path,
-                            format!("chunk at {offset} runs past the end"),
-                        ));
-                    };
-                    reader.insert_chunk_record_data(offset, bytes).map_err(ShardError::mcap(&self.path))?;
-                }
-                IndexedReadEvent::Message { header, data } => {
-                    let topic = self.topic(header.channel_id)?;
-                    let slot = header.log_time / SLOT_NS;
-                    let bad = |w| ShardError::invalid(&self.path, w);
-                    if topic == TOPIC_INFO {
-                        infos.insert(slot, decode(&topic, data).map_err(bad)?);
-                    } else if topic == TOPIC_OUTCOME {
-                        outcomes.insert(slot, decode(&topic, data).map_err(bad)?);
-                    }
-                }
+        self.indexed(opts, |topic, t, data| {
+            let slot = t / SLOT_NS;
+            let bad = |w| ShardError::invalid(&self.path, w);
+            if topic == TOPIC_INFO {
+                infos.insert(slot, decode(topic, data).map_err(bad)?);
+            } else if topic == TOPIC_OUTCOME {
+                outcomes.insert(slot, decode(topic, data).map_err(bad)?);
             }
-        }
+            Ok(())
+        })?;
         self.episodes
             .iter()
             .map(|e| {
@@ -204,6 +172,35 @@ impl ShardReader {
     /// Every episode in order.
     pub fn iter(&self) -> impl Iterator<Item = Result<Episode>> + '_ {
         self.episodes.iter().map(|e| self.read_entry(e))
+    }
+
+    /// Feeds `f` (topic, log time, bytes) every message the options select, reading only the
+    /// chunks they need out of the mapped file.
+    fn indexed(
+        &self,
+        opts: IndexedReaderOptions,
+        mut f: impl FnMut(&str, u64, &[u8]) -> Result<()>,
+    ) -> Result<()> {
+        let mut reader =
+            IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
+        while let Some(event) = reader.next_event() {
+            match event.map_err(ShardError::mcap(&self.path))? {
+                IndexedReadEvent::ReadChunkRequest { offset, length } => {
+                    let Some(bytes) = self.map.get(offset as usize..offset as usize + length) else {
+                        return Err(ShardError::invalid(
+                            &self.path,
+                            format!("chunk at {offset} runs past the end"),
+                        ));
+                    };
+                    reader.insert_chunk_record_data(offset, bytes).map_err(ShardError::mcap(&self.path))?;
+                }
+                IndexedReadEvent::Message { header, data } => {
+                    let topic = self.topic(header.channel_id)?;
+                    f(&topic, header.log_time, data)?;
+                }
+            }
+        }
+        Ok(())
     }
 
     fn topic(&self, channel: u16) -> Result<String> {
