@@ -3,7 +3,7 @@
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use h2r_proto::v1 as pb;
 use h2r_storage::record::{Episode, EpisodeInfo, EpisodeOutcome};
@@ -83,31 +83,9 @@ fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(Vec<u8>, Stri
 pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
     super::block_on_multi(async move {
         let dir = tempfile::tempdir()?;
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        let url = format!("http://{}", listener.local_addr()?);
-        let config = h2r_coordinator::Config {
-            data: dir.path().join("data"),
-            token: None,
-            lease: Duration::from_secs(60),
-            metrics: None,
-            tls: None,
-            reclaim_leases: false,
-        };
-        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
-            let _ = stopped.await;
-        }));
-        let mut admin = loop {
-            if let Ok(c) = h2r_worker::client::admin(&h2r_worker::client::Target {
-                url: url.clone(),
-                ..Default::default()
-            })
-            .await
-            {
-                break c;
-            }
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        };
+        let local = super::service::LocalCoordinator::start(dir.path().join("data"), false).await?;
+        let url = local.url.clone();
+        let mut admin = local.admin.clone();
         let spec = |name: &str, end: u64, unit: u64| pb::CampaignSpec {
             name: name.into(),
             preset: "t0".into(),
@@ -185,8 +163,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             create_1m_campaign_ms,
             rss_mib: rss_mib("VmRSS:"),
         };
-        let _ = stop.send(());
-        server.await??;
+        local.stop().await?;
         if a.format == Format::Json {
             return print_json(&rep);
         }

@@ -12,7 +12,7 @@ use h2r_proto::v1 as pb;
 use h2r_storage::index::{Filter, Index};
 use serde::Serialize;
 
-use super::service::{cores, scratch_dir, signalled, status_json};
+use super::service::{LocalCoordinator, cores, scratch_dir, signalled, status_json};
 use crate::output::{Format, print_json};
 
 /// The campaign `generate` runs in its directory.
@@ -71,32 +71,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&a.out).with_context(|| format!("--out {}", a.out.display()))?;
     super::block_on_multi(async move {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
-        let url = format!("http://{}", listener.local_addr()?);
-        let config = h2r_coordinator::Config {
-            data: a.out.clone(),
-            token: None,
-            lease: Duration::from_secs(60),
-            metrics: None,
-            tls: None,
-            reclaim_leases: true,
-        };
-        let (stop_server, server_stopped) = tokio::sync::oneshot::channel::<()>();
-        let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
-            let _ = server_stopped.await;
-        }));
-        let mut admin = loop {
-            match h2r_worker::client::admin(&h2r_worker::client::Target {
-                url: url.clone(),
-                ..Default::default()
-            })
-            .await
-            {
-                Ok(c) => break c,
-                Err(e) if server.is_finished() => bail!("coordinator: {e}"),
-                Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
-            }
-        };
+        let local = LocalCoordinator::start(a.out.clone(), true).await?;
+        let url = local.url.clone();
+        let mut admin = local.admin.clone();
         let spec = pb::CampaignSpec {
             name: CAMPAIGN.into(),
             preset: a.benchmark.clone(),
@@ -162,8 +139,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .await
             .map_err(|s| anyhow::anyhow!("{}", s.message()))?;
         let st = status_json(st.into_inner());
-        let _ = stop_server.send(());
-        server.await.context("coordinator task")??;
+        local.stop().await?;
         let _ = std::fs::remove_dir_all(a.out.join(".scratch"));
         let c = &st.campaigns[0];
         let index = Index::open_existing(&a.out).await?;

@@ -437,3 +437,47 @@ pub fn status(a: StatusArgs) -> anyhow::Result<()> {
 pub fn scratch_dir(out: &Path, i: usize) -> PathBuf {
     out.join(".scratch").join(format!("worker-{i}"))
 }
+
+/// A coordinator on a free loopback port inside this process (`generate`, `bench lease`), with
+/// an admin client connected to it.
+pub struct LocalCoordinator {
+    pub url: String,
+    pub admin: h2r_worker::client::Admin,
+    stop: tokio::sync::oneshot::Sender<()>,
+    server: tokio::task::JoinHandle<Result<(), h2r_coordinator::ServeError>>,
+}
+
+impl LocalCoordinator {
+    pub async fn start(data: PathBuf, reclaim_leases: bool) -> anyhow::Result<LocalCoordinator> {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+        let url = format!("http://{}", listener.local_addr()?);
+        let config = h2r_coordinator::Config {
+            data,
+            token: None,
+            lease: Duration::from_secs(60),
+            metrics: None,
+            tls: None,
+            reclaim_leases,
+        };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let server = tokio::spawn(h2r_coordinator::serve(config, listener, async {
+            let _ = stopped.await;
+        }));
+        let target = h2r_worker::client::Target { url: url.clone(), ..Default::default() };
+        let admin = loop {
+            match h2r_worker::client::admin(&target).await {
+                Ok(c) => break c,
+                Err(e) if server.is_finished() => bail!("coordinator: {e}"),
+                Err(_) => tokio::time::sleep(Duration::from_millis(20)).await,
+            }
+        };
+        Ok(LocalCoordinator { url, admin, stop, server })
+    }
+
+    /// Shuts the server down and reports how it ended.
+    pub async fn stop(self) -> anyhow::Result<()> {
+        let _ = self.stop.send(());
+        self.server.await.context("coordinator task")??;
+        Ok(())
+    }
+}
