@@ -1,6 +1,7 @@
 //! h2r-sim: the handover domain. Scenes (objects, the human hand, A.1.1 trajectories), and
 //! later the robot, physics, camera, rules and planners. No I/O: callers bring bytes.
 
+pub mod batch;
 pub mod camera;
 pub mod config;
 pub mod episode;
@@ -8,6 +9,7 @@ pub mod expert;
 pub mod geometry;
 pub mod grasps;
 pub mod hand;
+pub mod icp;
 pub mod import;
 pub mod math;
 pub mod mesh;

@@ -113,6 +113,22 @@ pub trait Policy {
     fn act(&mut self, obs: &Observation) -> Action;
 }
 
+/// A boxed policy is a policy (for callers choosing one at run time).
+impl Policy for Box<dyn Policy> {
+    fn name(&self) -> String {
+        (**self).name()
+    }
+    fn privileged(&self) -> bool {
+        (**self).privileged()
+    }
+    fn reset(&mut self, scene: &Scene) {
+        (**self).reset(scene)
+    }
+    fn act(&mut self, obs: &Observation) -> Action {
+        (**self).act(obs)
+    }
+}
+
 /// Does nothing, ever (the timeout baseline).
 pub struct Idle;
 

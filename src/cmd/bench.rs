@@ -26,6 +26,10 @@ pub enum Bench {
     Index(super::bench_storage::IndexArgs),
     /// The coordinator's lease cycle over gRPC with simulated workers; campaign creation.
     Lease(super::bench_service::LeaseArgs),
+    /// The trainer's data path: reading and preparing episodes, assembling batches.
+    Loader(super::bench_trainer::Args),
+    /// The policy network: forward pass and training iteration times.
+    Train(super::bench_trainer::Args),
 }
 
 #[derive(clap::Args, Debug)]
@@ -306,6 +310,8 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
         Bench::Shard(a) => super::bench_storage::shard_bench(a),
         Bench::Index(a) => super::bench_storage::index_bench(a),
         Bench::Lease(a) => super::bench_service::lease_bench(a),
+        Bench::Loader(a) => super::bench_trainer::loader(a),
+        Bench::Train(a) => super::bench_trainer::train(a),
         Bench::Expert(a) => super::bench_expert::run(a),
     }
 }

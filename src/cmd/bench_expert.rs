@@ -2,17 +2,15 @@
 //! times, throughput.
 
 use std::io::IsTerminal;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use anyhow::Context;
+use h2r_sim::batch::{Finished, run_scenes};
 use h2r_sim::config::SimConfig;
-use h2r_sim::episode::{EpisodeOptions, run_episode};
+use h2r_sim::episode::EpisodeOptions;
 use h2r_sim::expert::{Expert, ExpertParams, Variant};
-use h2r_sim::objects::ObjectSource;
 use h2r_sim::rules::{Outcome, metrics};
-use h2r_sim::scene::{self, Preset, Split};
+use h2r_sim::scene::{Preset, Split};
 use serde::Serialize;
 
 use super::bench::quantile;
@@ -61,8 +59,10 @@ pub struct Report {
     pub mean_time_s: f64,
     pub average_success: f64,
     pub outcomes: Outcomes,
-    pub plan_ms: PlanMs,
-    pub plans: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plan_ms: Option<PlanMs>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub plans: Option<usize>,
     pub episode_wall_s_mean: f64,
     pub episodes_per_second: f64,
     pub seconds: f64,
@@ -70,79 +70,94 @@ pub struct Report {
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let preset = Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
     let variant = Variant::parse(&a.planner).with_context(|| {
         format!(
             "--planner '{}': unknown (known: landmark, dense, destination, dense-foresight, sparse)",
             a.planner
         )
     })?;
-    let split = match &a.split {
+    let (preset, ids) = scene_set(&a.benchmark, &a.seeds, a.split.as_deref())?;
+    let threads = a.threads.unwrap_or_else(super::train::cores);
+    if threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    let cfg = SimConfig::default();
+    let opts = EpisodeOptions { config: cfg.clone(), record: false };
+    let bar = progress_bar(ids.len());
+    let start = Instant::now();
+    let results = run_scenes(
+        &preset,
+        &ids,
+        threads,
+        &opts,
+        &|| Expert::new(ExpertParams { variant, ..Default::default() }),
+        &|e: &Expert, _| e.plan_ms.clone(),
+        &|| {
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+        },
+    )?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let seconds = start.elapsed().as_secs_f64();
+    let mut plans: Vec<f64> = results.iter().flat_map(|r| r.extra.iter().copied()).collect();
+    plans.sort_by(f64::total_cmp);
+    let mut rep = report(&results, &cfg, &preset.name, variant.name(), a.split.clone(), seconds, threads);
+    rep.plans = Some(plans.len());
+    rep.plan_ms = Some(PlanMs { p50: quantile(&plans, 0.5), p99: quantile(&plans, 0.99) });
+    match a.format {
+        Format::Json => print_json(&rep),
+        Format::Text => {
+            print_table(&rep);
+            Ok(())
+        }
+    }
+}
+
+/// The benchmark preset and the scene ids of `--seeds` (within `--split` when given).
+pub fn scene_set(benchmark: &str, seeds: &str, split: Option<&str>) -> anyhow::Result<(Preset, Vec<u64>)> {
+    let preset = Preset::by_name(benchmark).with_context(|| format!("--benchmark {benchmark}"))?;
+    let split = match split {
         None => None,
         Some(s) => {
             Some(Split::parse(s).with_context(|| format!("--split '{s}': expected train, val or test"))?)
         }
     };
-    let ids = crate::seeds::scene_ids(&preset, crate::seeds::parse_range(&a.seeds)?, split)?;
-    let threads =
-        a.threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1);
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
-    }
-    let cfg = SimConfig::default();
-    let next = AtomicUsize::new(0);
-    let bar = std::io::stderr().is_terminal().then(|| {
-        let b = indicatif::ProgressBar::new(ids.len() as u64);
+    let ids = crate::seeds::scene_ids(&preset, crate::seeds::parse_range(seeds)?, split)?;
+    Ok((preset, ids))
+}
+
+/// A progress bar on a terminal, nothing otherwise.
+pub fn progress_bar(n: usize) -> Option<indicatif::ProgressBar> {
+    std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(n as u64);
         b.set_style(
             indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {per_sec}  eta {eta}")
                 .expect("a valid template"),
         );
         b
-    });
-    let start = Instant::now();
-    let results: Vec<(usize, Outcome, Vec<f64>, f64)> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads)
-            .map(|_| {
-                s.spawn(|| {
-                    let mut out = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(&id) = ids.get(i) else { break };
-                        let scene = Arc::new(
-                            scene::synthesize(&preset, id, &ObjectSource::Procedural).expect("ids checked"),
-                        );
-                        let mut expert = Expert::new(ExpertParams { variant, ..Default::default() });
-                        let t = Instant::now();
-                        let r = run_episode(
-                            scene,
-                            &mut expert,
-                            &EpisodeOptions { config: cfg.clone(), record: false },
-                        );
-                        out.push((i, r.outcome, expert.plan_ms.clone(), t.elapsed().as_secs_f64()));
-                        if let Some(b) = &bar {
-                            b.inc(1);
-                        }
-                    }
-                    out
-                })
-            })
-            .collect();
-        let mut all: Vec<_> = handles.into_iter().flat_map(|h| h.join().expect("episode thread")).collect();
-        all.sort_by_key(|r| r.0);
-        all
-    });
-    if let Some(b) = bar {
-        b.finish_and_clear();
-    }
-    let seconds = start.elapsed().as_secs_f64();
-    let outcomes: Vec<Outcome> = results.iter().map(|r| r.1).collect();
+    })
+}
+
+/// S, T, AS and the outcome counts of finished episodes (HandoverSim's metrics).
+pub fn report<T>(
+    results: &[Finished<T>],
+    cfg: &SimConfig,
+    benchmark: &str,
+    policy: &str,
+    split: Option<String>,
+    seconds: f64,
+    threads: usize,
+) -> Report {
+    let outcomes: Vec<Outcome> = results.iter().map(|r| r.result.outcome).collect();
     let m = metrics(&outcomes, cfg.physics_dt, cfg.max_frames());
-    let mut plans: Vec<f64> = results.iter().flat_map(|r| r.2.iter().copied()).collect();
-    let rep = Report {
+    Report {
         n: m.n,
-        benchmark: preset.name.clone(),
-        planner: variant.name().to_string(),
-        split: a.split.clone(),
+        benchmark: benchmark.to_string(),
+        planner: policy.to_string(),
+        split,
         success_rate: m.success_rate,
         mean_time_s: m.mean_time_s,
         average_success: m.average_success,
@@ -152,22 +167,12 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             object_drop: m.object_drop,
             timeout: m.timeout,
         },
-        plans: plans.len(),
-        plan_ms: {
-            plans.sort_by(f64::total_cmp);
-            PlanMs { p50: quantile(&plans, 0.5), p99: quantile(&plans, 0.99) }
-        },
-        episode_wall_s_mean: results.iter().map(|r| r.3).sum::<f64>() / results.len().max(1) as f64,
+        plans: None,
+        plan_ms: None,
+        episode_wall_s_mean: results.iter().map(|r| r.wall_s).sum::<f64>() / results.len().max(1) as f64,
         episodes_per_second: results.len() as f64 / seconds,
         seconds,
         threads,
-    };
-    match a.format {
-        Format::Json => print_json(&rep),
-        Format::Text => {
-            print_table(&rep);
-            Ok(())
-        }
     }
 }
 
@@ -183,7 +188,9 @@ pub fn print_table(r: &Report) {
         "  success {}  human contact {}  object drop {}  timeout {}",
         r.outcomes.success, r.outcomes.human_contact, r.outcomes.object_drop, r.outcomes.timeout
     );
-    println!("  plan {:.2} ms median, {:.2} ms p99 over {} plans", r.plan_ms.p50, r.plan_ms.p99, r.plans);
+    if let (Some(p), Some(n)) = (&r.plan_ms, r.plans) {
+        println!("  plan {:.2} ms median, {:.2} ms p99 over {n} plans", p.p50, p.p99);
+    }
     println!(
         "  {:.2} episodes/s, {:.3} s per episode per thread, {:.1} s in all",
         r.episodes_per_second, r.episode_wall_s_mean, r.seconds

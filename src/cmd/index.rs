@@ -29,7 +29,7 @@ pub struct DataArgs {
     format: Format,
 }
 
-#[derive(clap::Args, Debug, Clone)]
+#[derive(clap::Args, Debug, Clone, Default)]
 pub struct FilterArgs {
     #[arg(long)]
     campaign: Option<String>,
@@ -55,7 +55,37 @@ pub struct FilterArgs {
 }
 
 impl FilterArgs {
-    fn filter(&self) -> anyhow::Result<Filter> {
+    /// Filters from `KEY=VALUE[,KEY=VALUE...]` with the keys of `h2r index query`'s flags
+    /// (campaign, split, status, planner, benchmark, family, min-time, max-time).
+    pub fn parse_query(q: &str) -> anyhow::Result<FilterArgs> {
+        let mut f = FilterArgs::default();
+        for part in q.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let Some((k, v)) = part.split_once('=') else {
+                bail!("--query '{q}': '{part}' is not KEY=VALUE");
+            };
+            let (k, v) = (k.trim(), v.trim().to_string());
+            let num = |v: &str| -> anyhow::Result<f64> {
+                v.parse().map_err(|_| anyhow::anyhow!("--query '{q}': {k}={v} is not a number"))
+            };
+            match k {
+                "campaign" => f.campaign = Some(v),
+                "split" => f.split = Some(v),
+                "status" => f.status = Some(v),
+                "planner" => f.planner = Some(v),
+                "benchmark" => f.benchmark = Some(v),
+                "family" => f.family = Some(v),
+                "min-time" | "min_time" => f.min_time = Some(num(&v)?),
+                "max-time" | "max_time" => f.max_time = Some(num(&v)?),
+                _ => bail!(
+                    "--query '{q}': unknown key '{k}' (known: campaign, split, status, planner, benchmark, family, \
+                     min-time, max-time)"
+                ),
+            }
+        }
+        Ok(f)
+    }
+
+    pub fn filter(&self) -> anyhow::Result<Filter> {
         if let Some(s) = &self.split
             && !["train", "val", "test"].contains(&s.as_str())
         {

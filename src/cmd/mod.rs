@@ -4,7 +4,9 @@ mod bench;
 mod bench_expert;
 mod bench_service;
 mod bench_storage;
+mod bench_trainer;
 mod episode;
+mod eval;
 mod generate;
 mod grasps;
 mod index;
@@ -12,6 +14,7 @@ mod robot;
 mod scene;
 mod service;
 mod shard;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -50,6 +53,10 @@ enum Command {
     /// MCAP shards.
     #[command(subcommand)]
     Shard(shard::Shard),
+    /// Learn the forecast-aided point-cloud policy from a data directory.
+    Train(train::Args),
+    /// Score a learned policy (or a baseline) in closed loop on a benchmark's scenes.
+    Eval(eval::Args),
     /// Benchmarks measured on this machine.
     #[command(subcommand)]
     Bench(bench::Bench),
@@ -75,6 +82,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Status(s) => service::status(s),
         Command::Index(c) => index::run(c),
         Command::Shard(s) => shard::run(s),
+        Command::Train(t) => train::run(t),
+        Command::Eval(e) => eval::run(e),
         Command::Bench(b) => bench::run(b),
     }
 }

@@ -1,0 +1,100 @@
+//! `h2r eval`: a policy in closed loop on a benchmark's scenes, scored with the same metrics and
+//! the same report as `h2r bench expert`, so the two compare line by line.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::ValueEnum;
+use h2r_sim::batch::run_scenes;
+use h2r_sim::config::SimConfig;
+use h2r_sim::episode::EpisodeOptions;
+use h2r_sim::policy::Policy;
+use h2r_sim::scripted::ScriptedGrasp;
+use h2r_trainer::policy::{LearnedPolicy, StraightAtObject};
+use h2r_trainer::train;
+
+use super::bench_expert::{print_table, progress_bar, report, scene_set};
+use crate::output::{Format, print_json};
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum Which {
+    /// The network in --model.
+    #[default]
+    Model,
+    /// The trivial baseline: straight at the object's centre, same grasp trigger.
+    Straight,
+    /// The privileged scripted grasp of `h2r episode --planner scripted` (a check of the scorer).
+    Scripted,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// A model directory written by `h2r train`.
+    #[arg(long, required_if_eq("policy", "model"))]
+    model: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t)]
+    policy: Which,
+    /// Half-open range: scene ids, or with --split the split's i-th scenes.
+    #[arg(long)]
+    seeds: String,
+    #[arg(long, default_value = "t0")]
+    benchmark: String,
+    /// train, val or test.
+    #[arg(long)]
+    split: Option<String>,
+    /// Episode threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let (preset, ids) = scene_set(&a.benchmark, &a.seeds, a.split.as_deref())?;
+    let threads = a.threads.unwrap_or_else(super::train::cores);
+    if threads == 0 {
+        anyhow::bail!("--threads must be at least 1");
+    }
+    let device = train::device();
+    let learned = match (a.policy, &a.model) {
+        (Which::Model, Some(dir)) => {
+            let (ck, params) =
+                train::load(dir, &device).with_context(|| format!("--model {}", dir.display()))?;
+            Some((ck.model, Arc::new(params)))
+        }
+        _ => None,
+    };
+    let make = || -> Box<dyn Policy> {
+        match (a.policy, &learned) {
+            (Which::Model, Some((cfg, params))) => {
+                Box::new(LearnedPolicy::new(cfg.clone(), params.clone(), device.clone()))
+            }
+            (Which::Scripted, _) => Box::new(ScriptedGrasp::default()),
+            _ => Box::new(StraightAtObject),
+        }
+    };
+    let cfg = SimConfig::default();
+    let opts = EpisodeOptions { config: cfg.clone(), record: false };
+    let bar = progress_bar(ids.len());
+    let start = Instant::now();
+    let results = run_scenes(&preset, &ids, threads, &opts, &make, &|_, _| (), &|| {
+        if let Some(b) = &bar {
+            b.inc(1);
+        }
+    })?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let name = make().name();
+    let rep =
+        report(&results, &cfg, &preset.name, &name, a.split.clone(), start.elapsed().as_secs_f64(), threads);
+    match a.format {
+        Format::Json => print_json(&rep),
+        Format::Text => {
+            print_table(&rep);
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,184 @@
+//! `h2r train`: learn the forecast-aided point-cloud policy from a data directory's episodes.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::Context;
+use h2r_storage::index::Index;
+use h2r_trainer::config::{ModelConfig, TrainConfig};
+use h2r_trainer::dataset::Dataset;
+use h2r_trainer::flow::Features;
+use h2r_trainer::train::{self, TrainRequest};
+use serde::Serialize;
+
+use super::index::FilterArgs;
+use crate::output::{Format, print_json};
+
+pub const DEFAULT_QUERY: &str = "split=train,status=success";
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The data directory (index.sqlite and shards/).
+    #[arg(long)]
+    data: PathBuf,
+    /// The model directory (checkpoints, config.json, losses.csv, loss.png).
+    #[arg(long)]
+    out: PathBuf,
+    /// Which episodes: KEY=VALUE[,...] with the keys of `h2r index query` (campaign, split,
+    /// status, planner, benchmark, family, min-time, max-time).
+    #[arg(long, default_value = DEFAULT_QUERY)]
+    query: String,
+    /// Network size: small (trains on a CPU) or paper (the paper's PointNet++, for a GPU).
+    #[arg(long, default_value = "small")]
+    config: String,
+    #[arg(long, default_value_t = 2000)]
+    iterations: u64,
+    #[arg(long, default_value_t = 256)]
+    batch: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Ablation: position and label only (no ICP flow).
+    #[arg(long)]
+    no_flow: bool,
+    /// Ablation: no prediction head and loss.
+    #[arg(long)]
+    no_prediction: bool,
+    /// Ablation: stack the past 3 clouds instead of flow.
+    #[arg(long, conflicts_with = "no_flow")]
+    frame_stack: bool,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Threads assembling batches (the network uses the cores it finds as well).
+    #[arg(long, default_value_t = 1)]
+    loader_threads: usize,
+    /// Threads reading and preparing the episodes at start.
+    #[arg(long)]
+    read_threads: Option<usize>,
+    #[arg(long, default_value_t = 500)]
+    checkpoint_every: u64,
+    /// Continue the checkpoint in --out (up to --iterations in all).
+    #[arg(long)]
+    resume: bool,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    model: String,
+    iterations: u64,
+    episodes: usize,
+    samples: usize,
+    loss: Option<f64>,
+    action_loss: Option<f64>,
+    prediction_loss: Option<f64>,
+    load_seconds: f64,
+    train_seconds: f64,
+    samples_per_second: f64,
+}
+
+/// The episodes of `query` in `data`, read and prepared on `threads` threads.
+pub fn load_dataset(data: &Path, query: &str, threads: usize) -> anyhow::Result<Dataset> {
+    let filter = FilterArgs::parse_query(query)?.filter()?;
+    let rows = super::block_on(async {
+        let index = Index::open_existing(data).await?;
+        index.query(&filter).await
+    })
+    .with_context(|| format!("reading the index of {}", data.display()))?;
+    Dataset::load(data, &rows, threads)
+        .with_context(|| format!("--data {} --query '{query}'", data.display()))
+}
+
+pub fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+pub fn run(a: Args) -> anyhow::Result<()> {
+    let mut model = ModelConfig::by_name(&a.config)
+        .with_context(|| format!("--config '{}': expected small or paper", a.config))?;
+    if a.no_flow {
+        model.features = Features::NoFlow;
+    }
+    if a.frame_stack {
+        model.features = Features::FrameStack;
+    }
+    if a.no_prediction {
+        model.prediction_steps = 0;
+    }
+    if a.batch == 0 {
+        anyhow::bail!("--batch must be at least 1");
+    }
+    if !(a.lr.is_finite() && a.lr > 0.0) {
+        anyhow::bail!("--lr {}: expected a positive number", a.lr);
+    }
+    let cfg = TrainConfig {
+        iterations: a.iterations,
+        batch: a.batch,
+        learning_rate: a.lr,
+        seed: a.seed,
+        loader_threads: a.loader_threads.max(1),
+        checkpoint_every: a.checkpoint_every.max(1),
+        ..TrainConfig::default()
+    };
+    let t0 = Instant::now();
+    let dataset = Arc::new(load_dataset(&a.data, &a.query, a.read_threads.unwrap_or_else(cores))?);
+    let load_seconds = t0.elapsed().as_secs_f64();
+    tracing::info!(episodes = dataset.episodes.len(), samples = dataset.len(), load_seconds, "dataset ready");
+    let bar = std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(a.iterations);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} iterations  {msg}  eta {eta}")
+                .expect("a valid template"),
+        );
+        b
+    });
+    let t1 = Instant::now();
+    let req = TrainRequest { out: &a.out, model, train: cfg, query: a.query.clone(), resume: a.resume };
+    let (ck, _) = train::train(req, dataset.clone(), &mut |p| {
+        if let Some(b) = &bar {
+            b.set_length(p.iterations);
+            b.set_position(p.iteration);
+            if let Some(l) = &p.last {
+                b.set_message(format!("loss {:.4} ({:.0} samples/s)", l.loss, l.samples_per_second));
+            }
+        }
+    })
+    .with_context(|| format!("training into {}", a.out.display()))?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let train_seconds = t1.elapsed().as_secs_f64();
+    let s = Summary {
+        model: a.out.display().to_string(),
+        iterations: ck.iteration,
+        episodes: dataset.episodes.len(),
+        samples: dataset.len(),
+        loss: ck.last_loss.as_ref().map(|l| l.loss),
+        action_loss: ck.last_loss.as_ref().map(|l| l.action_loss),
+        prediction_loss: ck.last_loss.as_ref().map(|l| l.prediction_loss),
+        load_seconds,
+        train_seconds,
+        samples_per_second: ck.last_loss.as_ref().map_or(0.0, |l| l.samples_per_second),
+    };
+    match a.format {
+        Format::Json => print_json(&s),
+        Format::Text => {
+            println!(
+                "trained {} iterations on {} samples of {} episodes in {:.1} s (read in {:.1} s); loss {:.5} \
+                 (action {:.5}, prediction {:.5}); model in {}",
+                s.iterations,
+                s.samples,
+                s.episodes,
+                s.train_seconds,
+                s.load_seconds,
+                s.loss.unwrap_or(f64::NAN),
+                s.action_loss.unwrap_or(f64::NAN),
+                s.prediction_loss.unwrap_or(f64::NAN),
+                s.model
+            );
+            Ok(())
+        }
+    }
+}

@@ -1,0 +1,130 @@
+//! Model and training configurations: the paper's (GPU-sized) and a small one that trains on a
+//! laptop-class CPU. Both are written beside every checkpoint.
+
+use serde::{Deserialize, Serialize};
+
+use crate::flow::Features;
+
+/// One PointNet++ set-abstraction level: farthest-point centres, a ball query, a shared MLP.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SetAbstraction {
+    pub centres: usize,
+    pub radius: f32,
+    pub samples: usize,
+    pub mlp: Vec<usize>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelConfig {
+    /// Points per observation fed to the network (a seeded subset of the 1,024).
+    pub points: usize,
+    pub features: Features,
+    pub sa1: SetAbstraction,
+    pub sa2: SetAbstraction,
+    /// The global level's shared MLP (max-pooled over the second level's centres).
+    pub global: Vec<usize>,
+    /// Fully connected layers after the global feature, before the heads.
+    pub fc: Vec<usize>,
+    /// Future steps the prediction head forecasts the object's motion over; 0 disables it.
+    pub prediction_steps: usize,
+}
+
+impl ModelConfig {
+    /// The paper's network (facts file): SA(32, 0.02, 64, [64, 64, 128]), SA(32, 0.04, 128,
+    /// [128, 128, 256]), global [256, 256, 512], FC 512-1024-512.
+    pub fn paper() -> ModelConfig {
+        ModelConfig {
+            points: 1024,
+            features: Features::Flow,
+            sa1: SetAbstraction { centres: 32, radius: 0.02, samples: 64, mlp: vec![64, 64, 128] },
+            sa2: SetAbstraction { centres: 32, radius: 0.04, samples: 128, mlp: vec![128, 128, 256] },
+            global: vec![256, 256, 512],
+            fc: vec![512, 1024, 512],
+            prediction_steps: 3,
+        }
+    }
+
+    /// A quarter-width network over half the points, a quarter of the first level's samples,
+    /// radii doubled to cover the sparser cloud: about 100 times fewer operations per sample
+    /// than the paper's, so that it trains on two CPU cores in minutes.
+    pub fn small() -> ModelConfig {
+        ModelConfig {
+            points: 512,
+            features: Features::Flow,
+            sa1: SetAbstraction { centres: 32, radius: 0.04, samples: 16, mlp: vec![32, 32, 64] },
+            sa2: SetAbstraction { centres: 16, radius: 0.08, samples: 16, mlp: vec![64, 64, 128] },
+            global: vec![128, 128, 256],
+            fc: vec![256, 256],
+            prediction_steps: 3,
+        }
+    }
+
+    pub fn by_name(name: &str) -> Option<ModelConfig> {
+        match name {
+            "paper" => Some(ModelConfig::paper()),
+            "small" => Some(ModelConfig::small()),
+            _ => None,
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        let pos =
+            |v: usize, what: &str| if v == 0 { Err(format!("{what} must be at least 1")) } else { Ok(()) };
+        pos(self.points, "points")?;
+        for (name, sa) in [("sa1", &self.sa1), ("sa2", &self.sa2)] {
+            pos(sa.centres, &format!("{name}.centres"))?;
+            pos(sa.samples, &format!("{name}.samples"))?;
+            if sa.mlp.is_empty() || sa.mlp.contains(&0) {
+                return Err(format!("{name}.mlp must be non-empty widths"));
+            }
+            if !(sa.radius.is_finite() && sa.radius > 0.0) {
+                return Err(format!("{name}.radius must be positive"));
+            }
+        }
+        if self.sa1.centres > self.points {
+            return Err("sa1.centres exceed the points".into());
+        }
+        if self.sa2.centres > self.sa1.centres {
+            return Err("sa2.centres exceed sa1.centres".into());
+        }
+        if self.global.is_empty() || self.global.contains(&0) || self.fc.contains(&0) {
+            return Err("global and fc must be non-empty widths".into());
+        }
+        if self.features == Features::FrameStack && self.points % 4 != 0 {
+            return Err("frame stacking needs points divisible by 4".into());
+        }
+        Ok(())
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub iterations: u64,
+    pub batch: usize,
+    pub learning_rate: f64,
+    /// L2 weight decay added to the gradient (PyTorch Adam's `weight_decay`, as the paper).
+    pub weight_decay: f64,
+    /// Weight of the prediction loss (the paper's lambda).
+    pub prediction_weight: f64,
+    pub seed: u64,
+    /// Loader threads assembling batches ahead of the optimiser.
+    pub loader_threads: usize,
+    pub checkpoint_every: u64,
+    pub log_every: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            iterations: 80_000,
+            batch: 256,
+            learning_rate: 1e-3,
+            weight_decay: 1e-4,
+            prediction_weight: 0.1,
+            seed: 0,
+            loader_threads: 1,
+            checkpoint_every: 1000,
+            log_every: 10,
+        }
+    }
+}

@@ -1,0 +1,203 @@
+//! The demonstrations a training run learns from: the episodes an index query names, read
+//! through `storage`'s shard reader on several threads, reduced to what the samples need (the
+//! approach steps' clouds, poses, flow motions, expert actions and future object motions).
+//!
+//! Everything is held in memory (about 14 KB per step, 1,024 labelled points), so that samples
+//! can be drawn uniformly across all shards in any order; a 24 GiB machine holds about a
+//! million steps.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use h2r_sim::camera::PointCloud;
+use h2r_sim::episode::Phase;
+use h2r_sim::math::Pose;
+use h2r_sim::policy::delta_components;
+use h2r_storage::index::IndexedEpisode;
+use h2r_storage::record::Episode;
+use h2r_storage::shard::ShardReader;
+use sha2::{Digest, Sha256};
+
+use crate::flow::{FlowTracker, PastMotions};
+use crate::sample::ObservationView;
+
+/// Future steps of object motion kept per sample (the paper's 3).
+pub const FUTURE: usize = 3;
+
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    #[error("{0}")]
+    Shard(#[from] h2r_storage::shard::ShardError),
+    #[error("the query matched no episodes with approach steps; nothing to learn from")]
+    Empty,
+    #[error("episode {seed} of campaign {campaign} is not in {path}: {what}")]
+    Missing { seed: i64, campaign: String, path: PathBuf, what: String },
+}
+
+/// One episode's approach steps.
+pub struct EpisodeSteps {
+    pub campaign: String,
+    pub seed: u64,
+    pub clouds: Vec<PointCloud>,
+    pub ee: Vec<Pose>,
+    pub motions: Vec<PastMotions>,
+    /// The expert's 6-D egocentric action (translation, XYZ Euler).
+    pub actions: Vec<[f32; 6]>,
+    /// The object's motion over the next 1..=FUTURE steps, in the current end-effector frame.
+    pub future: Vec<[[f32; 6]; FUTURE]>,
+}
+
+impl EpisodeSteps {
+    pub fn len(&self) -> usize {
+        self.clouds.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.clouds.is_empty()
+    }
+
+    /// The observation at approach step `i`, with its past.
+    pub fn view(&self, i: usize) -> ObservationView<'_> {
+        let past = |k: usize| i.saturating_sub(k);
+        ObservationView {
+            clouds: std::array::from_fn(|k| &self.clouds[past(k)]),
+            ee: std::array::from_fn(|k| self.ee[past(k)]),
+            motions: &self.motions[i],
+        }
+    }
+}
+
+fn six(p: &Pose) -> [f32; 6] {
+    let (t, r) = delta_components(p);
+    [t[0] as f32, t[1] as f32, t[2] as f32, r[0] as f32, r[1] as f32, r[2] as f32]
+}
+
+/// The samples of one recorded episode: its approach steps with a non-empty view.
+pub fn episode_steps(campaign: &str, ep: &Episode) -> EpisodeSteps {
+    let mut out = EpisodeSteps {
+        campaign: campaign.to_string(),
+        seed: ep.info.seed,
+        clouds: Vec::new(),
+        ee: Vec::new(),
+        motions: Vec::new(),
+        actions: Vec::new(),
+        future: Vec::new(),
+    };
+    let mut tracker = FlowTracker::default();
+    let last = ep.steps.len().saturating_sub(1);
+    for (i, s) in ep.steps.iter().enumerate() {
+        // The policy acts (and its tracker sees clouds) only while approaching; the step that
+        // closes the gripper is recorded in the Close phase and is not an action to imitate.
+        if s.phase != Phase::Approach || s.cloud.is_empty() {
+            continue;
+        }
+        let motions = tracker.push(&s.cloud, &s.ee_pose);
+        let ee_inv = s.ee_pose.inverse();
+        let now = ee_inv * s.object_pose;
+        let future = std::array::from_fn(|k| {
+            let later = &ep.steps[(i + k + 1).min(last)];
+            six(&((ee_inv * later.object_pose) * now.inverse()))
+        });
+        out.clouds.push(s.cloud.clone());
+        out.ee.push(s.ee_pose);
+        out.motions.push(motions);
+        out.actions.push(s.ee_delta.map(|v| v as f32));
+        out.future.push(future);
+    }
+    out
+}
+
+/// All the samples of a query's episodes.
+pub struct Dataset {
+    pub episodes: Vec<EpisodeSteps>,
+    /// For each sample, its episode and step.
+    index: Vec<(u32, u32)>,
+    /// A digest of the episodes (campaign, seed, steps) in order: a resumed run checks it.
+    pub fingerprint: String,
+}
+
+impl Dataset {
+    /// Reads `rows` (an index query's answer) from the shards under `data`, on `threads` threads.
+    /// The order is the rows' sorted by (campaign, seed), whatever the threads do.
+    pub fn load(data: &Path, rows: &[IndexedEpisode], threads: usize) -> Result<Dataset, DatasetError> {
+        let mut by_shard: BTreeMap<&str, Vec<&IndexedEpisode>> = BTreeMap::new();
+        for r in rows {
+            by_shard.entry(r.shard.as_str()).or_default().push(r);
+        }
+        let shards: Vec<(&str, Vec<&IndexedEpisode>)> = by_shard.into_iter().collect();
+        let next = AtomicUsize::new(0);
+        let results = Mutex::new(Vec::new());
+        let failure = Mutex::new(None);
+        std::thread::scope(|s| {
+            for _ in 0..threads.max(1) {
+                s.spawn(|| {
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some((shard, eps)) = shards.get(i) else { break };
+                        match load_shard(&data.join(shard), eps) {
+                            Ok(mut v) => results.lock().expect("results").append(&mut v),
+                            Err(e) => {
+                                failure.lock().expect("failure").get_or_insert(e);
+                                break;
+                            }
+                        }
+                    }
+                });
+            }
+        });
+        if let Some(e) = failure.into_inner().expect("failure") {
+            return Err(e);
+        }
+        let mut episodes = results.into_inner().expect("results");
+        episodes.retain(|e: &EpisodeSteps| !e.is_empty());
+        episodes.sort_by(|a, b| (&a.campaign, a.seed).cmp(&(&b.campaign, b.seed)));
+        Dataset::from_episodes(episodes)
+    }
+
+    pub fn from_episodes(episodes: Vec<EpisodeSteps>) -> Result<Dataset, DatasetError> {
+        let mut index = Vec::new();
+        let mut fp = Sha256::new();
+        for (e, ep) in episodes.iter().enumerate() {
+            fp.update(ep.campaign.as_bytes());
+            fp.update([0]);
+            fp.update(ep.seed.to_le_bytes());
+            fp.update((ep.len() as u64).to_le_bytes());
+            index.extend((0..ep.len()).map(|s| (e as u32, s as u32)));
+        }
+        if index.is_empty() {
+            return Err(DatasetError::Empty);
+        }
+        Ok(Dataset { episodes, index, fingerprint: hex::encode(fp.finalize()) })
+    }
+
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    /// Sample `i`: its episode and approach step.
+    pub fn sample(&self, i: usize) -> (&EpisodeSteps, usize) {
+        let (e, s) = self.index[i];
+        (&self.episodes[e as usize], s as usize)
+    }
+}
+
+fn load_shard(path: &Path, rows: &[&IndexedEpisode]) -> Result<Vec<EpisodeSteps>, DatasetError> {
+    let reader = ShardReader::open(path)?;
+    let mut out = Vec::with_capacity(rows.len());
+    for r in rows {
+        let ep = reader.read_episode(r.seed as u64).map_err(|e| DatasetError::Missing {
+            seed: r.seed,
+            campaign: r.campaign.clone(),
+            path: path.to_path_buf(),
+            what: e.to_string(),
+        })?;
+        out.push(episode_steps(&r.campaign, &ep));
+    }
+    Ok(out)
+}

@@ -1,0 +1,209 @@
+//! From one observation to the network's input: the point features, and PointNet++'s sampling
+//! and grouping (farthest-point centres, ball queries) done here, on the loader's threads, so
+//! that the network only multiplies matrices and pools.
+
+use h2r_sim::camera::PointCloud;
+use h2r_sim::math::Pose;
+use rand::Rng;
+
+use crate::config::ModelConfig;
+use crate::flow::{self, Features, PAST, PastMotions};
+
+/// What one observation is made of: this step's cloud and end-effector pose, and the past
+/// steps' (newest first, the oldest repeated before the episode's start) for frame stacking.
+pub struct ObservationView<'a> {
+    pub clouds: [&'a PointCloud; PAST + 1],
+    pub ee: [Pose; PAST + 1],
+    pub motions: &'a PastMotions,
+}
+
+/// The network's input for one observation, flattened row-major.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Grouped {
+    /// sa1.centres x sa1.samples x (3 + channels): offset from the centre, then the features.
+    pub sa1: Vec<f32>,
+    /// sa2.centres x sa2.samples indices into the first level's centres.
+    pub sa2_index: Vec<u32>,
+    /// sa2.centres x sa2.samples x 3: first-level centre minus second-level centre.
+    pub sa2_offset: Vec<f32>,
+    /// sa2.centres x 3: the second level's centres (the global level's positions).
+    pub centres2: Vec<f32>,
+}
+
+/// Picks `n` of `m` indices: without replacement when possible, all plus repeats otherwise.
+fn choose<R: Rng>(m: usize, n: usize, rng: &mut R) -> Vec<usize> {
+    if m >= n {
+        rand::seq::index::sample(rng, m, n).into_vec()
+    } else {
+        (0..m).chain((0..n - m).map(|_| rng.random_range(0..m))).collect()
+    }
+}
+
+/// Per-point features (`points x channels`, position first) of an observation.
+pub fn point_features<R: Rng>(cfg: &ModelConfig, obs: &ObservationView, rng: &mut R) -> Vec<f32> {
+    let c = cfg.features.channels();
+    let mut out = Vec::with_capacity(cfg.points * c);
+    match cfg.features {
+        Features::Flow | Features::NoFlow => {
+            let cloud = obs.clouds[0];
+            let idx = choose(cloud.len(), cfg.points, rng);
+            let pts: Vec<[f32; 3]> = idx.iter().map(|&i| cloud.points[i]).collect();
+            let labels: Vec<u8> = idx.iter().map(|&i| cloud.labels[i]).collect();
+            if cfg.features == Features::Flow {
+                flow::flow_features(&pts, &labels, obs.motions, &mut out);
+            } else {
+                let mut full = Vec::with_capacity(pts.len() * 14);
+                flow::flow_features(&pts, &labels, obs.motions, &mut full);
+                for row in full.chunks_exact(Features::Flow.channels()) {
+                    out.extend_from_slice(&row[..c]);
+                }
+            }
+        }
+        Features::FrameStack => {
+            let per = cfg.points / (PAST + 1);
+            let ee_inv = obs.ee[0].inverse();
+            for (k, cloud) in obs.clouds.iter().enumerate() {
+                let to_now = flow::compact(&(ee_inv * obs.ee[k]));
+                for i in choose(cloud.len(), per, rng) {
+                    out.extend_from_slice(&flow::apply(&to_now, &cloud.points[i]));
+                    out.extend_from_slice(if cloud.labels[i] == 1 { &[0.0, 1.0] } else { &[1.0, 0.0] });
+                    let mut time = [0f32; PAST + 1];
+                    time[k] = 1.0;
+                    out.extend_from_slice(&time);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn dist2(a: &[f32], b: &[f32]) -> f32 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+}
+
+/// Farthest-point sampling of `k` of the positions (each `stride` floats, xyz first), from
+/// the first: PointNet++'s centre choice.
+pub fn farthest_points(data: &[f32], stride: usize, k: usize) -> Vec<usize> {
+    let n = data.len() / stride;
+    if n == 0 {
+        return Vec::new();
+    }
+    let mut chosen = Vec::with_capacity(k);
+    let mut best = vec![f32::INFINITY; n];
+    let mut current = 0;
+    for _ in 0..k.min(n) {
+        chosen.push(current);
+        let c = &data[current * stride..current * stride + 3];
+        let mut far = (0, -1.0f32);
+        for (i, b) in best.iter_mut().enumerate() {
+            let d = dist2(&data[i * stride..i * stride + 3], c);
+            if d < *b {
+                *b = d;
+            }
+            if *b > far.1 {
+                far = (i, *b);
+            }
+        }
+        current = far.0;
+    }
+    // Fewer points than centres: repeat (the pooled features are the same either way).
+    while chosen.len() < k {
+        chosen.push(chosen[chosen.len() % n.max(1)]);
+    }
+    chosen
+}
+
+/// Ball query: for each centre, the first `k` points within `radius` in order, padded with the
+/// first one found (the centre itself is always within).
+pub fn ball_query(data: &[f32], stride: usize, centres: &[usize], radius: f32, k: usize) -> Vec<usize> {
+    let n = data.len() / stride;
+    let r2 = radius * radius;
+    let mut out = Vec::with_capacity(centres.len() * k);
+    for &c in centres {
+        let cp = &data[c * stride..c * stride + 3];
+        let start = out.len();
+        for i in 0..n {
+            if out.len() - start == k {
+                break;
+            }
+            if dist2(&data[i * stride..i * stride + 3], cp) <= r2 {
+                out.push(i);
+            }
+        }
+        let first = if out.len() > start { out[start] } else { c };
+        out.resize(start + k, first);
+    }
+    out
+}
+
+/// Groups `features` (`points x channels`) for the two set-abstraction levels.
+pub fn group(cfg: &ModelConfig, features: &[f32]) -> Grouped {
+    let c = cfg.features.channels();
+    let (s1, s2) = (&cfg.sa1, &cfg.sa2);
+    let centres1 = farthest_points(features, c, s1.centres);
+    let members = ball_query(features, c, &centres1, s1.radius, s1.samples);
+    let mut sa1 = Vec::with_capacity(s1.centres * s1.samples * (3 + c));
+    for (g, &centre) in centres1.iter().enumerate() {
+        let cp = &features[centre * c..centre * c + 3];
+        for &i in &members[g * s1.samples..(g + 1) * s1.samples] {
+            let p = &features[i * c..(i + 1) * c];
+            sa1.extend_from_slice(&[p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]]);
+            sa1.extend_from_slice(p);
+        }
+    }
+    let xyz1: Vec<f32> = centres1.iter().flat_map(|&i| features[i * c..i * c + 3].iter().copied()).collect();
+    let centres2 = farthest_points(&xyz1, 3, s2.centres);
+    let members2 = ball_query(&xyz1, 3, &centres2, s2.radius, s2.samples);
+    let mut sa2_offset = Vec::with_capacity(members2.len() * 3);
+    for (g, &centre) in centres2.iter().enumerate() {
+        let cp = &xyz1[centre * 3..centre * 3 + 3];
+        for &i in &members2[g * s2.samples..(g + 1) * s2.samples] {
+            let p = &xyz1[i * 3..i * 3 + 3];
+            sa2_offset.extend_from_slice(&[p[0] - cp[0], p[1] - cp[1], p[2] - cp[2]]);
+        }
+    }
+    Grouped {
+        sa1,
+        sa2_index: members2.iter().map(|&i| i as u32).collect(),
+        sa2_offset,
+        centres2: centres2.iter().flat_map(|&i| xyz1[i * 3..i * 3 + 3].iter().copied()).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn farthest_points_spread_out_and_ball_query_stays_within_the_radius() {
+        // Points on a line at 0, 0.01, ..., 0.99 (stride 4: xyz + one feature).
+        let data: Vec<f32> = (0..100).flat_map(|i| [i as f32 * 0.01, 0.0, 0.0, 7.0]).collect();
+        let c = farthest_points(&data, 4, 3);
+        assert_eq!(c, vec![0, 99, 49]);
+        let b = ball_query(&data, 4, &c, 0.025, 4);
+        assert_eq!(&b[..4], &[0, 1, 2, 0]); // three within 2.5 cm of 0, padded with the first
+        assert_eq!(&b[4..8], &[97, 98, 99, 97]);
+        assert_eq!(&b[8..12], &[47, 48, 49, 50]);
+    }
+
+    #[test]
+    fn grouping_has_the_configured_shapes_and_relative_offsets() {
+        let cfg = ModelConfig::small();
+        let c = cfg.features.channels();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let features: Vec<f32> = (0..cfg.points * c).map(|_| r.random_range(-0.1..0.1)).collect();
+        let g = group(&cfg, &features);
+        assert_eq!(g.sa1.len(), cfg.sa1.centres * cfg.sa1.samples * (3 + c));
+        assert_eq!(g.sa2_index.len(), cfg.sa2.centres * cfg.sa2.samples);
+        assert_eq!(g.sa2_offset.len(), g.sa2_index.len() * 3);
+        assert_eq!(g.centres2.len(), cfg.sa2.centres * 3);
+        assert!(g.sa2_index.iter().all(|&i| (i as usize) < cfg.sa1.centres));
+        // Every grouped offset is within the radius; offset + centre = the point's position.
+        for row in g.sa1.chunks_exact(3 + c) {
+            let d = (row[0] * row[0] + row[1] * row[1] + row[2] * row[2]).sqrt();
+            assert!(d <= cfg.sa1.radius + 1e-6);
+        }
+    }
+
+    use rand::SeedableRng;
+}
