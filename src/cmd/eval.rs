@@ -32,7 +32,7 @@ pub enum Which {
 #[derive(clap::Args, Debug)]
 pub struct Args {
     /// A model directory written by `h2r train`.
-    #[arg(long, required_if_eq("policy", "model"))]
+    #[arg(long)]
     model: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     policy: Which,
@@ -56,6 +56,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let threads = a.threads.unwrap_or_else(super::train::cores);
     if threads == 0 {
         anyhow::bail!("--threads must be at least 1");
+    }
+    if a.policy == Which::Model && a.model.is_none() {
+        anyhow::bail!("--model MODEL_DIR is required (or --policy straight or scripted for a baseline)");
     }
     let device = train::device();
     let learned = match (a.policy, &a.model) {

@@ -90,7 +90,7 @@ impl ModelConfig {
         if self.global.is_empty() || self.global.contains(&0) || self.fc.contains(&0) {
             return Err("global and fc must be non-empty widths".into());
         }
-        if self.features == Features::FrameStack && self.points % 4 != 0 {
+        if self.features == Features::FrameStack && !self.points.is_multiple_of(4) {
             return Err("frame stacking needs points divisible by 4".into());
         }
         Ok(())

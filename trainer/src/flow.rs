@@ -30,6 +30,7 @@ pub fn identity_motions() -> PastMotions {
 }
 
 /// The world-frame clouds of the last step and the world-frame motions to the past ones.
+#[derive(Default)]
 pub struct FlowTracker {
     opts: IcpOptions,
     /// World-frame points of the previous step, per label.
@@ -37,16 +38,6 @@ pub struct FlowTracker {
     /// Per label, the world-frame motions of the last steps to their predecessors
     /// (t -> t-1, t-1 -> t-2, ...), newest first.
     history: [VecDeque<Pose>; LABELS],
-}
-
-impl Default for FlowTracker {
-    fn default() -> Self {
-        FlowTracker {
-            opts: IcpOptions::default(),
-            previous: None,
-            history: [VecDeque::new(), VecDeque::new()],
-        }
-    }
 }
 
 fn split_world(cloud: &PointCloud, ee: &Pose) -> [Vec<[f64; 3]>; LABELS] {
@@ -91,12 +82,12 @@ impl FlowTracker {
         let mut out = identity_motions();
         for (label, motions) in out.iter_mut().enumerate() {
             let mut world = Pose::identity();
-            for k in 0..PAST {
+            for (k, m) in motions.iter_mut().enumerate() {
                 // Steps older than the episode repeat the oldest known position.
                 if let Some(step) = self.history[label].get(k) {
                     world = step * world;
                 }
-                motions[k] = ee_inv * world * ee;
+                *m = ee_inv * world * ee;
             }
         }
         out

@@ -15,6 +15,26 @@ use crate::loader::Batch;
 pub const CONTROL_POINTS: [[f32; 3]; 4] =
     [[0.053, 0.0, 0.075], [-0.053, 0.0, 0.075], [0.053, 0.0, 0.105], [-0.053, 0.0, 0.105]];
 
+/// Positions enter the network in decimetres and actions leave it in units of about their
+/// spread in the demonstrations (1 cm, 0.05 rad): with both near unit scale, Adam's steps fit
+/// the output's scale and the fit is several times faster than in metres and radians.
+pub const POSITION_SCALE: f32 = 10.0;
+pub const ACTION_SCALE: [f32; 6] = [0.01, 0.01, 0.01, 0.05, 0.05, 0.05];
+
+/// The per-column input scales of the first level: offset, then the point features (position,
+/// labels, and past positions or a one-hot time).
+fn input_scales(cfg: &ModelConfig) -> Vec<f32> {
+    use crate::flow::Features;
+    let mut s = vec![POSITION_SCALE; 6];
+    s.extend_from_slice(&[1.0, 1.0]);
+    match cfg.features {
+        Features::Flow => s.extend_from_slice(&[POSITION_SCALE; 3 * crate::flow::PAST]),
+        Features::NoFlow => {}
+        Features::FrameStack => s.extend_from_slice(&[1.0; crate::flow::PAST + 1]),
+    }
+    s
+}
+
 /// The network's parameters by name (`sa1.0.weight`, ...), in a fixed order.
 pub type Params = BTreeMap<String, Tensor>;
 
@@ -41,17 +61,17 @@ pub fn layers(cfg: &ModelConfig) -> Vec<(String, usize, usize)> {
     out
 }
 
-/// Fresh parameters from a seed: PyTorch's default for linear layers, U(-1/sqrt(in),
-/// 1/sqrt(in)) for weights and biases (candle's CPU initialisers cannot be seeded).
+/// Fresh parameters from a seed: He (Kaiming) uniform weights, U(-sqrt(6/in), sqrt(6/in)),
+/// which keep the activations' scale through the ReLU stack (there is no normalisation layer),
+/// and zero biases. (candle's CPU initialisers cannot be seeded, hence our own.)
 pub fn init(cfg: &ModelConfig, seed: u64, device: &Device) -> Result<Params> {
     let mut rng = h2r_sim::rng::stream("trainer-init", &[seed]);
     let mut p = Params::new();
     for (name, i, o) in layers(cfg) {
-        let bound = 1.0 / (i as f32).sqrt();
+        let bound = (6.0 / i as f32).sqrt();
         let w: Vec<f32> = (0..i * o).map(|_| rng.random_range(-bound..bound)).collect();
-        let b: Vec<f32> = (0..o).map(|_| rng.random_range(-bound..bound)).collect();
         p.insert(format!("{name}.weight"), Tensor::from_vec(w, (o, i), device)?);
-        p.insert(format!("{name}.bias"), Tensor::from_vec(b, o, device)?);
+        p.insert(format!("{name}.bias"), Tensor::zeros(o, DType::F32, device)?);
     }
     Ok(p)
 }
@@ -113,19 +133,28 @@ impl Model<'_> {
         let b = batch.size;
         let (m1, k1, m2, k2) = (cfg.sa1.centres, cfg.sa1.samples, cfg.sa2.centres, cfg.sa2.samples);
         let c = cfg.features.channels();
-        let x = Tensor::from_slice(&batch.sa1, (b * m1 * k1, 3 + c), device)?;
+        let scales = Tensor::from_vec(input_scales(cfg), (1, 3 + c), device)?;
+        let x = Tensor::from_slice(&batch.sa1, (b * m1 * k1, 3 + c), device)?.broadcast_mul(&scales)?;
         let h1 = self.mlp("sa1", cfg.sa1.mlp.len(), x)?;
         let h1 = h1.reshape((b * m1, k1, ()))?.max(1)?;
         let idx = Tensor::from_slice(&batch.sa2_index, b * m2 * k2, device)?;
-        let off = Tensor::from_slice(&batch.sa2_offset, (b * m2 * k2, 3), device)?;
+        let off =
+            (Tensor::from_slice(&batch.sa2_offset, (b * m2 * k2, 3), device)? * f64::from(POSITION_SCALE))?;
         let x2 = Tensor::cat(&[&off, &h1.index_select(&idx, 0)?], 1)?;
         let h2 = self.mlp("sa2", cfg.sa2.mlp.len(), x2)?.reshape((b * m2, k2, ()))?.max(1)?;
-        let centres = Tensor::from_slice(&batch.centres2, (b * m2, 3), device)?;
+        let centres =
+            (Tensor::from_slice(&batch.centres2, (b * m2, 3), device)? * f64::from(POSITION_SCALE))?;
         let x3 = Tensor::cat(&[&centres, &h2], 1)?;
         let g = self.mlp("global", cfg.global.len(), x3)?.reshape((b, m2, ()))?.max(1)?;
         let f = self.mlp("fc", cfg.fc.len(), g)?;
-        let action = self.linear("action", &f)?;
-        let prediction = if cfg.prediction_steps > 0 { Some(self.linear("prediction", &f)?) } else { None };
+        let action_scale = Tensor::from_slice(&ACTION_SCALE, (1, 6), device)?;
+        let action = self.linear("action", &f)?.broadcast_mul(&action_scale)?;
+        let prediction = if cfg.prediction_steps > 0 {
+            let p = self.linear("prediction", &f)?.reshape((b, cfg.prediction_steps, 6))?;
+            Some(p.broadcast_mul(&action_scale.unsqueeze(0)?)?.reshape((b, cfg.prediction_steps * 6))?)
+        } else {
+            None
+        };
         Ok(Output { action, prediction })
     }
 }

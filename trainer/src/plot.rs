@@ -19,7 +19,8 @@ pub fn loss_curves(path: &Path, rows: &[LossRow]) -> Result<(), String> {
 fn draw(path: &Path, rows: &[LossRow]) -> Result<(), Box<dyn std::error::Error>> {
     let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
     root.fill(&WHITE)?;
-    let series: [(&dyn Fn(&LossRow) -> f64, RGBColor); 3] =
+    type Column<'a> = &'a dyn Fn(&LossRow) -> f64;
+    let series: [(Column, RGBColor); 3] =
         [(&|r| r.loss, BLACK), (&|r| r.action_loss, RED), (&|r| r.prediction_loss, BLUE)];
     let values = rows.iter().flat_map(|r| [r.loss, r.action_loss, r.prediction_loss]).filter(|v| *v > 0.0);
     let (lo, hi) = values.fold((f64::INFINITY, 0f64), |(lo, hi), v| (lo.min(v), hi.max(v)));

@@ -1,0 +1,159 @@
+//! `h2r train` and `h2r eval` end to end: a dataset made by `h2r generate`, a model trained
+//! on it, resumed, evaluated in closed loop; the evaluator checked against `h2r episode`.
+
+mod common;
+
+use common::{fails, json};
+
+fn generate(dir: &std::path::Path, seeds: &str) {
+    let out = json(&[
+        "generate",
+        "--out",
+        dir.to_str().unwrap(),
+        "--seeds",
+        seeds,
+        "--workers",
+        "2",
+        "--format",
+        "json",
+    ]);
+    assert!(out["episodes_indexed"].as_u64().unwrap() > 0, "{out}");
+}
+
+#[test]
+fn train_resume_and_evaluate_a_policy_from_generated_shards() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    generate(&data, "0..4");
+    let d = data.to_str().unwrap();
+    let model = tmp.path().join("model");
+    let m = model.to_str().unwrap();
+    // Every episode's approach steps (whatever the outcome), so that there are samples.
+    let train = |iterations: &str, extra: &[&str]| {
+        let mut args =
+            vec!["train", "--data", d, "--out", m, "--query", "split=train", "--iterations", iterations];
+        args.extend_from_slice(&["--batch", "4", "--checkpoint-every", "2", "--format", "json"]);
+        args.extend_from_slice(extra);
+        json(&args)
+    };
+    let first = train("2", &[]);
+    assert_eq!(first["iterations"], 2);
+    assert_eq!(first["episodes"], 4);
+    assert!(first["samples"].as_u64().unwrap() > 4);
+    assert!(first["loss"].as_f64().unwrap() > 0.0);
+    // Without --resume an existing model is never overwritten.
+    let e = fails(&["train", "--data", d, "--out", m, "--query", "split=train", "--iterations", "4"]);
+    assert!(e.contains("already holds a model"), "{e}");
+    let resumed = train("4", &["--resume"]);
+    assert_eq!(resumed["iterations"], 4);
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(model.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["iteration"], 4);
+    assert_eq!(cfg["model"]["features"], "flow");
+    assert!(model.join(cfg["weights"].as_str().unwrap()).exists());
+    // A row per 10 iterations and at the end of each run: iterations 2 and 4.
+    let csv = std::fs::read_to_string(model.join("losses.csv")).unwrap();
+    let its: Vec<&str> = csv.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(its, ["2", "4"], "{csv}");
+
+    let r = json(&[
+        "eval",
+        "--model",
+        m,
+        "--seeds",
+        "0..2",
+        "--split",
+        "test",
+        "--threads",
+        "2",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(r["n"], 2);
+    assert_eq!(r["planner"], "learned");
+    let o = &r["outcomes"];
+    let total: u64 =
+        ["success", "human_contact", "object_drop", "timeout"].iter().map(|k| o[k].as_u64().unwrap()).sum();
+    assert_eq!(total, 2);
+    for k in ["success_rate", "mean_time_s", "average_success", "episodes_per_second"] {
+        assert!(r[k].is_number(), "{k} in {r}");
+    }
+
+    // The ablation switches reach the saved configuration.
+    let ab = tmp.path().join("ablation");
+    let a = ab.to_str().unwrap();
+    json(&[
+        "train",
+        "--data",
+        d,
+        "--out",
+        a,
+        "--query",
+        "split=train",
+        "--iterations",
+        "1",
+        "--batch",
+        "2",
+        "--no-prediction",
+        "--frame-stack",
+        "--format",
+        "json",
+    ]);
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ab.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["model"]["features"], "frame_stack");
+    assert_eq!(cfg["model"]["prediction_steps"], 0);
+    json(&["eval", "--model", a, "--seeds", "0..1", "--format", "json"]);
+}
+
+#[test]
+fn the_evaluator_scores_a_scripted_policy_as_h2r_episode_does() {
+    let seeds = [0u64, 1, 2, 3];
+    let (mut success, mut time_sum) = (0u64, 0.0);
+    let mut counts = std::collections::BTreeMap::new();
+    for s in seeds {
+        let e = json(&["episode", "--seed", &s.to_string(), "--planner", "scripted", "--format", "json"]);
+        let status = e["status"].as_str().unwrap().to_string();
+        if status == "success" {
+            success += 1;
+            time_sum += e["time_s"].as_f64().unwrap();
+        }
+        *counts.entry(status).or_insert(0u64) += 1;
+    }
+    let r = json(&["eval", "--policy", "scripted", "--seeds", "0..4", "--threads", "2", "--format", "json"]);
+    assert_eq!(r["planner"], "scripted");
+    assert_eq!(r["outcomes"]["success"].as_u64().unwrap(), success);
+    for (status, n) in &counts {
+        assert_eq!(r["outcomes"][status.as_str()].as_u64().unwrap(), *n, "{status} in {r}");
+    }
+    let s = r["success_rate"].as_f64().unwrap();
+    assert!((s - success as f64 / seeds.len() as f64).abs() < 1e-12);
+    if success > 0 {
+        assert!((r["mean_time_s"].as_f64().unwrap() - time_sum / success as f64).abs() < 1e-9);
+    }
+}
+
+#[test]
+fn bad_trainer_input_is_named() {
+    let tmp = tempfile::tempdir().unwrap();
+    let missing = tmp.path().join("nothing");
+    let e = fails(&["eval", "--model", missing.to_str().unwrap(), "--seeds", "0..2"]);
+    assert!(e.contains("nothing") && e.contains("config.json"), "{e}");
+    let e = fails(&[
+        "train",
+        "--data",
+        missing.to_str().unwrap(),
+        "--out",
+        tmp.path().join("m").to_str().unwrap(),
+    ]);
+    assert!(e.contains("nothing"), "{e}");
+    let e = fails(&["train", "--data", ".", "--out", "m", "--query", "colour=red"]);
+    assert!(e.contains("unknown key 'colour'"), "{e}");
+    let e = fails(&["train", "--data", ".", "--out", "m", "--config", "huge"]);
+    assert!(e.contains("--config 'huge'"), "{e}");
+    let e = fails(&["eval", "--seeds", "0..2"]);
+    assert!(e.contains("--model"), "{e}");
+    let e = fails(&["eval", "--policy", "straight", "--seeds", "2..1"]);
+    assert!(e.contains("--seeds"), "{e}");
+    assert!(!tmp.path().join("m").exists());
+}
