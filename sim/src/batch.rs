@@ -3,7 +3,7 @@
 //! the threads did, so reports over them are deterministic.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 
 use crate::episode::{EpisodeOptions, EpisodeResult, run_episode};
@@ -19,6 +19,39 @@ pub struct Finished<T> {
     pub wall_s: f64,
 }
 
+/// `f` over `items` on `threads` threads, the results in the items' order. After an error no
+/// further item is started, and the first error (in item order) is returned.
+pub fn par_try_map<I: Sync, T: Send, E: Send>(
+    items: &[I],
+    threads: usize,
+    f: &(dyn Fn(&I) -> Result<T, E> + Sync),
+) -> Result<Vec<T>, E> {
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let mut all: Vec<(usize, Result<T, E>)> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads.max(1))
+            .map(|_| {
+                s.spawn(|| {
+                    let mut out = Vec::new();
+                    while !stop.load(Ordering::Relaxed) {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(item) = items.get(i) else { break };
+                        let r = f(item);
+                        if r.is_err() {
+                            stop.store(true, Ordering::Relaxed);
+                        }
+                        out.push((i, r));
+                    }
+                    out
+                })
+            })
+            .collect();
+        handles.into_iter().flat_map(|h| h.join().expect("a parallel task panicked")).collect()
+    });
+    all.sort_by_key(|r| r.0);
+    all.into_iter().map(|(_, r)| r).collect()
+}
+
 /// Runs `make()`'s policy on each of `ids` (procedural objects) on `threads` threads; `tick`
 /// is called after each episode (for a progress bar).
 pub fn run_scenes<P: Policy, T: Send>(
@@ -30,40 +63,34 @@ pub fn run_scenes<P: Policy, T: Send>(
     finish: &(dyn Fn(&P, &EpisodeResult) -> T + Sync),
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<Finished<T>>, SceneError> {
-    let next = AtomicUsize::new(0);
-    let failed = std::sync::Mutex::new(None);
-    let mut all: Vec<(usize, Finished<T>)> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads.max(1))
-            .map(|_| {
-                s.spawn(|| {
-                    let mut out = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(&id) = ids.get(i) else { break };
-                        let scene = match scene::synthesize(preset, id, &ObjectSource::Procedural) {
-                            Ok(s) => Arc::new(s),
-                            Err(e) => {
-                                failed.lock().expect("failure slot").get_or_insert(e);
-                                break;
-                            }
-                        };
-                        let mut policy = make();
-                        let t = Instant::now();
-                        let result = run_episode(scene, &mut policy, opts);
-                        let wall_s = t.elapsed().as_secs_f64();
-                        let extra = finish(&policy, &result);
-                        out.push((i, Finished { scene_id: id, result, extra, wall_s }));
-                        tick();
-                    }
-                    out
-                })
-            })
-            .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("episode thread")).collect()
-    });
-    if let Some(e) = failed.into_inner().expect("failure slot") {
-        return Err(e);
+    par_try_map(ids, threads, &|&id| {
+        let scene = Arc::new(scene::synthesize(preset, id, &ObjectSource::Procedural)?);
+        let mut policy = make();
+        let t = Instant::now();
+        let result = run_episode(scene, &mut policy, opts);
+        let wall_s = t.elapsed().as_secs_f64();
+        let extra = finish(&policy, &result);
+        tick();
+        Ok(Finished { scene_id: id, result, extra, wall_s })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicU32;
+
+    #[test]
+    fn results_come_back_in_order_and_an_error_stops_new_work() {
+        let items: Vec<u32> = (0..100).collect();
+        let r: Result<Vec<u32>, String> = par_try_map(&items, 3, &|&i| Ok(i * 2));
+        assert_eq!(r.unwrap(), items.iter().map(|i| i * 2).collect::<Vec<_>>());
+        let started = AtomicU32::new(0);
+        let r: Result<Vec<u32>, String> = par_try_map(&items, 2, &|&i| {
+            started.fetch_add(1, Ordering::Relaxed);
+            if i == 10 { Err(format!("item {i}")) } else { Ok(i) }
+        });
+        assert_eq!(r.unwrap_err(), "item 10");
+        assert!(started.load(Ordering::Relaxed) < 20, "work went on after the error");
     }
-    all.sort_by_key(|r| r.0);
-    Ok(all.into_iter().map(|r| r.1).collect())
 }

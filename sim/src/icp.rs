@@ -181,7 +181,9 @@ mod tests {
         let dense = cloud(4000, 2);
         let target = moved(&dense, &truth);
         let source = cloud(300, 3);
-        let r = icp(&source, &target, &Pose::identity(), &IcpOptions::default()).unwrap();
+        // From the identity (no motion prior), so with more iterations than the tracking default.
+        let opts = IcpOptions { max_iterations: 50, tolerance: 1e-7, ..IcpOptions::default() };
+        let r = icp(&source, &target, &Pose::identity(), &opts).unwrap();
         let dt = (r.transform.translation.vector - truth.translation.vector).norm();
         let dr = r.transform.rotation.angle_to(&truth.rotation);
         assert!(dt < 2e-3, "translation error {dt}");

@@ -16,21 +16,48 @@ use serde::Serialize;
 use super::bench::quantile;
 use crate::output::{Format, print_json};
 
+/// Which scenes a closed-loop benchmark runs, and on how many threads.
 #[derive(clap::Args, Debug)]
-pub struct Args {
+pub struct SceneSetArgs {
     /// Half-open range: scene ids, or with --split the split's i-th scenes.
     #[arg(long)]
-    seeds: String,
+    pub seeds: String,
     #[arg(long, default_value = "t0")]
-    benchmark: String,
+    pub benchmark: String,
     /// train, val or test.
     #[arg(long)]
-    split: Option<String>,
-    #[arg(long, default_value = "landmark")]
-    planner: String,
+    pub split: Option<String>,
     /// Episode threads (default: all cores).
     #[arg(long)]
-    threads: Option<usize>,
+    pub threads: Option<usize>,
+}
+
+impl SceneSetArgs {
+    /// The preset, the scene ids and the thread count.
+    pub fn resolve(&self) -> anyhow::Result<(Preset, Vec<u64>, usize)> {
+        let preset =
+            Preset::by_name(&self.benchmark).with_context(|| format!("--benchmark {}", self.benchmark))?;
+        let split = match &self.split {
+            None => None,
+            Some(s) => {
+                Some(Split::parse(s).with_context(|| format!("--split '{s}': expected train, val or test"))?)
+            }
+        };
+        let ids = crate::seeds::scene_ids(&preset, crate::seeds::parse_range(&self.seeds)?, split)?;
+        let threads = self.threads.unwrap_or_else(super::train::cores);
+        if threads == 0 {
+            anyhow::bail!("--threads must be at least 1");
+        }
+        Ok((preset, ids, threads))
+    }
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    #[command(flatten)]
+    scenes: SceneSetArgs,
+    #[arg(long, default_value = "landmark")]
+    planner: String,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -76,11 +103,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             a.planner
         )
     })?;
-    let (preset, ids) = scene_set(&a.benchmark, &a.seeds, a.split.as_deref())?;
-    let threads = a.threads.unwrap_or_else(super::train::cores);
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
-    }
+    let (preset, ids, threads) = a.scenes.resolve()?;
     let cfg = SimConfig::default();
     let opts = EpisodeOptions { config: cfg.clone(), record: false };
     let bar = progress_bar(ids.len());
@@ -104,7 +127,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let seconds = start.elapsed().as_secs_f64();
     let mut plans: Vec<f64> = results.iter().flat_map(|r| r.extra.iter().copied()).collect();
     plans.sort_by(f64::total_cmp);
-    let mut rep = report(&results, &cfg, &preset.name, variant.name(), a.split.clone(), seconds, threads);
+    let mut rep =
+        report(&results, &cfg, &preset.name, variant.name(), a.scenes.split.clone(), seconds, threads);
     rep.plans = Some(plans.len());
     rep.plan_ms = Some(PlanMs { p50: quantile(&plans, 0.5), p99: quantile(&plans, 0.99) });
     match a.format {
@@ -114,19 +138,6 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             Ok(())
         }
     }
-}
-
-/// The benchmark preset and the scene ids of `--seeds` (within `--split` when given).
-pub fn scene_set(benchmark: &str, seeds: &str, split: Option<&str>) -> anyhow::Result<(Preset, Vec<u64>)> {
-    let preset = Preset::by_name(benchmark).with_context(|| format!("--benchmark {benchmark}"))?;
-    let split = match split {
-        None => None,
-        Some(s) => {
-            Some(Split::parse(s).with_context(|| format!("--split '{s}': expected train, val or test"))?)
-        }
-    };
-    let ids = crate::seeds::scene_ids(&preset, crate::seeds::parse_range(seeds)?, split)?;
-    Ok((preset, ids))
 }
 
 /// A progress bar on a terminal, nothing otherwise.

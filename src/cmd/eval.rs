@@ -15,7 +15,7 @@ use h2r_sim::scripted::ScriptedGrasp;
 use h2r_trainer::policy::{LearnedPolicy, StraightAtObject};
 use h2r_trainer::train;
 
-use super::bench_expert::{print_table, progress_bar, report, scene_set};
+use super::bench_expert::{SceneSetArgs, print_table, progress_bar, report};
 use crate::output::{Format, print_json};
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
@@ -36,27 +36,14 @@ pub struct Args {
     model: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     policy: Which,
-    /// Half-open range: scene ids, or with --split the split's i-th scenes.
-    #[arg(long)]
-    seeds: String,
-    #[arg(long, default_value = "t0")]
-    benchmark: String,
-    /// train, val or test.
-    #[arg(long)]
-    split: Option<String>,
-    /// Episode threads (default: all cores).
-    #[arg(long)]
-    threads: Option<usize>,
+    #[command(flatten)]
+    scenes: SceneSetArgs,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let (preset, ids) = scene_set(&a.benchmark, &a.seeds, a.split.as_deref())?;
-    let threads = a.threads.unwrap_or_else(super::train::cores);
-    if threads == 0 {
-        anyhow::bail!("--threads must be at least 1");
-    }
+    let (preset, ids, threads) = a.scenes.resolve()?;
     if a.policy == Which::Model && a.model.is_none() {
         anyhow::bail!("--model MODEL_DIR is required (or --policy straight or scripted for a baseline)");
     }
@@ -91,8 +78,15 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         b.finish_and_clear();
     }
     let name = make().name();
-    let rep =
-        report(&results, &cfg, &preset.name, &name, a.split.clone(), start.elapsed().as_secs_f64(), threads);
+    let rep = report(
+        &results,
+        &cfg,
+        &preset.name,
+        &name,
+        a.scenes.split.clone(),
+        start.elapsed().as_secs_f64(),
+        threads,
+    );
     match a.format {
         Format::Json => print_json(&rep),
         Format::Text => {

@@ -287,16 +287,25 @@ mod tests {
         let batch = synthetic_batch(&cfg, 8);
         let vars = to_vars(&init(&cfg, 3, &dev).unwrap()).unwrap();
         let params = from_vars(&vars);
-        let mut adam = crate::adam::Adam::new(&vars, 1e-3, 1e-4).unwrap();
         let loss = || {
             let o = Model { cfg: &cfg, params: &params }.forward(&batch, &dev).unwrap();
             losses(&o, &batch, 0.1, &dev).unwrap()
         };
+        let value = |l: &Losses| l.total.to_scalar::<f32>().unwrap();
+        // Adam's first step moves every parameter by about the learning rate; at a tenth of the
+        // training rate that is a small step along the gradient, which must lower the loss.
+        let mut adam = crate::adam::Adam::new(&vars, 1e-4, 1e-4).unwrap();
         let before = loss();
         adam.step(&vars, &before.total.backward().unwrap()).unwrap();
         let after = loss();
-        let (b, a) = (before.total.to_scalar::<f32>().unwrap(), after.total.to_scalar::<f32>().unwrap());
-        assert!(a < b, "loss {b} -> {a}");
+        assert!(value(&after) < value(&before), "loss {} -> {}", value(&before), value(&after));
+        // And at the training rate, a few steps fit the fixed batch better.
+        adam.lr = 1e-3;
+        for _ in 0..10 {
+            let l = loss();
+            adam.step(&vars, &l.total.backward().unwrap()).unwrap();
+        }
+        assert!(value(&loss()) < 0.8 * value(&before), "loss {} -> {}", value(&before), value(&loss()));
     }
 
     #[test]

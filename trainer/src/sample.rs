@@ -140,8 +140,10 @@ pub fn ball_query(data: &[f32], stride: usize, centres: &[usize], radius: f32, k
 pub fn group(cfg: &ModelConfig, features: &[f32]) -> Grouped {
     let c = cfg.features.channels();
     let (s1, s2) = (&cfg.sa1, &cfg.sa2);
-    let centres1 = farthest_points(features, c, s1.centres);
-    let members = ball_query(features, c, &centres1, s1.radius, s1.samples);
+    // The positions alone, packed: the searches below touch them many times.
+    let xyz: Vec<f32> = features.chunks_exact(c).flat_map(|p| [p[0], p[1], p[2]]).collect();
+    let centres1 = farthest_points(&xyz, 3, s1.centres);
+    let members = ball_query(&xyz, 3, &centres1, s1.radius, s1.samples);
     let mut sa1 = Vec::with_capacity(s1.centres * s1.samples * (3 + c));
     for (g, &centre) in centres1.iter().enumerate() {
         let cp = &features[centre * c..centre * c + 3];

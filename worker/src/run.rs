@@ -251,50 +251,27 @@ fn produce(
     let preset = Preset::by_name(&lease.preset).map_err(|e| e.to_string())?;
     make_policy(&lease.planner, &lease.planner_params)?;
     let seeds: Vec<u64> = (lease.seed_start..lease.seed_end).collect();
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(usize, Result<Episode, String>)> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads.max(1))
-            .map(|_| {
-                s.spawn(|| {
-                    let mut out = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(&seed) = seeds.get(i) else { break };
-                        let r = std::panic::catch_unwind(AssertUnwindSafe(|| episode(&preset, lease, seed)))
-                            .unwrap_or_else(|p| {
-                                let msg = p
-                                    .downcast_ref::<String>()
-                                    .cloned()
-                                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()));
-                                Err(format!("seed {seed}: panic: {}", msg.unwrap_or_default()))
-                            });
-                        done.fetch_add(1, Ordering::Relaxed);
-                        let failed = r.is_err();
-                        out.push((i, r));
-                        if failed {
-                            break;
-                        }
-                    }
-                    out
-                })
-            })
-            .collect();
-        handles.into_iter().flat_map(|h| h.join().unwrap_or_default()).collect()
-    });
-    let mut results = results;
-    results.sort_by_key(|r| r.0);
+    let episodes = h2r_sim::batch::par_try_map(&seeds, threads, &|&seed| {
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| episode(&preset, lease, seed))).unwrap_or_else(
+            |p| {
+                let msg = p
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()));
+                Err(format!("seed {seed}: panic: {}", msg.unwrap_or_default()))
+            },
+        );
+        done.fetch_add(1, Ordering::Relaxed);
+        r
+    })?;
     let meta = ShardMeta {
         campaign: lease.campaign.clone(),
         writer: "h2r worker".into(),
         spec: Some(spec_of(lease)),
     };
     let mut w = ShardWriter::create(path, meta, &ShardOptions::default()).map_err(|e| e.to_string())?;
-    if results.len() != seeds.len() {
-        let err = results.into_iter().find_map(|(_, r)| r.err()).unwrap_or_else(|| "episodes missing".into());
-        return Err(err);
-    }
-    for (_, r) in results {
-        w.append(&r?).map_err(|e| e.to_string())?;
+    for e in &episodes {
+        w.append(e).map_err(|e| e.to_string())?;
     }
     let info = w.finish().map_err(|e| e.to_string())?;
     Ok((info.sha256, info.bytes))
