@@ -45,6 +45,7 @@ impl Adam {
             let denom = v.affine(1.0 / bc2, 0.0)?.sqrt()?.affine(1.0, self.eps)?;
             let update = (m.affine(self.lr / bc1, 0.0)? / denom)?;
             var.set(&(p - update)?)?;
+            let (m, v) = (m.detach(), v.detach());
             self.m.insert(name.clone(), m);
             self.v.insert(name.clone(), v);
         }
