@@ -201,3 +201,80 @@ fn load_shard(path: &Path, rows: &[&IndexedEpisode]) -> Result<Vec<EpisodeSteps>
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use h2r_sim::config::SimConfig;
+    use h2r_sim::episode::{EpisodeOptions, run_episode};
+    use h2r_sim::objects::ObjectSource;
+    use h2r_sim::scene::{self, Preset};
+    use h2r_storage::record::{Provenance, from_sim};
+    use nalgebra::Point3;
+
+    /// A recorded episode: the scripted grasp on a t0 scene, through storage's record type.
+    fn recorded(scene_id: u64) -> Episode {
+        let preset = Preset::by_name("t0").unwrap();
+        let scene =
+            std::sync::Arc::new(scene::synthesize(&preset, scene_id, &ObjectSource::Procedural).unwrap());
+        let config = SimConfig::default();
+        let mut policy = h2r_sim::scripted::ScriptedGrasp::default();
+        let r =
+            run_episode(scene.clone(), &mut policy, &EpisodeOptions { config: config.clone(), record: true });
+        let prov = Provenance { campaign: "test".into(), planner_params_json: "{}".into(), wall_time_s: 0.0 };
+        from_sim(&scene, &r, &config, &prov)
+    }
+
+    #[test]
+    fn flow_on_a_simulated_episode_follows_the_true_object_motion() {
+        let ep = recorded(3);
+        let steps = episode_steps("test", &ep);
+        let kept: Vec<&h2r_storage::record::Step> =
+            ep.steps.iter().filter(|s| s.phase == Phase::Approach && !s.cloud.is_empty()).collect();
+        assert_eq!(kept.len(), steps.len());
+        assert!(steps.len() > 10, "{} approach steps", steps.len());
+        let (mut err, mut moved, mut n) = (0.0, 0.0, 0usize);
+        for i in 3..steps.len() {
+            let (ee, obj) = (kept[i].ee_pose, kept[i].object_pose);
+            for (p, &l) in steps.clouds[i].points.iter().zip(&steps.clouds[i].labels) {
+                if l != 0 {
+                    continue;
+                }
+                let p = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                for k in 1..=3 {
+                    // Where this object point was k steps ago, in the current end-effector frame.
+                    let truth = ee.inverse() * (kept[i - k].object_pose * (obj.inverse() * (ee * p)));
+                    let est = steps.motions[i][0][k - 1] * p;
+                    err += (est - truth).norm();
+                    moved += (truth - p).norm();
+                    n += 1;
+                }
+            }
+        }
+        assert!(n > 1000, "{n} object points compared");
+        let (err, moved) = (err / n as f64, moved / n as f64);
+        // The object moves centimetres over three steps; the flow must get most of it right.
+        // (Partial views bias point-to-point ICP: with 256 source points and 30 iterations the
+        // error is 18 % of the motion on this episode, with the loader's 64 and 8 it is 26 %.)
+        assert!(moved > 0.005, "the object hardly moved ({moved} m): no test");
+        assert!(err < 0.3 * moved, "flow error {err} m against motion {moved} m");
+    }
+
+    #[test]
+    fn samples_carry_the_expert_action_and_the_future_object_motion() {
+        let ep = recorded(3);
+        let steps = episode_steps("test", &ep);
+        let kept: Vec<&h2r_storage::record::Step> =
+            ep.steps.iter().filter(|s| s.phase == Phase::Approach && !s.cloud.is_empty()).collect();
+        let i = steps.len() / 2;
+        assert_eq!(steps.actions[i], kept[i].ee_delta.map(|v| v as f32));
+        // future[0] carries the object from now to the next step, in the end-effector frame.
+        let next = ep.steps.iter().position(|s| s.step == kept[i].step).unwrap() + 1;
+        let f = steps.future[i][0].map(f64::from);
+        let d = h2r_sim::policy::delta_pose(&[f[0], f[1], f[2]], &[f[3], f[4], f[5]]);
+        let ee_inv = kept[i].ee_pose.inverse();
+        let want = (ee_inv * ep.steps[next].object_pose) * (ee_inv * kept[i].object_pose).inverse();
+        assert!((d.translation.vector - want.translation.vector).norm() < 1e-5);
+        assert!(d.rotation.angle_to(&want.rotation) < 1e-4);
+    }
+}
