@@ -119,6 +119,11 @@ impl Features {
     }
 }
 
+/// The (object, hand) one-hot of a camera label.
+pub fn one_hot(label: u8) -> [f32; LABELS] {
+    if label == Label::Hand as u8 { [0.0, 1.0] } else { [1.0, 0.0] }
+}
+
 /// Writes the flow features of `points` (end-effector frame) with `labels` into `out`
 /// (`points.len() * 14` floats).
 pub fn flow_features(points: &[[f32; 3]], labels: &[u8], motions: &PastMotions, out: &mut Vec<f32>) {
@@ -126,7 +131,7 @@ pub fn flow_features(points: &[[f32; 3]], labels: &[u8], motions: &PastMotions, 
     for (p, &l) in points.iter().zip(labels) {
         let label = usize::from(l == Label::Hand as u8);
         out.extend_from_slice(p);
-        out.extend_from_slice(if label == 0 { &[1.0, 0.0] } else { &[0.0, 1.0] });
+        out.extend_from_slice(&one_hot(l));
         for mk in &m[label] {
             out.extend_from_slice(&apply(mk, p));
         }

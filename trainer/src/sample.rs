@@ -52,10 +52,9 @@ pub fn point_features<R: Rng>(cfg: &ModelConfig, obs: &ObservationView, rng: &mu
             if cfg.features == Features::Flow {
                 flow::flow_features(&pts, &labels, obs.motions, &mut out);
             } else {
-                let mut full = Vec::with_capacity(pts.len() * 14);
-                flow::flow_features(&pts, &labels, obs.motions, &mut full);
-                for row in full.chunks_exact(Features::Flow.channels()) {
-                    out.extend_from_slice(&row[..c]);
+                for (p, &l) in pts.iter().zip(&labels) {
+                    out.extend_from_slice(p);
+                    out.extend_from_slice(&flow::one_hot(l));
                 }
             }
         }
@@ -66,7 +65,7 @@ pub fn point_features<R: Rng>(cfg: &ModelConfig, obs: &ObservationView, rng: &mu
                 let to_now = flow::compact(&(ee_inv * obs.ee[k]));
                 for i in choose(cloud.len(), per, rng) {
                     out.extend_from_slice(&flow::apply(&to_now, &cloud.points[i]));
-                    out.extend_from_slice(if cloud.labels[i] == 1 { &[0.0, 1.0] } else { &[1.0, 0.0] });
+                    out.extend_from_slice(&flow::one_hot(cloud.labels[i]));
                     let mut time = [0f32; PAST + 1];
                     time[k] = 1.0;
                     out.extend_from_slice(&time);
@@ -175,6 +174,7 @@ pub fn group(cfg: &ModelConfig, features: &[f32]) -> Grouped {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
 
     #[test]
     fn farthest_points_spread_out_and_ball_query_stays_within_the_radius() {
@@ -186,6 +186,32 @@ mod tests {
         assert_eq!(&b[..4], &[0, 1, 2, 0]); // three within 2.5 cm of 0, padded with the first
         assert_eq!(&b[4..8], &[97, 98, 99, 97]);
         assert_eq!(&b[8..12], &[47, 48, 49, 50]);
+    }
+
+    #[test]
+    fn without_flow_the_features_are_the_first_five_channels_of_the_flow_features() {
+        let cloud = PointCloud {
+            points: (0..1024).map(|i| [i as f32 * 1e-4, 0.01, 0.3]).collect(),
+            labels: (0..1024).map(|i| (i % 2) as u8).collect(),
+        };
+        let motions = [[Pose::translation(0.01, 0.0, 0.0); PAST]; 2];
+        let view = ObservationView {
+            clouds: [&cloud; PAST + 1],
+            ee: [Pose::identity(); PAST + 1],
+            motions: &motions,
+        };
+        let mut flow_cfg = ModelConfig::small();
+        let mut no_flow = flow_cfg.clone();
+        no_flow.features = Features::NoFlow;
+        flow_cfg.features = Features::Flow;
+        let rng = || rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let f = point_features(&flow_cfg, &view, &mut rng());
+        let g = point_features(&no_flow, &view, &mut rng());
+        assert_eq!(g.len(), no_flow.points * 5);
+        let firsts: Vec<f32> = f.chunks_exact(14).flat_map(|r| r[..5].to_vec()).collect();
+        assert_eq!(g, firsts);
+        // The flow channels carry the motion: 1 cm along x per past step.
+        assert!((f[5] - (f[0] + 0.01)).abs() < 1e-6);
     }
 
     #[test]
@@ -206,6 +232,4 @@ mod tests {
             assert!(d <= cfg.sa1.radius + 1e-6);
         }
     }
-
-    use rand::SeedableRng;
 }

@@ -90,7 +90,7 @@ pub fn device() -> Device {
     Device::Cpu
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory.
+/// Runs `write` on a temporary name beside `path`, then renames it into place.
 pub fn write_atomic(
     path: &Path,
     write: impl FnOnce(&Path) -> Result<(), TrainError>,
