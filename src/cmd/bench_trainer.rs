@@ -64,7 +64,7 @@ fn config(name: &str) -> anyhow::Result<ModelConfig> {
 pub fn loader(a: Args) -> anyhow::Result<()> {
     let cfg = config(&a.config)?;
     let t = Instant::now();
-    let ds = Arc::new(load_dataset(&a.data, &a.query, 1)?);
+    let ds = Arc::new(load_dataset(&a.data, &a.query, None, 1)?);
     let read = ds.len() as f64 / t.elapsed().as_secs_f64();
     let mut maker = BatchMaker::new(ds.clone(), cfg, a.batch, 0);
     let t = Instant::now();
@@ -98,7 +98,8 @@ pub fn loader(a: Args) -> anyhow::Result<()> {
 
 pub fn train(a: Args) -> anyhow::Result<()> {
     let cfg = config(&a.config)?;
-    let ds = Arc::new(load_dataset(&a.data, &format!("{},max-time=6", a.query), super::train::cores())?);
+    // A few batches are timed: the first episodes of the query are enough to draw them from.
+    let ds = Arc::new(load_dataset(&a.data, &a.query, Some(64), super::train::cores())?);
     let dev = train::device();
     let params = model::init(&cfg, 0, &dev)?;
     let vars = model::to_vars(&params)?;

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
-use h2r_storage::index::Index;
+use h2r_storage::index::{Filter, Index};
 use h2r_trainer::config::{ModelConfig, TrainConfig};
 use h2r_trainer::dataset::Dataset;
 use h2r_trainer::flow::Features;
@@ -79,9 +79,9 @@ struct Summary {
     samples_per_second: f64,
 }
 
-/// The episodes of `query` in `data`, read and prepared on `threads` threads.
-pub fn load_dataset(data: &Path, query: &str, threads: usize) -> anyhow::Result<Dataset> {
-    let filter = FilterArgs::parse_query(query)?.filter()?;
+/// The episodes of `query` in `data` (at most `limit`), read and prepared on `threads` threads.
+pub fn load_dataset(data: &Path, query: &str, limit: Option<u64>, threads: usize) -> anyhow::Result<Dataset> {
+    let filter = Filter { limit, ..FilterArgs::parse_query(query)?.filter()? };
     let rows = super::block_on(async {
         let index = Index::open_existing(data).await?;
         index.query(&filter).await
@@ -123,7 +123,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     let t0 = Instant::now();
-    let dataset = Arc::new(load_dataset(&a.data, &a.query, a.read_threads.unwrap_or_else(cores))?);
+    let dataset = Arc::new(load_dataset(&a.data, &a.query, None, a.read_threads.unwrap_or_else(cores))?);
     let load_seconds = t0.elapsed().as_secs_f64();
     tracing::info!(episodes = dataset.episodes.len(), samples = dataset.len(), load_seconds, "dataset ready");
     let bar = std::io::stderr().is_terminal().then(|| {

@@ -74,6 +74,13 @@ fn six(p: &Pose) -> [f32; 6] {
     [t[0] as f32, t[1] as f32, t[2] as f32, r[0] as f32, r[1] as f32, r[2] as f32]
 }
 
+/// Whether a recorded step is a sample: the policy acts (and its flow tracker sees clouds)
+/// only while approaching; the step that closes the gripper is recorded in the Close phase and
+/// is not an action to imitate; an empty view has nothing to learn from.
+pub fn is_sample(s: &h2r_storage::record::Step) -> bool {
+    s.phase == Phase::Approach && !s.cloud.is_empty()
+}
+
 /// The samples of one recorded episode: its approach steps with a non-empty view.
 pub fn episode_steps(campaign: &str, ep: &Episode) -> EpisodeSteps {
     let mut out = EpisodeSteps {
@@ -88,9 +95,7 @@ pub fn episode_steps(campaign: &str, ep: &Episode) -> EpisodeSteps {
     let mut tracker = FlowTracker::default();
     let last = ep.steps.len().saturating_sub(1);
     for (i, s) in ep.steps.iter().enumerate() {
-        // The policy acts (and its tracker sees clouds) only while approaching; the step that
-        // closes the gripper is recorded in the Close phase and is not an action to imitate.
-        if s.phase != Phase::Approach || s.cloud.is_empty() {
+        if !is_sample(s) {
             continue;
         }
         let motions = tracker.push(&s.cloud, &s.ee_pose);
@@ -229,8 +234,7 @@ mod tests {
     fn flow_on_a_simulated_episode_follows_the_true_object_motion() {
         let ep = recorded(3);
         let steps = episode_steps("test", &ep);
-        let kept: Vec<&h2r_storage::record::Step> =
-            ep.steps.iter().filter(|s| s.phase == Phase::Approach && !s.cloud.is_empty()).collect();
+        let kept: Vec<&h2r_storage::record::Step> = ep.steps.iter().filter(|s| is_sample(s)).collect();
         assert_eq!(kept.len(), steps.len());
         assert!(steps.len() > 10, "{} approach steps", steps.len());
         let (mut err, mut moved, mut n) = (0.0, 0.0, 0usize);
@@ -264,8 +268,7 @@ mod tests {
     fn samples_carry_the_expert_action_and_the_future_object_motion() {
         let ep = recorded(3);
         let steps = episode_steps("test", &ep);
-        let kept: Vec<&h2r_storage::record::Step> =
-            ep.steps.iter().filter(|s| s.phase == Phase::Approach && !s.cloud.is_empty()).collect();
+        let kept: Vec<&h2r_storage::record::Step> = ep.steps.iter().filter(|s| is_sample(s)).collect();
         let i = steps.len() / 2;
         assert_eq!(steps.actions[i], kept[i].ee_delta.map(|v| v as f32));
         // future[0] carries the object from now to the next step, in the end-effector frame.
