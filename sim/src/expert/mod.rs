@@ -25,6 +25,9 @@ use crate::robot::{self, FINGER_MAX, IkOptions, Joints};
 use crate::scene::{Scene, TABLE_HEIGHT};
 use crate::world::{TABLE_CENTRE, TABLE_HALF};
 
+/// The action period (HandoverSim holds each action for 0.13 s).
+const STEP_DT: f64 = 0.13;
+
 /// Which planner drives the expert.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -107,6 +110,8 @@ pub struct ExpertParams {
     pub max_com_distance: f64,
     /// How far along the standard retreat the gripper must stay clear of the hand (0: off).
     pub retreat_check: f64,
+    /// Margin by which the closed gripper must clear the hand along the retreat check.
+    pub retreat_margin: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -127,20 +132,36 @@ impl Default for ExpertParams {
             grasp_tolerance: (0.006, 0.1),
             retreat_preference: 0.1,
             max_com_distance: 0.02,
-            retreat_check: 0.06,
+            retreat_check: 0.1,
+            retreat_margin: 0.0,
             chomp: ChompParams::default(),
             landmarks: LandmarkParams::default(),
         }
     }
 }
 
+/// A grasp the expert may aim at: a grasp of the set, or the same grasp turned half a turn
+/// about the approach axis (the parallel jaw is symmetric, the set keeps one of the two).
+#[derive(Clone)]
+struct Candidate {
+    /// `panda_hand` in the object frame.
+    pose: Pose,
+    /// The gripper closed on the object at this grasp (shared by the two orientations).
+    closed: Arc<parry3d::shape::Compound>,
+}
+
 /// The optimisation-based expert as a [`Policy`].
 pub struct Expert {
     pub params: ExpertParams,
     grasps: Arc<GraspSet>,
-    /// Grasps (indices) clear of the human hand; the hand is rigid in the object frame, so
-    /// this holds for the whole episode.
-    clear: Vec<usize>,
+    /// Grasps clear of the human hand, each in both of its symmetric orientations; the hand
+    /// is rigid in the object frame, so this holds for the whole episode.
+    candidates: Vec<Candidate>,
+    /// The human hand's capsules in the object frame (rigid there).
+    hand_caps: Vec<parry3d::shape::Capsule>,
+    /// Per action step of the scripted motion: whether some candidate's standard retreat
+    /// would clear the hand if the object were grasped there.
+    clear_at: Vec<bool>,
     landmarks: Vec<f64>,
     /// The resampled path being followed, and where along it the arm was last sent.
     plan: Vec<[f64; 9]>,
@@ -160,7 +181,9 @@ impl Expert {
         Expert {
             params,
             grasps: Arc::new(GraspSet { object_index: 0, grasps: Vec::new(), samples: 0 }),
-            clear: Vec::new(),
+            candidates: Vec::new(),
+            hand_caps: Vec::new(),
+            clear_at: Vec::new(),
             landmarks: Vec::new(),
             plan: Vec::new(),
             cursor: 0,
@@ -178,9 +201,9 @@ impl Expert {
         &self.plan
     }
 
-    /// The grasp the current plan ends on.
-    pub fn current_grasp(&self) -> Option<&crate::grasps::Grasp> {
-        self.grasp.map(|g| &self.grasps.grasps[g])
+    /// The grasp the current plan ends on (`panda_hand` in the object frame).
+    pub fn current_grasp(&self) -> Option<Pose> {
+        self.grasp.map(|g| self.candidates[g].pose)
     }
 
     /// Uses a grasp set computed elsewhere (workers cache one per object).
@@ -199,7 +222,14 @@ impl Expert {
             Variant::Destination => p.scene.trajectory.duration(),
             v if v.foresight() => {
                 let ahead = tau + self.params.period as f64 * step_dt;
-                next_after(&self.landmarks, tau).map_or(ahead, |l| l.min(ahead))
+                let t = next_after(&self.landmarks, tau).map_or(ahead, |l| l.min(ahead));
+                // Where no grasp's retreat would clear the hand, aim at the first moment
+                // ahead where one does: meeting the object earlier stops the human there.
+                let k = (t / step_dt).round() as usize;
+                match self.clear_at.get(k..).and_then(|rest| rest.iter().position(|c| *c)) {
+                    Some(0) | None => t,
+                    Some(d) => (k + d) as f64 * step_dt,
+                }
             }
             _ => return p.object_pose,
         };
@@ -215,7 +245,7 @@ impl Expert {
     /// aligned with it): only the straight final approach is left to plan.
     fn on_approach(&self, ee: &Pose, target: &Pose) -> Option<usize> {
         let g = self.grasp?;
-        let grasp = target * self.grasps.grasps[g].pose;
+        let grasp = target * self.candidates[g].pose;
         let local = grasp.inverse() * nalgebra::Point3::from(ee.translation.vector);
         let lateral = (local.x * local.x + local.y * local.y).sqrt();
         let aligned = grasp.rotation.angle_to(&ee.rotation) < 0.3;
@@ -232,7 +262,7 @@ impl Expert {
         from_back: f64,
     ) -> Vec<Joints> {
         let base_inv = p.base.inverse();
-        let grasp = target * self.grasps.grasps[g].pose;
+        let grasp = target * self.candidates[g].pose;
         let mut path = vec![*q];
         let mut seed = *q;
         let n = self.params.approach_steps.max(1);
@@ -267,7 +297,7 @@ impl Expert {
         let base_inv = p.base.inverse();
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         if let Some(g) = self.on_approach(&ee, target) {
-            let grasp = target * self.grasps.grasps[g].pose;
+            let grasp = target * self.candidates[g].pose;
             let back = -(grasp.inverse() * nalgebra::Point3::from(ee.translation.vector)).z;
             let path = self.approach_path(q, p, target, g, back.max(0.0));
             self.set_plan(&path, g);
@@ -279,11 +309,9 @@ impl Expert {
         // small preference for approaching from the goal's side, so that the standard retreat
         // pulls the object out along the approach rather than across the human hand.
         let to_goal = (p.goal.coords - target.translation.vector).normalize();
-        let mut order: Vec<(f64, usize)> = self
-            .clear
-            .iter()
-            .map(|&i| {
-                let g = target * self.grasps.grasps[i].pose;
+        let mut order: Vec<(f64, usize)> = (0..self.candidates.len())
+            .map(|i| {
+                let g = target * self.candidates[i].pose;
                 let approach = g.rotation * nalgebra::Vector3::z();
                 let d = (g.translation.vector - ee.translation.vector).norm()
                     + 0.25 * g.rotation.angle_to(&ee.rotation)
@@ -294,24 +322,37 @@ impl Expert {
         order.sort_by(|a, b| a.0.total_cmp(&b.0));
         order.truncate(self.params.max_grasps);
         // Goals: IK of each stand-off pose, seeded from the current configuration, for grasps
-        // whose standard retreat (straight towards the goal) keeps the gripper off the hand.
-        let hand_world =
-            crate::hand::transform(&p.scene.hand.capsules(), &(target * p.scene.hand.object_to_hand));
+        // whose standard retreat (straight towards the goal) keeps the gripper off the hand
+        // for the whole check; if none does, those that stay off it longest.
+        // Clearances and IK are computed on demand and kept across the passes; the two
+        // orientations of a grasp (candidates 2k and 2k + 1) share their clearance.
+        let mut clearance: Vec<Option<f64>> = vec![None; self.candidates.len() / 2];
+        let mut clear_of = |i: usize| {
+            *clearance[i / 2]
+                .get_or_insert_with(|| self.retreat_clearance(&self.candidates[i], target, &p.goal))
+        };
+        let mut ik: Vec<Option<Option<Joints>>> = vec![None; order.len()];
         let mut goals: Vec<(Joints, usize)> = Vec::new();
-        // A second pass without the retreat check when no grasp passes it.
-        for check_retreat in [true, false] {
-            for (_, i) in &order {
+        for pass in 0..3 {
+            let threshold = match pass {
+                0 => self.params.retreat_check,
+                1 => order.iter().map(|(_, i)| clear_of(*i)).fold(0.0, f64::max) - 0.01,
+                _ => f64::NEG_INFINITY,
+            };
+            for (j, (_, i)) in order.iter().enumerate() {
                 if goals.len() >= self.params.max_goals {
                     break;
                 }
-                let g = &self.grasps.grasps[*i];
-                if check_retreat && !self.retreat_clear(&(target * g.pose), g.width, &p.goal, &hand_world) {
+                if clear_of(*i) < threshold {
                     continue;
                 }
-                let pre = base_inv * (target * g.pose * standoff);
-                let s = robot::solve_ik(&pre, q, &IkOptions { restarts: 2, ..Default::default() });
-                if s.converged && self.table_clear(&s.q, p) {
-                    goals.push((s.q, *i));
+                let solved = *ik[j].get_or_insert_with(|| {
+                    let pre = base_inv * (target * self.candidates[*i].pose * standoff);
+                    let s = robot::solve_ik(&pre, q, &IkOptions { restarts: 2, ..Default::default() });
+                    (s.converged && self.table_clear(&s.q, p)).then_some(s.q)
+                });
+                if let Some(g) = solved {
+                    goals.push((g, *i));
                 }
             }
             if !goals.is_empty() {
@@ -321,6 +362,10 @@ impl Expert {
         if goals.is_empty() {
             return Planned::Failed;
         }
+        // Start from the goal nearest in joint space: the arm's travel is what takes time, and
+        // the task-space order above does not see it (a wrist turned the other way is close
+        // in task space and far in joint space).
+        goals.sort_by(|a, b| robot::joint_distance(q, &a.0).total_cmp(&robot::joint_distance(q, &b.0)));
         let obstacles = self.obstacles(p, target);
         let configs: Vec<Joints> = goals.iter().map(|g| g.0).collect();
         let r = optimise(q, &configs, 0, &obstacles, &self.params.chomp);
@@ -333,36 +378,42 @@ impl Expert {
         Planned::Optimised
     }
 
-    /// Whether the gripper, closed to `width` and carried from `grasp` (world) towards the goal
-    /// for the first `retreat_check` metres, stays clear of the hand.
-    fn retreat_clear(&self, grasp: &Pose, width: f64, goal: &Point3<f64>, hand: &[HandCapsule]) -> bool {
+    /// How far the gripper, closed on candidate `c` with the object at `object` (world) and
+    /// carried towards the goal, goes before it touches the hand (`retreat_check` if it does
+    /// not within that). Tested in the object frame, where the hand is rigid.
+    fn retreat_clearance(&self, c: &Candidate, object: &Pose, goal: &Point3<f64>) -> f64 {
+        let check = self.params.retreat_check;
+        let grasp = object * c.pose;
         let to_goal = goal.coords - grasp.translation.vector;
-        if to_goal.norm() < 1e-6 || self.params.retreat_check <= 0.0 {
-            return true;
+        if to_goal.norm() < 1e-6 || check <= 0.0 {
+            return check;
         }
-        let dir = to_goal.normalize();
-        let caps: Vec<parry3d::shape::Capsule> = hand
-            .iter()
-            .map(|c| {
-                parry3d::shape::Capsule::new(
-                    crate::geometry::point(&c.a),
-                    crate::geometry::point(&c.b),
-                    c.radius as f32,
-                )
-            })
-            .collect();
+        let dir = object.rotation.inverse() * to_goal.normalize();
         let id = parry3d::math::Pose::IDENTITY;
-        let gripper = robot::gripper_compound((width / 2.0).min(FINGER_MAX));
-        (1..=4).all(|k| {
-            let mut pose = *grasp;
-            pose.translation.vector += dir * (self.params.retreat_check * k as f64 / 4.0);
+        // Samples a centimetre apart: a finger's capsule is about two across.
+        let n = (check / 0.01).ceil().max(1.0) as usize;
+        for k in 0..=n {
+            let along = check * k as f64 / n as f64;
+            let mut pose = c.pose;
+            pose.translation.vector += dir * along;
             let pp = crate::geometry::pose(&pose);
-            caps.iter().all(|c| {
-                !parry3d::query::intersection_test(&pp, &gripper, &id, c)
+            let touches = self.hand_caps.iter().any(|cap| {
+                parry3d::query::intersection_test(&pp, c.closed.as_ref(), &id, cap)
                     .map(|x| x.intersecting)
                     .unwrap_or(true)
-            })
-        })
+            });
+            if touches {
+                return along;
+            }
+        }
+        check
+    }
+
+    /// Whether any candidate's retreat clears the hand with the object at `object`.
+    fn any_retreat_clear(&self, object: &Pose, goal: &Point3<f64>) -> bool {
+        // The two orientations of a grasp share their geometry: test one of each pair.
+        let check = self.params.retreat_check;
+        self.candidates.iter().step_by(2).any(|c| self.retreat_clearance(c, object, goal) >= check)
     }
 
     /// The gripper at a configuration stays above the table.
@@ -424,13 +475,41 @@ impl Policy for Expert {
         let com = |i: &usize| self.grasps.grasps[*i].com_distance();
         let near: Vec<usize> =
             clear.iter().copied().filter(|i| com(i) <= self.params.max_com_distance).collect();
-        self.clear = if near.len() >= 10 {
+        let chosen = if near.len() >= 10 {
             near
         } else {
             clear.sort_by(|a, b| com(a).total_cmp(&com(b)));
             clear.truncate(10);
             clear
         };
+        let flip = Pose::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI),
+        );
+        self.candidates = chosen
+            .iter()
+            .flat_map(|&i| {
+                let g = &self.grasps.grasps[i];
+                let closed = Arc::new(robot::gripper_compound((g.width / 2.0).min(FINGER_MAX)));
+                [
+                    Candidate { pose: g.pose, closed: closed.clone() },
+                    Candidate { pose: g.pose * flip, closed },
+                ]
+            })
+            .collect();
+        self.hand_caps = scene
+            .hand
+            .capsules_in_object()
+            .iter()
+            .map(|c| {
+                parry3d::shape::Capsule::new(
+                    crate::geometry::point(&c.a),
+                    crate::geometry::point(&c.b),
+                    (c.radius + self.params.retreat_margin) as f32,
+                )
+            })
+            .collect();
+        self.clear_at.clear();
         self.landmarks = landmarks(&scene.trajectory, &self.params.landmarks);
         self.plan.clear();
         self.cursor = 0;
@@ -445,13 +524,20 @@ impl Policy for Expert {
 
     fn act(&mut self, obs: &Observation) -> Action {
         let Some(p) = &obs.privileged else { return Action::hold() };
+        if self.clear_at.is_empty() && self.params.variant.foresight() {
+            let tr = &p.scene.trajectory;
+            let n = (tr.duration() / STEP_DT).ceil() as usize + 1;
+            self.clear_at = (0..n)
+                .map(|k| self.any_retreat_clear(&tr.object_pose(k as f64 * STEP_DT), &p.goal))
+                .collect();
+        }
         let q: Joints = obs.joints[..7].try_into().expect("7 arm joints");
         let exhausted = self.cursor + 1 >= self.plan.len();
         // At the end of the path: close if the gripper is on the grasp of the object as it is now.
         if exhausted && let Some(g) = self.grasp {
             // The hand in the frame of the grasp on the object as it is now: close only with
             // the contacts between the pads (tight along the approach axis).
-            let grasp = p.object_pose * self.grasps.grasps[g].pose;
+            let grasp = p.object_pose * self.candidates[g].pose;
             let e = grasp.inverse() * nalgebra::Point3::from(obs.ee_pose.translation.vector);
             let lateral = (e.x * e.x + e.y * e.y).sqrt();
             let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
@@ -469,7 +555,7 @@ impl Policy for Expert {
             }
         };
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            let target = self.target_pose(p, 0.13);
+            let target = self.target_pose(p, STEP_DT);
             let t = Instant::now();
             let planned = self.plan(&q, p, &target);
             if planned == Planned::Optimised {
@@ -485,5 +571,89 @@ impl Policy for Expert {
             return Action { motion: Motion::Joints(next), close_gripper: false };
         }
         Action::hold()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::objects::ObjectSource;
+    use crate::scene::{Preset, synthesize};
+    use nalgebra::Vector3;
+
+    /// An expert aiming at one grasp (the hand frame at the object origin, fingers closed to
+    /// 2 cm) with a human finger across the retreat `behind` metres behind the palm.
+    fn clearance_with_finger_at(behind: f64) -> f64 {
+        let mut e = Expert::new(ExpertParams::default());
+        let c = Candidate { pose: Pose::identity(), closed: Arc::new(robot::gripper_compound(0.01)) };
+        e.candidates = vec![c.clone(), c];
+        // A capsule along x, crossing the approach axis behind the hand.
+        let a = Point3::new(-0.1, 0.0, -behind);
+        let b = Point3::new(0.1, 0.0, -behind);
+        e.hand_caps =
+            vec![parry3d::shape::Capsule::new(crate::geometry::point(&a), crate::geometry::point(&b), 0.005)];
+        // The goal straight behind: the retreat pulls the gripper along its -z.
+        e.retreat_clearance(&e.candidates[0], &Pose::identity(), &Point3::new(0.0, 0.0, -1.0))
+    }
+
+    #[test]
+    fn retreat_clearance_is_how_far_the_gripper_goes_before_the_hand() {
+        let check = ExpertParams::default().retreat_check;
+        // Far away: clear for the whole check.
+        assert_eq!(clearance_with_finger_at(0.5), check);
+        // Moving the finger 3 cm nearer shortens the clearance by 3 cm (1 cm samples).
+        let (near, far) = (clearance_with_finger_at(0.02), clearance_with_finger_at(0.05));
+        assert!(near < far, "{near} {far}");
+        assert!(((far - near) - 0.03).abs() <= 0.0101, "{near} {far}");
+        // A finger across the palm at the grasp itself: no clearance at all.
+        assert_eq!(clearance_with_finger_at(-0.03), 0.0);
+    }
+
+    #[test]
+    fn each_grasp_is_a_candidate_in_both_orientations() {
+        let preset = Preset::by_name("t0").unwrap();
+        let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
+        let mut e = Expert::new(ExpertParams::default());
+        e.reset(&scene);
+        assert!(e.candidates.len() >= 2 && e.candidates.len().is_multiple_of(2));
+        for pair in e.candidates.chunks(2) {
+            let (a, b) = (&pair[0].pose, &pair[1].pose);
+            assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
+            // Half a turn about the approach axis: same z, opposite closing direction.
+            let (za, zb) = (a.rotation * Vector3::z(), b.rotation * Vector3::z());
+            let (ya, yb) = (a.rotation * Vector3::y(), b.rotation * Vector3::y());
+            assert!((za - zb).norm() < 1e-9);
+            assert!((ya + yb).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
+        let preset = Preset::by_name("t0").unwrap();
+        let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
+        let mut e = Expert::new(ExpertParams::default());
+        e.reset(&scene);
+        let privileged = |tau: f64| Privileged {
+            scene: &scene,
+            object_pose: scene.object_pose(tau),
+            hand_pose: scene.hand_pose_for(&scene.object_pose(tau)),
+            motion_time: tau,
+            human_stopped: false,
+            base: Pose::identity(),
+            goal: Point3::new(0.61, -0.2, 1.25),
+        };
+        let at =
+            |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
+        let ahead = e.params.period as f64 * STEP_DT;
+        let first = e.landmarks[0].min(ahead);
+        // Every moment clear: the landmark planner's own target.
+        e.clear_at = vec![true; 100];
+        assert!(at(e.target_pose(&privileged(0.0), STEP_DT), first) < 1e-9);
+        // Nothing clear before step 12: the first clear moment instead.
+        e.clear_at = (0..100).map(|k| k >= 12).collect();
+        assert!(at(e.target_pose(&privileged(0.0), STEP_DT), 12.0 * STEP_DT) < 1e-9);
+        // Nothing clear at all: the landmark planner's target again.
+        e.clear_at = vec![false; 100];
+        assert!(at(e.target_pose(&privileged(0.0), STEP_DT), first) < 1e-9);
     }
 }
