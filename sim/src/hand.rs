@@ -240,16 +240,18 @@ impl DistanceField {
 
 /// Samples a holding grasp for `object`: the palm faces the object from a random direction,
 /// each finger curls until it touches, and the opposite side stays free for the robot.
-/// Attempts that penetrate, hold with fewer than two fingers (thumb included), or block the
-/// free cone are rejected; the best attempt is returned if none passes every check.
-pub fn sample_grasp<R: Rng>(object: &Object, rng: &mut R) -> HandGrasp {
+/// Attempts that penetrate, hold with fewer than two fingers (thumb included), block the
+/// free cone or fail the caller's `accept` (the scene asks for robot grasps left clear) are
+/// rejected; the best attempt is returned if none passes every check.
+pub fn sample_grasp<R: Rng>(object: &Object, accept: &dyn Fn(&HandGrasp) -> bool, rng: &mut R) -> HandGrasp {
     let field = DistanceField::new(object);
     let side = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
     let mut best: Option<(i32, HandGrasp)> = None;
     for _ in 0..48 {
         let g = attempt(object, &field, side, rng);
         let score = grade(&g);
-        if score >= 100 {
+        // Checked only for attempts that pass the rest (it costs a grasp-set sweep).
+        if score >= 100 && accept(&g) {
             return g;
         }
         if best.as_ref().is_none_or(|(s, _)| score > *s) {
@@ -420,7 +422,7 @@ mod tests {
         for i in 0..n {
             let o = procedural(i);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i);
-            let g = sample_grasp(&o, &mut rng);
+            let g = sample_grasp(&o, &|_| true, &mut rng);
             // Recompute independently of the sampler's own bookkeeping.
             let field = DistanceField::new(&o);
             let caps = g.capsules_in_object();

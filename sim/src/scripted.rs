@@ -5,14 +5,16 @@
 
 use nalgebra::Translation3;
 
-use crate::grasps::{GraspSet, grasp_set};
+use std::sync::Arc;
+
+use crate::grasps::GraspSet;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy};
 use crate::robot::{self, Joints};
 use crate::scene::Scene;
 
 pub struct ScriptedGrasp {
-    grasps: GraspSet,
+    grasps: Arc<GraspSet>,
     clear: Vec<usize>,
     chosen: Option<usize>,
     stage: u8,
@@ -21,7 +23,7 @@ pub struct ScriptedGrasp {
 impl Default for ScriptedGrasp {
     fn default() -> Self {
         ScriptedGrasp {
-            grasps: GraspSet { object_index: 0, grasps: Vec::new(), samples: 0 },
+            grasps: Arc::new(GraspSet { object_index: 0, grasps: Vec::new(), samples: 0 }),
             clear: Vec::new(),
             chosen: None,
             stage: 0,
@@ -51,7 +53,7 @@ impl Policy for ScriptedGrasp {
     }
 
     fn reset(&mut self, scene: &Scene) {
-        self.grasps = grasp_set(&scene.object);
+        self.grasps = scene.grasps.clone();
         self.clear = self.grasps.clear_of_hand(&scene.hand.capsules_in_object(), 0.01);
         self.chosen = None;
         self.stage = 0;

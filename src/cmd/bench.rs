@@ -336,9 +336,10 @@ fn scene_bench(a: SceneArgs) -> anyhow::Result<()> {
         black_box(scene::synthesize(&preset, i * full_stride, &ObjectSource::Procedural).expect("in range"));
     });
     let object = std::sync::Arc::new(ObjectSource::Procedural.object(0));
+    let grasps = std::sync::Arc::new(h2r_sim::grasps::grasp_set(&object));
     let with_cached_object = rate(a.n_full, |i| {
         let index = SceneIndex::of(&preset, i % preset.trajectories_per_object).expect("in range");
-        black_box(scene::synthesize_with_object(&preset, index, object.clone()));
+        black_box(scene::synthesize_with_object(&preset, index, object.clone(), grasps.clone()));
     });
     let r = SceneBench {
         benchmark: preset.name.clone(),
@@ -356,7 +357,7 @@ fn scene_bench(a: SceneArgs) -> anyhow::Result<()> {
                 ("trajectory only", &r.trajectory_only),
                 ("trajectory + 100 Hz samples", &r.trajectory_sampled_100hz),
                 ("object mesh + hand grasp + trajectory", &r.with_object_and_hand),
-                ("hand grasp + trajectory (object cached)", &r.with_cached_object),
+                ("hand grasp + trajectory (object and grasp set cached)", &r.with_cached_object),
             ] {
                 println!(
                     "  {name:<42} {:>12.0} scenes/s  ({} in {:.3} s)",

@@ -17,7 +17,7 @@ use std::time::Instant;
 use nalgebra::{Point3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::grasps::{GraspSet, grasp_set};
+use crate::grasps::GraspSet;
 use crate::hand::HandCapsule;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged};
@@ -173,7 +173,6 @@ pub struct Expert {
     pub plan_ms: Vec<f64>,
     /// Plans that found no reachable goal (diagnostics).
     pub failed_plans: usize,
-    cache: Option<Arc<GraspSet>>,
 }
 
 impl Expert {
@@ -192,7 +191,6 @@ impl Expert {
             planned_once: false,
             plan_ms: Vec::new(),
             failed_plans: 0,
-            cache: None,
         }
     }
 
@@ -204,12 +202,6 @@ impl Expert {
     /// The grasp the current plan ends on (`panda_hand` in the object frame).
     pub fn current_grasp(&self) -> Option<Pose> {
         self.grasp.map(|g| self.candidates[g].pose)
-    }
-
-    /// Uses a grasp set computed elsewhere (workers cache one per object).
-    pub fn with_grasps(mut self, grasps: Arc<GraspSet>) -> Expert {
-        self.cache = Some(grasps);
-        self
     }
 
     /// The object pose the plan aims at, given where the human is in its motion.
@@ -456,10 +448,7 @@ impl Policy for Expert {
     }
 
     fn reset(&mut self, scene: &Scene) {
-        self.grasps = match &self.cache {
-            Some(g) if g.object_index == scene.object.index => g.clone(),
-            _ => Arc::new(grasp_set(&scene.object)),
-        };
+        self.grasps = scene.grasps.clone();
         // Grasps clear of the hand (with the margin if any are, else touching-clear), and of
         // those the better half by quality: a grasp far from the centre of mass of a long
         // object twists out of the fingers.

@@ -17,6 +17,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::grasps::{GraspSet, grasp_set};
 use crate::hand::{self, HandGrasp};
 use crate::math::Pose;
 use crate::objects::{Object, ObjectSource};
@@ -95,6 +96,8 @@ pub struct Scene {
     pub preset: Preset,
     pub index: SceneIndex,
     pub object: Arc<Object>,
+    /// The robot's grasp set of the object (the hand is placed to leave some of it clear).
+    pub grasps: Arc<GraspSet>,
     pub hand: HandGrasp,
     pub trajectory: Trajectory,
 }
@@ -108,25 +111,40 @@ pub fn synthesize_trajectory(preset: &Preset, index: &SceneIndex) -> Trajectory 
     Trajectory::sample(&preset.trajectory, &mut r)
 }
 
-/// The human's holding grasp for a scene's object.
-pub fn synthesize_hand(preset: &Preset, index: &SceneIndex, object: &Object) -> HandGrasp {
+/// Robot grasps (of the set, with a 1 cm margin) a holding grasp must leave clear: a hand
+/// that covers every robot grasp makes a scene no robot can hand over.
+pub const MIN_CLEAR_ROBOT_GRASPS: usize = 8;
+
+/// The human's holding grasp for a scene's object, leaving at least
+/// [`MIN_CLEAR_ROBOT_GRASPS`] of `grasps` clear (all of them when the set is smaller).
+pub fn synthesize_hand(preset: &Preset, index: &SceneIndex, object: &Object, grasps: &GraspSet) -> HandGrasp {
     let mut r =
         rng::stream(&format!("{}/hand", preset.scene_family), &[index.object_index, index.trajectory_index]);
-    hand::sample_grasp(object, &mut r)
+    let needed = MIN_CLEAR_ROBOT_GRASPS.min(grasps.grasps.len());
+    let leaves_robot_grasps =
+        |h: &HandGrasp| grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len() >= needed;
+    hand::sample_grasp(object, &leaves_robot_grasps, &mut r)
 }
 
-/// A whole scene, with the object taken from `objects` (callers may cache objects and pass
-/// them through [`synthesize_with_object`] instead).
+/// A whole scene, with the object taken from `objects` (callers may cache objects and their
+/// grasp sets and pass them through [`synthesize_with_object`] instead).
 pub fn synthesize(preset: &Preset, scene_id: u64, objects: &ObjectSource) -> Result<Scene, SceneError> {
     let index = SceneIndex::of(preset, scene_id)?;
     let object = Arc::new(objects.object(index.object_index));
-    Ok(synthesize_with_object(preset, index, object))
+    let grasps = Arc::new(grasp_set(&object));
+    Ok(synthesize_with_object(preset, index, object, grasps))
 }
 
-pub fn synthesize_with_object(preset: &Preset, index: SceneIndex, object: Arc<Object>) -> Scene {
+/// A scene from its object and the object's grasp set (`grasp_set(&object)`).
+pub fn synthesize_with_object(
+    preset: &Preset,
+    index: SceneIndex,
+    object: Arc<Object>,
+    grasps: Arc<GraspSet>,
+) -> Scene {
     let trajectory = synthesize_trajectory(preset, &index);
-    let hand = synthesize_hand(preset, &index, &object);
-    Scene { preset: preset.clone(), index, object, hand, trajectory }
+    let hand = synthesize_hand(preset, &index, &object, &grasps);
+    Scene { preset: preset.clone(), index, object, grasps, hand, trajectory }
 }
 
 impl Scene {

@@ -234,3 +234,27 @@ fn simultaneous_and_sequential_never_stop() {
         assert_eq!(pb.update(&scene, end + 3.0, Some(&on_object)), end);
     }
 }
+
+#[test]
+fn holding_grasps_leave_robot_grasps_clear() {
+    // Test-split scenes (objects 9, 19, ...): the scene's hand against the hand the same
+    // random stream gives without the robot-grasp requirement.
+    let preset = t0();
+    let (mut blocked, mut blocked_unconstrained, mut graspable) = (0, 0, 0);
+    for k in 0..40u64 {
+        let id = (10 * k + 9) * preset.trajectories_per_object;
+        let scene = synthesize(&preset, id, &ObjectSource::Procedural).unwrap();
+        if scene.grasps.grasps.len() < MIN_CLEAR_ROBOT_GRASPS {
+            continue;
+        }
+        graspable += 1;
+        let clear = |h: &HandGrasp| scene.grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len();
+        blocked += usize::from(clear(&scene.hand) < MIN_CLEAR_ROBOT_GRASPS);
+        let mut r = rng::stream(&format!("{}/hand", preset.scene_family), &[scene.index.object_index, 0]);
+        let free = hand::sample_grasp(&scene.object, &|_| true, &mut r);
+        blocked_unconstrained += usize::from(clear(&free) < MIN_CLEAR_ROBOT_GRASPS);
+    }
+    assert!(graspable >= 35, "{graspable}");
+    assert!(blocked < blocked_unconstrained, "{blocked} vs {blocked_unconstrained} without the requirement");
+    assert!(blocked * 5 <= graspable, "{blocked} of {graspable} scenes leave too few robot grasps");
+}
