@@ -110,6 +110,10 @@ pub struct ExpertParams {
     pub max_com_distance: f64,
     /// How far along the standard retreat the gripper must stay clear of the hand (0: off).
     pub retreat_check: f64,
+    /// Extra stand-off while no grasp would have a clear retreat for the next
+    /// `hold_off_steps` action steps (0: never hold off).
+    pub hold_off: f64,
+    pub hold_off_steps: usize,
     /// Margin by which the closed gripper must clear the hand along the retreat check.
     pub retreat_margin: f64,
     #[serde(skip)]
@@ -134,6 +138,8 @@ impl Default for ExpertParams {
             max_com_distance: 0.02,
             retreat_check: 0.1,
             retreat_margin: 0.0,
+            hold_off: 0.12,
+            hold_off_steps: 3,
             chomp: ChompParams::default(),
             landmarks: LandmarkParams::default(),
         }
@@ -285,18 +291,30 @@ impl Expert {
         self.grasp = Some(grasp);
     }
 
-    fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose) -> Planned {
+    /// Whether to keep the gripper back from the object: the human stops for good where the
+    /// robot comes near, and for the next `hold_off_steps` no grasp's retreat would clear
+    /// the hand there.
+    fn holding_off(&self, p: &Privileged) -> bool {
+        if p.human_stopped || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
+            return false;
+        }
+        let k = (p.motion_time / STEP_DT).round() as usize;
+        let end = (k + self.params.hold_off_steps + 1).min(self.clear_at.len());
+        k < end && !self.clear_at[k..end].iter().any(|c| *c)
+    }
+
+    fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose, hold_off: bool) -> Planned {
         let base_inv = p.base.inverse();
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
-        if let Some(g) = self.on_approach(&ee, target) {
+        if !hold_off && let Some(g) = self.on_approach(&ee, target) {
             let grasp = target * self.candidates[g].pose;
             let back = -(grasp.inverse() * nalgebra::Point3::from(ee.translation.vector)).z;
             let path = self.approach_path(q, p, target, g, back.max(0.0));
             self.set_plan(&path, g);
             return Planned::Approach;
         }
-        let standoff =
-            Pose::from_parts(Translation3::new(0.0, 0.0, -self.params.standoff), UnitQuaternion::identity());
+        let back = self.params.standoff + if hold_off { self.params.hold_off } else { 0.0 };
+        let standoff = Pose::from_parts(Translation3::new(0.0, 0.0, -back), UnitQuaternion::identity());
         // Grasps nearest the end effector first (translation + 0.25 x rotation angle), with a
         // small preference for approaching from the goal's side, so that the standard retreat
         // pulls the object out along the approach rather than across the human hand.
@@ -362,10 +380,13 @@ impl Expert {
         let configs: Vec<Joints> = goals.iter().map(|g| g.0).collect();
         let r = optimise(q, &configs, 0, &obstacles, &self.params.chomp);
         let grasp = goals[r.goal].1;
-        // The stand-off approach: straight along the approach axis onto the grasp.
+        // The stand-off approach: straight along the approach axis onto the grasp (not while
+        // holding off: the path ends further back).
         let mut path = r.path;
-        let end = *path.last().expect("path");
-        path.extend(self.approach_path(&end, p, target, grasp, self.params.standoff).into_iter().skip(1));
+        if !hold_off {
+            let end = *path.last().expect("path");
+            path.extend(self.approach_path(&end, p, target, grasp, self.params.standoff).into_iter().skip(1));
+        }
         self.set_plan(&path, grasp);
         Planned::Optimised
     }
@@ -546,7 +567,8 @@ impl Policy for Expert {
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
             let target = self.target_pose(p, STEP_DT);
             let t = Instant::now();
-            let planned = self.plan(&q, p, &target);
+            let hold_off = self.params.variant.foresight() && self.holding_off(p);
+            let planned = self.plan(&q, p, &target, hold_off);
             if planned == Planned::Optimised {
                 self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
             }
@@ -644,5 +666,34 @@ mod tests {
         // Nothing clear at all: the landmark planner's target again.
         e.clear_at = vec![false; 100];
         assert!(at(e.target_pose(&privileged(0.0), STEP_DT), first) < 1e-9);
+    }
+
+    #[test]
+    fn the_expert_holds_off_while_no_retreat_would_clear_the_hand() {
+        let preset = Preset::by_name("t0").unwrap();
+        let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
+        let mut e = Expert::new(ExpertParams::default());
+        e.reset(&scene);
+        let privileged = |tau: f64, stopped: bool| Privileged {
+            scene: &scene,
+            object_pose: scene.object_pose(tau),
+            hand_pose: scene.hand_pose_for(&scene.object_pose(tau)),
+            motion_time: tau,
+            human_stopped: stopped,
+            base: Pose::identity(),
+            goal: Point3::new(0.61, -0.2, 1.25),
+        };
+        let steps = e.params.hold_off_steps;
+        // Clear from step 10 on.
+        e.clear_at = (0..100).map(|k| k >= 10).collect();
+        assert!(e.holding_off(&privileged(0.0, false)));
+        // Within hold_off_steps of the clear moment: go in.
+        assert!(!e.holding_off(&privileged((10 - steps) as f64 * STEP_DT, false)));
+        assert!(e.holding_off(&privileged((9 - steps) as f64 * STEP_DT, false)));
+        // Once the human has stopped there is nothing to wait for.
+        assert!(!e.holding_off(&privileged(0.0, true)));
+        // Turned off.
+        e.params.hold_off = 0.0;
+        assert!(!e.holding_off(&privileged(0.0, false)));
     }
 }
