@@ -17,7 +17,6 @@ use std::time::Instant;
 use nalgebra::{Point3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
-use crate::grasps::GraspSet;
 use crate::hand::HandCapsule;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged};
@@ -159,7 +158,6 @@ struct Candidate {
 /// The optimisation-based expert as a [`Policy`].
 pub struct Expert {
     pub params: ExpertParams,
-    grasps: Arc<GraspSet>,
     /// Grasps clear of the human hand, each in both of its symmetric orientations; the hand
     /// is rigid in the object frame, so this holds for the whole episode.
     candidates: Vec<Candidate>,
@@ -185,7 +183,6 @@ impl Expert {
     pub fn new(params: ExpertParams) -> Expert {
         Expert {
             params,
-            grasps: Arc::new(GraspSet { object_index: 0, grasps: Vec::new(), samples: 0 }),
             candidates: Vec::new(),
             hand_caps: Vec::new(),
             clear_at: Vec::new(),
@@ -469,20 +466,20 @@ impl Policy for Expert {
     }
 
     fn reset(&mut self, scene: &Scene) {
-        self.grasps = scene.grasps.clone();
+        let grasps = &scene.grasps;
         // Grasps clear of the hand (with the margin if any are, else touching-clear), and of
         // those the better half by quality: a grasp far from the centre of mass of a long
         // object twists out of the fingers.
         let hand = scene.hand.capsules_in_object();
-        let mut clear = self.grasps.clear_of_hand(&hand, self.params.hand_margin);
+        let mut clear = grasps.clear_of_hand(&hand, self.params.hand_margin);
         if clear.is_empty() {
-            clear = self.grasps.clear_of_hand(&hand, 0.0);
+            clear = grasps.clear_of_hand(&hand, 0.0);
         }
         let keep = clear.len().div_ceil(2).max(clear.len().min(10));
         clear.truncate(keep);
         // A long object held far from its centre of mass twists out of the pads: keep the
         // grasps whose closing line passes near it (at least the ten nearest).
-        let com = |i: &usize| self.grasps.grasps[*i].com_distance();
+        let com = |i: &usize| grasps.grasps[*i].com_distance();
         let near: Vec<usize> =
             clear.iter().copied().filter(|i| com(i) <= self.params.max_com_distance).collect();
         let chosen = if near.len() >= 10 {
@@ -499,7 +496,7 @@ impl Policy for Expert {
         self.candidates = chosen
             .iter()
             .flat_map(|&i| {
-                let g = &self.grasps.grasps[i];
+                let g = &grasps.grasps[i];
                 let closed = Arc::new(robot::gripper_compound((g.width / 2.0).min(FINGER_MAX)));
                 [
                     Candidate { pose: g.pose, closed: closed.clone() },
@@ -567,7 +564,8 @@ impl Policy for Expert {
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
             let target = self.target_pose(p, STEP_DT);
             let t = Instant::now();
-            let hold_off = self.params.variant.foresight() && self.holding_off(p);
+            // (`clear_at` is only computed for the foresighted variants.)
+            let hold_off = self.holding_off(p);
             let planned = self.plan(&q, p, &target, hold_off);
             if planned == Planned::Optimised {
                 self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
