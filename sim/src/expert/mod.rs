@@ -208,7 +208,7 @@ impl Expert {
     }
 
     /// The object pose the plan aims at, given where the human is in its motion.
-    fn target_pose(&self, p: &Privileged, step_dt: f64) -> Pose {
+    fn target_pose(&self, p: &Privileged) -> Pose {
         if p.human_stopped {
             return p.object_pose;
         }
@@ -216,14 +216,14 @@ impl Expert {
         let future = match self.params.variant {
             Variant::Destination => p.scene.trajectory.duration(),
             v if v.foresight() => {
-                let ahead = tau + self.params.period as f64 * step_dt;
+                let ahead = tau + self.params.period as f64 * STEP_DT;
                 let t = next_after(&self.landmarks, tau).map_or(ahead, |l| l.min(ahead));
                 // Where no grasp's retreat would clear the hand, aim at the first moment
                 // ahead where one does: meeting the object earlier stops the human there.
-                let k = (t / step_dt).round() as usize;
+                let k = (t / STEP_DT).round() as usize;
                 match self.clear_at.get(k..).and_then(|rest| rest.iter().position(|c| *c)) {
                     Some(0) | None => t,
-                    Some(d) => (k + d) as f64 * step_dt,
+                    Some(d) => (k + d) as f64 * STEP_DT,
                 }
             }
             _ => return p.object_pose,
@@ -562,7 +562,7 @@ impl Policy for Expert {
             }
         };
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            let target = self.target_pose(p, STEP_DT);
+            let target = self.target_pose(p);
             let t = Instant::now();
             // (`clear_at` is only computed for the foresighted variants.)
             let hold_off = self.holding_off(p);
@@ -620,10 +620,7 @@ mod tests {
 
     #[test]
     fn each_grasp_is_a_candidate_in_both_orientations() {
-        let preset = Preset::by_name("t0").unwrap();
-        let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
-        let mut e = Expert::new(ExpertParams::default());
-        e.reset(&scene);
+        let (_, e) = expert_on_a_scene();
         assert!(e.candidates.len() >= 2 && e.candidates.len().is_multiple_of(2));
         for pair in e.candidates.chunks(2) {
             let (a, b) = (&pair[0].pose, &pair[1].pose);
@@ -636,62 +633,60 @@ mod tests {
         }
     }
 
-    #[test]
-    fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
+    /// A moving t0 scene and a default expert reset on it.
+    fn expert_on_a_scene() -> (Scene, Expert) {
         let preset = Preset::by_name("t0").unwrap();
         let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
         let mut e = Expert::new(ExpertParams::default());
         e.reset(&scene);
-        let privileged = |tau: f64| Privileged {
-            scene: &scene,
-            object_pose: scene.object_pose(tau),
-            hand_pose: scene.hand_pose_for(&scene.object_pose(tau)),
-            motion_time: tau,
-            human_stopped: false,
-            base: Pose::identity(),
-            goal: Point3::new(0.61, -0.2, 1.25),
-        };
-        let at =
-            |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
-        let ahead = e.params.period as f64 * STEP_DT;
-        let first = e.landmarks[0].min(ahead);
-        // Every moment clear: the landmark planner's own target.
-        e.clear_at = vec![true; 100];
-        assert!(at(e.target_pose(&privileged(0.0), STEP_DT), first) < 1e-9);
-        // Nothing clear before step 12: the first clear moment instead.
-        e.clear_at = (0..100).map(|k| k >= 12).collect();
-        assert!(at(e.target_pose(&privileged(0.0), STEP_DT), 12.0 * STEP_DT) < 1e-9);
-        // Nothing clear at all: the landmark planner's target again.
-        e.clear_at = vec![false; 100];
-        assert!(at(e.target_pose(&privileged(0.0), STEP_DT), first) < 1e-9);
+        (scene, e)
     }
 
-    #[test]
-    fn the_expert_holds_off_while_no_retreat_would_clear_the_hand() {
-        let preset = Preset::by_name("t0").unwrap();
-        let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
-        let mut e = Expert::new(ExpertParams::default());
-        e.reset(&scene);
-        let privileged = |tau: f64, stopped: bool| Privileged {
-            scene: &scene,
+    /// What the expert is told at motion time `tau`, with the object on its script.
+    fn privileged(scene: &Scene, tau: f64, stopped: bool) -> Privileged<'_> {
+        Privileged {
+            scene,
             object_pose: scene.object_pose(tau),
             hand_pose: scene.hand_pose_for(&scene.object_pose(tau)),
             motion_time: tau,
             human_stopped: stopped,
             base: Pose::identity(),
             goal: Point3::new(0.61, -0.2, 1.25),
-        };
+        }
+    }
+
+    #[test]
+    fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
+        let (scene, mut e) = expert_on_a_scene();
+        let at =
+            |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
+        let ahead = e.params.period as f64 * STEP_DT;
+        let first = e.landmarks[0].min(ahead);
+        // Every moment clear: the landmark planner's own target.
+        e.clear_at = vec![true; 100];
+        assert!(at(e.target_pose(&privileged(&scene, 0.0, false)), first) < 1e-9);
+        // Nothing clear before step 12: the first clear moment instead.
+        e.clear_at = (0..100).map(|k| k >= 12).collect();
+        assert!(at(e.target_pose(&privileged(&scene, 0.0, false)), 12.0 * STEP_DT) < 1e-9);
+        // Nothing clear at all: the landmark planner's target again.
+        e.clear_at = vec![false; 100];
+        assert!(at(e.target_pose(&privileged(&scene, 0.0, false)), first) < 1e-9);
+    }
+
+    #[test]
+    fn the_expert_holds_off_while_no_retreat_would_clear_the_hand() {
+        let (scene, mut e) = expert_on_a_scene();
         let steps = e.params.hold_off_steps;
         // Clear from step 10 on.
         e.clear_at = (0..100).map(|k| k >= 10).collect();
-        assert!(e.holding_off(&privileged(0.0, false)));
+        assert!(e.holding_off(&privileged(&scene, 0.0, false)));
         // Within hold_off_steps of the clear moment: go in.
-        assert!(!e.holding_off(&privileged((10 - steps) as f64 * STEP_DT, false)));
-        assert!(e.holding_off(&privileged((9 - steps) as f64 * STEP_DT, false)));
+        assert!(!e.holding_off(&privileged(&scene, (10 - steps) as f64 * STEP_DT, false)));
+        assert!(e.holding_off(&privileged(&scene, (9 - steps) as f64 * STEP_DT, false)));
         // Once the human has stopped there is nothing to wait for.
-        assert!(!e.holding_off(&privileged(0.0, true)));
+        assert!(!e.holding_off(&privileged(&scene, 0.0, true)));
         // Turned off.
         e.params.hold_off = 0.0;
-        assert!(!e.holding_off(&privileged(0.0, false)));
+        assert!(!e.holding_off(&privileged(&scene, 0.0, false)));
     }
 }
