@@ -12,7 +12,7 @@ use h2r_sim::config::SimConfig;
 use h2r_sim::episode::EpisodeOptions;
 use h2r_sim::policy::Policy;
 use h2r_sim::scripted::ScriptedGrasp;
-use h2r_trainer::policy::{LearnedPolicy, StraightAtObject};
+use h2r_trainer::policy::{CAGE_FAR, GraspTrigger, LearnedPolicy, StraightAtObject};
 use h2r_trainer::train;
 
 use super::bench_expert::{SceneSetArgs, print_table, progress_bar, report};
@@ -36,6 +36,10 @@ pub struct Args {
     model: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     policy: Which,
+    /// Far edge (hand-frame z, metres) of the grasp trigger's box; the paper's is 0.11, which
+    /// in this simulator closes about 2.5 cm short of the expert's grasps (README, "Trainer").
+    #[arg(long, default_value_t = CAGE_FAR)]
+    cage_far: f32,
     #[command(flatten)]
     scenes: SceneSetArgs,
     #[arg(long, value_enum, default_value_t)]
@@ -47,6 +51,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.policy == Which::Model && a.model.is_none() {
         anyhow::bail!("--model MODEL_DIR is required (or --policy straight or scripted for a baseline)");
     }
+    if !(a.cage_far > 0.07 && a.cage_far <= 0.2) {
+        anyhow::bail!("--cage-far {}: must be above 0.07 and at most 0.2 (metres along the hand's z)", a.cage_far);
+    }
+    let trigger = GraspTrigger { far: a.cage_far };
     let device = train::device();
     let learned = match (a.policy, &a.model) {
         (Which::Model, Some(dir)) => {
@@ -59,10 +67,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let make = || -> Box<dyn Policy> {
         match (a.policy, &learned) {
             (Which::Model, Some((cfg, params))) => {
-                Box::new(LearnedPolicy::new(cfg.clone(), params.clone(), device.clone()))
+                Box::new(LearnedPolicy::new(cfg.clone(), params.clone(), device.clone(), trigger))
             }
             (Which::Scripted, _) => Box::new(ScriptedGrasp::default()),
-            _ => Box::new(StraightAtObject),
+            _ => Box::new(StraightAtObject { trigger }),
         }
     };
     let cfg = SimConfig::default();
