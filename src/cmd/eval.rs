@@ -52,7 +52,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         anyhow::bail!("--model MODEL_DIR is required (or --policy straight or scripted for a baseline)");
     }
     if !(a.cage_far > 0.07 && a.cage_far <= 0.2) {
-        anyhow::bail!("--cage-far {}: must be above 0.07 and at most 0.2 (metres along the hand's z)", a.cage_far);
+        anyhow::bail!(
+            "--cage-far {}: must be above 0.07 and at most 0.2 (metres along the hand's z)",
+            a.cage_far
+        );
     }
     let trigger = GraspTrigger { far: a.cage_far };
     let device = train::device();

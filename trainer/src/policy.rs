@@ -81,7 +81,12 @@ pub struct LearnedPolicy {
 }
 
 impl LearnedPolicy {
-    pub fn new(cfg: ModelConfig, params: Arc<Params>, device: Device, trigger: GraspTrigger) -> LearnedPolicy {
+    pub fn new(
+        cfg: ModelConfig,
+        params: Arc<Params>,
+        device: Device,
+        trigger: GraspTrigger,
+    ) -> LearnedPolicy {
         LearnedPolicy {
             cfg,
             params,

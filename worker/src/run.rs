@@ -1,4 +1,5 @@
-//! The pull loop: lease a unit, run its episodes on K threads, write one shard, upload it.
+//! The pull loop: lease a unit, run its episodes on K threads, write one shard, upload it while
+//! the next unit runs.
 
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
@@ -93,23 +94,92 @@ async fn session(
         .into_inner();
     tracing::info!(worker = %reg.worker_id, "registered");
     let mut idle = Duration::from_millis(100);
-    while !stop.load(Ordering::Relaxed) {
-        let resp = c
-            .acquire(pb::AcquireRequest { worker_id: reg.worker_id.clone(), max_units: 1 })
-            .await
-            .map_err(classify)?
-            .into_inner();
-        let Some(lease) = resp.leases.into_iter().next() else {
-            if resp.drained && cfg.exit_when_drained {
-                return Ok(());
+    // The previous unit's upload runs while the next unit's episodes do, so that the episode
+    // threads do not wait on the network and the coordinator's intake; at most one is in flight.
+    let mut uploading: Option<tokio::task::JoinHandle<Result<Uploaded, SessionError>>> = None;
+    let result = async {
+        while !stop.load(Ordering::Relaxed) {
+            let resp = c
+                .acquire(pb::AcquireRequest { worker_id: reg.worker_id.clone(), max_units: 1 })
+                .await
+                .map_err(classify)?
+                .into_inner();
+            let Some(lease) = resp.leases.into_iter().next() else {
+                if let Some(u) = uploading.take() {
+                    // The unit in flight may be the campaign's last: wait for it, then ask again.
+                    finished(u.await, report)?;
+                    continue;
+                }
+                if resp.drained && cfg.exit_when_drained {
+                    return Ok(());
+                }
+                tokio::time::sleep(idle).await;
+                idle = (idle * 2).min(Duration::from_secs(2));
+                continue;
+            };
+            idle = Duration::from_millis(100);
+            let produced = work(cfg, &mut c, &lease, reg.heartbeat_seconds, report).await?;
+            if let Some(u) = uploading.take() {
+                finished(u.await, report)?;
             }
-            tokio::time::sleep(idle).await;
-            idle = (idle * 2).min(Duration::from_secs(2));
-            continue;
-        };
-        idle = Duration::from_millis(100);
-        work(cfg, &mut c, &lease, reg.heartbeat_seconds, report).await?;
+            if let Some((path, sha256, bytes)) = produced {
+                let mut c = c.clone();
+                uploading = Some(tokio::spawn(async move {
+                    let started = Instant::now();
+                    let outcome = upload(&mut c, &lease, &path, &sha256, bytes).await;
+                    let _ = std::fs::remove_file(&path);
+                    Ok(Uploaded { lease, outcome: outcome?, seconds: started.elapsed().as_secs_f64() })
+                }));
+            }
+        }
+        Ok(())
     }
+    .await;
+    // Stopping or failing, the unit in flight is finished first (or its error reported).
+    if let Some(u) = uploading.take() {
+        finished(u.await, report)?;
+    }
+    result
+}
+
+/// An upload that got an answer (or was refused for good).
+struct Uploaded {
+    lease: pb::Lease,
+    outcome: Result<pb::CompleteResponse, anyhow::Error>,
+    seconds: f64,
+}
+
+/// Counts a finished upload; a coordinator that went away ends the session.
+fn finished(
+    joined: Result<Result<Uploaded, SessionError>, tokio::task::JoinError>,
+    report: &mut WorkerReport,
+) -> Result<(), SessionError> {
+    let u = joined.map_err(|e| Fatal(anyhow::anyhow!("upload task: {e}")))??;
+    let lease = &u.lease;
+    let r = match u.outcome {
+        Ok(r) => r,
+        // Refused (unknown lease, a check failed): the unit goes back to the queue by expiry;
+        // this worker goes on with other units.
+        Err(e) => {
+            tracing::error!(lease = %lease.lease_id, "upload refused: {e:#}");
+            report.failed += 1;
+            return Ok(());
+        }
+    };
+    report.units += 1;
+    if r.result == "duplicate" {
+        report.duplicates += 1;
+    } else {
+        report.seeds += lease.seed_end - lease.seed_start;
+    }
+    tracing::info!(
+        campaign = %lease.campaign,
+        unit = lease.unit,
+        seeds = lease.seed_end - lease.seed_start,
+        result = %r.result,
+        upload_seconds = u.seconds,
+        "unit uploaded"
+    );
     Ok(())
 }
 
@@ -125,14 +195,15 @@ fn spec_of(l: &pb::Lease) -> CampaignSpec {
     }
 }
 
-/// One leased unit, start to acknowledgement.
+/// One leased unit's episodes, with heartbeats, written to a shard in the scratch directory:
+/// its path, checksum and size; `None` when the unit failed (and was reported failed).
 async fn work(
     cfg: &WorkerConfig,
     c: &mut client::Worker,
     lease: &pb::Lease,
     heartbeat_s: u32,
     report: &mut WorkerReport,
-) -> Result<(), SessionError> {
+) -> Result<Option<(PathBuf, String, u64)>, SessionError> {
     let started = Instant::now();
     let done = Arc::new(AtomicU32::new(0));
     let hb = {
@@ -163,44 +234,19 @@ async fn work(
     let result = tokio::task::spawn_blocking(move || produce(&l, threads, &p, &d)).await;
     hb.abort();
     let result = result.unwrap_or_else(|e| Err(format!("episode pool panicked: {e}")));
-    let (sha256, bytes) = match result {
-        Ok(x) => x,
+    match result {
+        Ok((sha256, bytes)) => {
+            tracing::debug!(lease = %lease.lease_id, seconds = started.elapsed().as_secs_f64(), "unit produced");
+            Ok(Some((path, sha256, bytes)))
+        }
         Err(error) => {
             tracing::error!(lease = %lease.lease_id, "unit failed: {error}");
             report.failed += 1;
             let _ = std::fs::remove_file(&path);
             c.fail(pb::FailRequest { lease_id: lease.lease_id.clone(), error }).await.map_err(classify)?;
-            return Ok(());
+            Ok(None)
         }
-    };
-    let outcome = upload(c, lease, &path, &sha256, bytes).await;
-    let _ = std::fs::remove_file(&path);
-    let r = match outcome {
-        Ok(r) => r,
-        // Refused (unknown lease, a check failed): the unit goes back to the queue by expiry;
-        // this worker goes on with other units.
-        Err(Fatal(e)) => {
-            tracing::error!(lease = %lease.lease_id, "upload refused: {e:#}");
-            report.failed += 1;
-            return Ok(());
-        }
-        Err(e) => return Err(e),
-    };
-    report.units += 1;
-    if r.result == "duplicate" {
-        report.duplicates += 1;
-    } else {
-        report.seeds += lease.seed_end - lease.seed_start;
     }
-    tracing::info!(
-        campaign = %lease.campaign,
-        unit = lease.unit,
-        seeds = lease.seed_end - lease.seed_start,
-        result = %r.result,
-        seconds = started.elapsed().as_secs_f64(),
-        "unit uploaded"
-    );
-    Ok(())
 }
 
 /// Streams the shard; retried on transport errors (the coordinator's fencing makes a repeat
@@ -211,8 +257,11 @@ async fn upload(
     path: &Path,
     sha256: &str,
     bytes: u64,
-) -> Result<pb::CompleteResponse, SessionError> {
-    let data = std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?;
+) -> Result<Result<pb::CompleteResponse, anyhow::Error>, SessionError> {
+    let data = match std::fs::read(path) {
+        Ok(d) => d,
+        Err(e) => return Ok(Err(anyhow::anyhow!("{}: {e}", path.display()))),
+    };
     let mut delay = Duration::from_millis(200);
     for attempt in 0..6 {
         let header = pb::CompleteHeader {
@@ -227,13 +276,14 @@ async fn upload(
                 .map(|d| pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d.to_vec())) }),
         );
         match c.complete(tokio_stream::iter(chunks)).await {
-            Ok(r) => return Ok(r.into_inner()),
+            Ok(r) => return Ok(Ok(r.into_inner())),
             Err(s) => match classify(s) {
                 Retry(e) if attempt < 5 => {
                     tracing::warn!(lease = %lease.lease_id, "upload failed ({e}); retrying");
                     tokio::time::sleep(delay).await;
                     delay *= 2;
                 }
+                Fatal(e) => return Ok(Err(e)),
                 other => return Err(other),
             },
         }
