@@ -98,6 +98,20 @@ fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
+/// The accepted connections, with Nagle's algorithm off: a completion is a few small HTTP/2
+/// frames, and with it on each waited for the peer's delayed ACK (13 ms per completion, 70
+/// cycles per second for one worker, against tonic's own listener, which sets `TCP_NODELAY`).
+fn incoming(
+    listener: TcpListener,
+) -> impl tokio_stream::Stream<Item = std::io::Result<tokio::net::TcpStream>> {
+    use tokio_stream::StreamExt;
+    tokio_stream::wrappers::TcpListenerStream::new(listener).map(|s| {
+        let s = s?;
+        s.set_nodelay(true)?;
+        Ok(s)
+    })
+}
+
 /// Serves on `listener` until `shutdown` resolves.
 pub async fn serve(
     config: Config,
@@ -161,7 +175,7 @@ pub async fn serve(
             reflection,
             move |r: Request<()>| check_token(&t4, &r).map(|_| r),
         ))
-        .serve_with_incoming_shutdown(tokio_stream::wrappers::TcpListenerStream::new(listener), shutdown)
+        .serve_with_incoming_shutdown(incoming(listener), shutdown)
         .await?;
     Ok(())
 }
