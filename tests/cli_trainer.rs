@@ -155,5 +155,7 @@ fn bad_trainer_input_is_named() {
     assert!(e.contains("--model"), "{e}");
     let e = fails(&["eval", "--policy", "straight", "--seeds", "2..1"]);
     assert!(e.contains("--seeds"), "{e}");
+    let e = fails(&["eval", "--policy", "straight", "--seeds", "0..2", "--cage-far", "0.05"]);
+    assert!(e.contains("--cage-far 0.05"), "{e}");
     assert!(!tmp.path().join("m").exists());
 }

@@ -179,3 +179,19 @@ pub async fn serve(
         .await?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn accepted_connections_have_nagle_off() {
+        use tokio_stream::StreamExt;
+        let listener = TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let addr = listener.local_addr().unwrap();
+        let client = tokio::net::TcpStream::connect(addr);
+        let mut accepted = Box::pin(incoming(listener));
+        let (_client, server) = tokio::join!(client, accepted.next());
+        assert!(server.unwrap().unwrap().nodelay().unwrap());
+    }
+}
