@@ -240,22 +240,32 @@ impl DistanceField {
 
 /// Samples a holding grasp for `object`: the palm faces the object from a random direction,
 /// each finger curls until it touches, and the opposite side stays free for the robot.
-/// Attempts that penetrate, hold with fewer than two fingers (thumb included), block the
-/// free cone or fail the caller's `accept` (the scene asks for robot grasps left clear) are
-/// rejected; the best attempt is returned if none passes every check.
-pub fn sample_grasp<R: Rng>(object: &Object, accept: &dyn Fn(&HandGrasp) -> bool, rng: &mut R) -> HandGrasp {
+/// Attempts that penetrate, hold with fewer than two fingers (thumb included) or block the
+/// free cone are rejected, and so are those that leave fewer than `needed` by the caller's
+/// `robot_clear` count (the scene counts the robot grasps left clear). If none passes every
+/// check, the passing attempt with the highest count is returned, else the best-graded one.
+pub fn sample_grasp<R: Rng>(
+    object: &Object,
+    robot_clear: &dyn Fn(&HandGrasp) -> usize,
+    needed: usize,
+    rng: &mut R,
+) -> HandGrasp {
     let field = DistanceField::new(object);
     let side = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
-    let mut best: Option<(i32, HandGrasp)> = None;
+    let mut best: Option<((i32, usize), HandGrasp)> = None;
     for _ in 0..48 {
         let g = attempt(object, &field, side, rng);
         let score = grade(&g);
-        // Checked only for attempts that pass the rest (it costs a grasp-set sweep).
-        if score >= 100 && accept(&g) {
+        // Counted only for attempts that pass the rest (it costs a grasp-set sweep).
+        let clear = if score >= 100 { robot_clear(&g) } else { 0 };
+        if score >= 100 && clear >= needed {
             return g;
         }
-        if best.as_ref().is_none_or(|(s, _)| score > *s) {
-            best = Some((score, g));
+        // Failing that: of the attempts that pass the hand's checks, the one that leaves the
+        // robot the most (a small object the hand wraps often leaves a few, not none).
+        let key = (score.min(100), clear);
+        if best.as_ref().is_none_or(|(k, _)| key > *k) {
+            best = Some((key, g));
         }
     }
     best.expect("at least one attempt").1
@@ -416,13 +426,39 @@ mod tests {
     }
 
     #[test]
+    fn without_an_acceptable_attempt_the_one_leaving_the_robot_most_is_kept() {
+        // A count no attempt can reach: every attempt that passes the hand's checks is counted
+        // (here: by how far its palm is from the object's centre, in tenths of a millimetre),
+        // and the returned grasp must be the one with the highest count.
+        let o = procedural(3);
+        let counted = std::cell::RefCell::new(Vec::new());
+        let count = |g: &HandGrasp| {
+            let n = (g.object_to_hand.translation.vector.norm() * 1e4) as usize;
+            counted.borrow_mut().push(n);
+            n
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let g = sample_grasp(&o, &count, usize::MAX, &mut rng);
+        let seen = counted.borrow().clone();
+        assert!(seen.len() > 1, "{} attempts passed the hand's checks", seen.len());
+        assert_eq!(count(&g), *seen.iter().max().unwrap());
+        // With a reachable count the first acceptable attempt is taken, as before.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let first = sample_grasp(&o, &|_| 0, 0, &mut rng);
+        assert_eq!(first.object_to_hand, {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            sample_grasp(&o, &|_| 1, 1, &mut rng).object_to_hand
+        });
+    }
+
+    #[test]
     fn grasps_touch_without_penetrating_and_leave_a_free_side() {
         let mut passed = 0;
         let n = 48;
         for i in 0..n {
             let o = procedural(i);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i);
-            let g = sample_grasp(&o, &|_| true, &mut rng);
+            let g = sample_grasp(&o, &|_| 0, 0, &mut rng);
             // Recompute independently of the sampler's own bookkeeping.
             let field = DistanceField::new(&o);
             let caps = g.capsules_in_object();

@@ -116,14 +116,14 @@ pub fn synthesize_trajectory(preset: &Preset, index: &SceneIndex) -> Trajectory 
 pub const MIN_CLEAR_ROBOT_GRASPS: usize = 8;
 
 /// The human's holding grasp for a scene's object, leaving at least
-/// [`MIN_CLEAR_ROBOT_GRASPS`] of `grasps` clear (all of them when the set is smaller).
+/// [`MIN_CLEAR_ROBOT_GRASPS`] of `grasps` clear (all of them when the set is smaller), or as
+/// many as any attempt does.
 pub fn synthesize_hand(preset: &Preset, index: &SceneIndex, object: &Object, grasps: &GraspSet) -> HandGrasp {
     let mut r =
         rng::stream(&format!("{}/hand", preset.scene_family), &[index.object_index, index.trajectory_index]);
     let needed = MIN_CLEAR_ROBOT_GRASPS.min(grasps.grasps.len());
-    let leaves_robot_grasps =
-        |h: &HandGrasp| grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len() >= needed;
-    hand::sample_grasp(object, &leaves_robot_grasps, &mut r)
+    let robot_clear = |h: &HandGrasp| grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len();
+    hand::sample_grasp(object, &robot_clear, needed, &mut r)
 }
 
 /// A whole scene, with the object taken from `objects` (callers may cache objects and their

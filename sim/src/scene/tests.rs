@@ -251,10 +251,30 @@ fn holding_grasps_leave_robot_grasps_clear() {
         let clear = |h: &HandGrasp| scene.grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len();
         blocked += usize::from(clear(&scene.hand) < MIN_CLEAR_ROBOT_GRASPS);
         let mut r = rng::stream(&format!("{}/hand", preset.scene_family), &[scene.index.object_index, 0]);
-        let free = hand::sample_grasp(&scene.object, &|_| true, &mut r);
+        let free = hand::sample_grasp(&scene.object, &|_| 0, 0, &mut r);
         blocked_unconstrained += usize::from(clear(&free) < MIN_CLEAR_ROBOT_GRASPS);
     }
     assert!(graspable >= 35, "{graspable}");
     assert!(blocked < blocked_unconstrained, "{blocked} vs {blocked_unconstrained} without the requirement");
     assert!(blocked * 5 <= graspable, "{blocked} of {graspable} scenes leave too few robot grasps");
+}
+
+#[test]
+fn a_hand_that_must_wrap_a_small_object_leaves_what_it_can() {
+    // Test scenes whose small objects no holding grasp leaves 8 robot grasps clear: the hand
+    // used to be the best-graded attempt and covered every robot grasp (no robot could succeed);
+    // now it is the passing attempt that leaves the most.
+    let preset = t0();
+    for id in [4380u64, 5780, 11980] {
+        let scene = synthesize(&preset, id, &ObjectSource::Procedural).unwrap();
+        let clear = scene.grasps.clear_of_hand(&scene.hand.capsules_in_object(), 0.01).len();
+        assert!(clear >= 1, "scene {id}: no robot grasp clear of the hand");
+        let mut r = rng::stream(
+            &format!("{}/hand", preset.scene_family),
+            &[scene.index.object_index, scene.index.trajectory_index],
+        );
+        let free = hand::sample_grasp(&scene.object, &|_| 0, 0, &mut r);
+        let free_clear = scene.grasps.clear_of_hand(&free.capsules_in_object(), 0.01).len();
+        assert!(clear >= free_clear, "scene {id}: {clear} clear, the unconstrained hand leaves {free_clear}");
+    }
 }
