@@ -128,7 +128,13 @@ async fn session(
                     let started = Instant::now();
                     let outcome = upload(&mut c, &lease, &path, &sha256, bytes).await;
                     let _ = std::fs::remove_file(&path);
-                    Ok(Uploaded { lease, outcome: outcome?, seconds: started.elapsed().as_secs_f64() })
+                    let outcome = match outcome {
+                        Ok(r) => Ok(r),
+                        // Refused for good: counted by `finished`; the session goes on.
+                        Err(Fatal(e)) => Err(e),
+                        Err(retry) => return Err(retry),
+                    };
+                    Ok(Uploaded { lease, outcome, seconds: started.elapsed().as_secs_f64() })
                 }));
             }
         }
@@ -257,11 +263,8 @@ async fn upload(
     path: &Path,
     sha256: &str,
     bytes: u64,
-) -> Result<Result<pb::CompleteResponse, anyhow::Error>, SessionError> {
-    let data = match std::fs::read(path) {
-        Ok(d) => d,
-        Err(e) => return Ok(Err(anyhow::anyhow!("{}: {e}", path.display()))),
-    };
+) -> Result<pb::CompleteResponse, SessionError> {
+    let data = std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?;
     let mut delay = Duration::from_millis(200);
     for attempt in 0..6 {
         let header = pb::CompleteHeader {
@@ -276,14 +279,13 @@ async fn upload(
                 .map(|d| pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d.to_vec())) }),
         );
         match c.complete(tokio_stream::iter(chunks)).await {
-            Ok(r) => return Ok(Ok(r.into_inner())),
+            Ok(r) => return Ok(r.into_inner()),
             Err(s) => match classify(s) {
                 Retry(e) if attempt < 5 => {
                     tracing::warn!(lease = %lease.lease_id, "upload failed ({e}); retrying");
                     tokio::time::sleep(delay).await;
                     delay *= 2;
                 }
-                Fatal(e) => return Ok(Err(e)),
                 other => return Err(other),
             },
         }

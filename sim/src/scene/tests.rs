@@ -235,6 +235,16 @@ fn simultaneous_and_sequential_never_stop() {
     }
 }
 
+/// The holding grasp `synthesize_hand` would draw for `scene` (same random stream) if it did
+/// not ask for robot grasps left clear.
+fn unconstrained_hand(preset: &Preset, scene: &Scene) -> HandGrasp {
+    let mut r = rng::stream(
+        &format!("{}/hand", preset.scene_family),
+        &[scene.index.object_index, scene.index.trajectory_index],
+    );
+    hand::sample_grasp(&scene.object, &|_| 0, 0, &mut r)
+}
+
 #[test]
 fn holding_grasps_leave_robot_grasps_clear() {
     // Test-split scenes (objects 9, 19, ...): the scene's hand against the hand the same
@@ -250,8 +260,7 @@ fn holding_grasps_leave_robot_grasps_clear() {
         graspable += 1;
         let clear = |h: &HandGrasp| scene.grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len();
         blocked += usize::from(clear(&scene.hand) < MIN_CLEAR_ROBOT_GRASPS);
-        let mut r = rng::stream(&format!("{}/hand", preset.scene_family), &[scene.index.object_index, 0]);
-        let free = hand::sample_grasp(&scene.object, &|_| 0, 0, &mut r);
+        let free = unconstrained_hand(&preset, &scene);
         blocked_unconstrained += usize::from(clear(&free) < MIN_CLEAR_ROBOT_GRASPS);
     }
     assert!(graspable >= 35, "{graspable}");
@@ -269,11 +278,7 @@ fn a_hand_that_must_wrap_a_small_object_leaves_what_it_can() {
         let scene = synthesize(&preset, id, &ObjectSource::Procedural).unwrap();
         let clear = scene.grasps.clear_of_hand(&scene.hand.capsules_in_object(), 0.01).len();
         assert!(clear >= 1, "scene {id}: no robot grasp clear of the hand");
-        let mut r = rng::stream(
-            &format!("{}/hand", preset.scene_family),
-            &[scene.index.object_index, scene.index.trajectory_index],
-        );
-        let free = hand::sample_grasp(&scene.object, &|_| 0, 0, &mut r);
+        let free = unconstrained_hand(&preset, &scene);
         let free_clear = scene.grasps.clear_of_hand(&free.capsules_in_object(), 0.01).len();
         assert!(clear >= free_clear, "scene {id}: {clear} clear, the unconstrained hand leaves {free_clear}");
     }
