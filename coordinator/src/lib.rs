@@ -177,6 +177,8 @@ pub async fn serve(
         ))
         .serve_with_incoming_shutdown(incoming(listener), shutdown)
         .await?;
+    // Leases handed out since the last commit, written before the process goes.
+    book.flush().await.map_err(|e| ServeError::Io(format!("{}: {e}", config.data.display())))?;
     Ok(())
 }
 

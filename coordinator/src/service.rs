@@ -202,7 +202,7 @@ impl Worker for Service {
 }
 
 impl Service {
-    /// Streams the shard's bytes to `path`, checking size and checksum, then syncs it.
+    /// Streams the shard's bytes to `path`, checking size and checksum.
     async fn receive(
         &self,
         stream: &mut Streaming<pb::CompleteChunk>,
@@ -230,12 +230,8 @@ impl Service {
             got == h.sha256.to_ascii_lowercase(),
             format!("checksum mismatch: header {}, received bytes hash to {got}", h.sha256),
         )?;
-        let f = f.into_inner().map_err(|e| io(e.into_error()))?;
-        // The sync waits on the disk: off the async threads.
-        tokio::task::spawn_blocking(move || f.sync_all())
-            .await
-            .map_err(|e| Status::internal(e.to_string()))?
-            .map_err(io)?;
+        // The book syncs it to disk, once it has checked what it holds.
+        f.into_inner().map_err(|e| io(e.into_error()))?;
         Ok(())
     }
 }

@@ -33,8 +33,24 @@ struct LeaseBench {
     seconds: f64,
     /// Creating a 1,000,000-seed campaign (32-seed units) over gRPC.
     create_1m_campaign_ms: f64,
+    /// Process CPU time (coordinator and simulated workers together) per cycle, in ms: with
+    /// `seconds`, how far the lease cycle is from using both cores.
+    cpu_ms_per_cycle: f64,
     /// Coordinator process resident memory after creating it (MiB; the process also ran this bench).
     rss_mib: f64,
+}
+
+/// CPU time (user + system) this process has used, from /proc (0 where unavailable).
+fn cpu_seconds() -> f64 {
+    std::fs::read_to_string("/proc/self/stat")
+        .ok()
+        .and_then(|s| {
+            // Fields after the command name, which is in parentheses and may hold spaces.
+            let rest = s.rsplit_once(')')?.1;
+            let f: Vec<&str> = rest.split_whitespace().collect();
+            Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+        })
+        .unwrap_or(0.0)
 }
 
 /// Resident memory of this process, from /proc (0 where unavailable).
@@ -75,9 +91,10 @@ fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(Vec<u8>, Stri
     let mut w = ShardWriter::create(&path, ShardMeta::default(), &ShardOptions::default())?;
     w.append(&e)?;
     let info = w.finish()?;
-    let bytes = std::fs::read(&path)?;
-    std::fs::remove_file(&path)?;
-    Ok((bytes, info.sha256))
+    // The file stays until the bench ends: deleting thousands of files just before the clock
+    // starts made every file the coordinator then created scan ext4's recently freed inodes
+    // (15 % of the run's CPU), a cost of this bench and not of the coordinator.
+    Ok((std::fs::read(&path)?, info.sha256))
 }
 
 pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
@@ -102,7 +119,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         let shards: Arc<Vec<(Vec<u8>, String)>> =
             Arc::new((0..a.units).map(|s| tiny_shard(&scratch, s)).collect::<anyhow::Result<_>>()?);
         let done = Arc::new(AtomicU64::new(0));
-        let start = Instant::now();
+        let (start, cpu_start) = (Instant::now(), cpu_seconds());
         let mut tasks = Vec::new();
         for i in 0..a.workers {
             let (url, done, shards) = (url.clone(), done.clone(), shards.clone());
@@ -149,6 +166,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             t.await??;
         }
         let seconds = start.elapsed().as_secs_f64();
+        let cpu_ms_per_cycle = (cpu_seconds() - cpu_start) * 1e3 / a.units as f64;
         anyhow::ensure!(done.load(Ordering::Relaxed) == a.units, "every unit completed once");
         let t = Instant::now();
         admin
@@ -160,6 +178,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             workers: a.workers,
             cycles_per_second: a.units as f64 / seconds,
             seconds,
+            cpu_ms_per_cycle,
             create_1m_campaign_ms,
             rss_mib: rss_mib("VmRSS:"),
         };
@@ -168,8 +187,9 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             return print_json(&rep);
         }
         println!(
-            "lease cycles: {} one-seed units by {} simulated workers in {:.1} s: {:.0} acquire+complete/s",
-            rep.units, rep.workers, rep.seconds, rep.cycles_per_second
+            "lease cycles: {} one-seed units by {} simulated workers in {:.1} s: {:.0} acquire+complete/s, \
+             {:.2} ms of CPU per cycle",
+            rep.units, rep.workers, rep.seconds, rep.cycles_per_second, rep.cpu_ms_per_cycle
         );
         println!(
             "1,000,000-seed campaign created in {:.1} ms; process RSS {:.0} MiB",

@@ -1,0 +1,228 @@
+//! Shard intake and the book's one database writer: each round takes the verified shards
+//! that arrived and the ledger's changes since the last round, and commits them in one
+//! transaction with one disk sync; every completion is answered after its commit.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use h2r_storage::campaign::CampaignSpec;
+use h2r_storage::index::{EpisodeRow, add_shards_tx, relative_path, rows_of};
+use h2r_storage::shard::{ShardInfo, ShardReader};
+use tokio::sync::{Notify, mpsc, oneshot};
+
+use super::ledger::{Dirty, Ledger};
+use super::{BookError, Completion, Result, now_ms, store};
+
+/// Most completions one durable commit takes.
+const COMMIT_BATCH: usize = 64;
+
+/// A verified shard waiting for the committer.
+pub struct CommitJob {
+    pub cid: i64,
+    pub unit: u64,
+    pub campaign: String,
+    pub file: PathBuf,
+    pub info: ShardInfo,
+    pub rows: Vec<EpisodeRow>,
+    pub reply: oneshot::Sender<Result<Completion>>,
+}
+
+pub enum Job {
+    Complete(Box<CommitJob>),
+    /// Answered once everything changed before it is committed.
+    Flush(oneshot::Sender<Result<()>>),
+}
+
+/// What the committer works with.
+pub struct Committer {
+    pub conn: sqlx::SqliteConnection,
+    pub data: PathBuf,
+    pub ledger: Arc<Mutex<Ledger>>,
+    /// Held while a round writes: other writers (campaign changes, registrations) wait.
+    pub write: Arc<tokio::sync::Mutex<()>>,
+    /// Signalled when the ledger has changes to write.
+    pub changed: Arc<Notify>,
+}
+
+/// The ledger is never left half-changed by a panic (every change is a few field writes), so
+/// a poisoned lock is still good to use.
+pub fn lock(ledger: &Mutex<Ledger>) -> std::sync::MutexGuard<'_, Ledger> {
+    ledger.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Committer {
+    pub async fn run(mut self, mut rx: mpsc::Receiver<Job>) {
+        loop {
+            let first = tokio::select! {
+                j = rx.recv() => match j {
+                    Some(j) => Some(j),
+                    None => break,
+                },
+                _ = self.changed.notified() => None,
+            };
+            let mut jobs: Vec<Job> = first.into_iter().collect();
+            while jobs.len() < COMMIT_BATCH {
+                match rx.try_recv() {
+                    Ok(j) => jobs.push(j),
+                    Err(_) => break,
+                }
+            }
+            self.round(jobs).await;
+        }
+        // The last changes, when the book is dropped.
+        self.round(Vec::new()).await;
+    }
+
+    async fn round(&mut self, jobs: Vec<Job>) {
+        let (mut shards, mut flushes) = (Vec::new(), Vec::new());
+        for j in jobs {
+            match j {
+                Job::Complete(c) => shards.push(*c),
+                Job::Flush(f) => flushes.push(f),
+            }
+        }
+        let _w = self.write.clone().lock_owned().await;
+        let dirty = lock(&self.ledger).take_dirty();
+        if dirty.is_empty() && shards.is_empty() && flushes.is_empty() {
+            return;
+        }
+        match self.commit(&dirty, &mut shards).await {
+            Ok(done) => {
+                self.settle(shards, done);
+                for f in flushes {
+                    let _ = f.send(Ok(()));
+                }
+            }
+            Err(e) => {
+                // Nothing was committed: the ledger's changes first, then each shard alone, so
+                // that one bad shard does not fail the others.
+                tracing::warn!("commit of {} shards failed ({e}); committing one by one", shards.len());
+                let mut none = Vec::new();
+                let r = self.commit(&dirty, &mut none).await;
+                if let Err(e) = &r {
+                    tracing::error!("writing the lease book failed: {e}");
+                    lock(&self.ledger).restore_dirty(dirty);
+                }
+                for f in flushes {
+                    let _ =
+                        f.send(r.as_ref().map(|_| ()).map_err(|e| BookError::Invalid(format!("index: {e}"))));
+                }
+                for job in shards {
+                    let mut one = vec![job];
+                    match self.commit(&Dirty::default(), &mut one).await {
+                        Ok(done) => self.settle(one, done),
+                        Err(e) => {
+                            tracing::error!("intake commit failed: {e}");
+                            let msg = format!("intake commit failed: {e}");
+                            for job in one {
+                                let _ = job.reply.send(Err(BookError::Invalid(msg.clone())));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Marks the committed units done and answers every shard of the round.
+    fn settle(&self, shards: Vec<CommitJob>, done: Vec<Completion>) {
+        let now = now_ms();
+        {
+            let mut l = lock(&self.ledger);
+            for (job, c) in shards.iter().zip(&done) {
+                if matches!(c, Completion::Accepted { .. }) {
+                    l.mark_done(job.cid, job.unit, now);
+                }
+            }
+        }
+        for (job, c) in shards.into_iter().zip(done) {
+            let _ = job.reply.send(Ok(c));
+        }
+    }
+
+    /// One transaction: the ledger's changes, then the shards (moved into place, indexed, their
+    /// units done); on error the moves are undone and nothing is committed.
+    async fn commit(&mut self, dirty: &Dirty, shards: &mut [CommitJob]) -> Result<Vec<Completion>> {
+        use sqlx::Connection;
+        let mut moved: Vec<(PathBuf, PathBuf)> = Vec::new();
+        let r = async {
+            let mut tx = self.conn.begin().await?;
+            store::write(&mut tx, dirty).await?;
+            let mut results = Vec::with_capacity(shards.len());
+            let mut dirs = std::collections::BTreeSet::new();
+            let mut taken = std::collections::HashSet::new();
+            let mut accepted = Vec::new();
+            for (i, job) in shards.iter_mut().enumerate() {
+                // Done before, or by an earlier shard of this round: the shard is dropped.
+                if lock(&self.ledger).is_done(job.cid, job.unit) || !taken.insert((job.cid, job.unit)) {
+                    results.push(Completion::Duplicate);
+                    continue;
+                }
+                let dir = self.data.join(h2r_storage::index::SHARD_DIR).join(&job.campaign);
+                std::fs::create_dir_all(&dir)
+                    .map_err(|source| BookError::Io { path: dir.clone(), source })?;
+                let target = dir.join(format!("unit-{:08}.mcap", job.unit));
+                // A file here that the index does not know is an orphan of a crash between move
+                // and commit: it was never acknowledged, and this shard replaces it.
+                std::fs::rename(&job.file, &target)
+                    .map_err(|source| BookError::Io { path: target.clone(), source })?;
+                moved.push((target.clone(), job.file.clone()));
+                dirs.insert(dir);
+                job.info.path = target.clone();
+                results.push(Completion::Accepted { shard: relative_path(&self.data, &target) });
+                accepted.push(i);
+            }
+            let new: Vec<(i64, &ShardInfo, &[EpisodeRow])> = accepted
+                .iter()
+                .map(|&i| (shards[i].cid, &shards[i].info, shards[i].rows.as_slice()))
+                .collect();
+            let ids = add_shards_tx(&mut tx, &self.data, &new).await?;
+            let done: Vec<(i64, u64, i64)> =
+                accepted.iter().zip(ids).map(|(&i, id)| (shards[i].cid, shards[i].unit, id)).collect();
+            store::write_done(&mut tx, &done, now_ms()).await?;
+            // The renames must be on disk before the index says the shards exist.
+            for d in dirs {
+                if let Ok(f) = std::fs::File::open(&d) {
+                    let _ = f.sync_all();
+                }
+            }
+            tx.commit().await?;
+            Ok(results)
+        }
+        .await;
+        if r.is_err() {
+            for (target, original) in &moved {
+                let _ = std::fs::rename(target, original);
+            }
+        }
+        r
+    }
+}
+
+pub type Checked =
+    (Vec<EpisodeRow>, Vec<h2r_storage::shard::EpisodeEntry>, h2r_storage::shard::ShardMeta, u64);
+
+/// The shard holds exactly the unit's seeds, made with the campaign's preset and planner.
+pub fn check_shard(file: &Path, spec: &CampaignSpec, unit: u64, lease_id: &str) -> Result<Checked> {
+    let seeds = spec.unit_seeds(unit);
+    let reader = ShardReader::open(file)
+        .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: {e}")))?;
+    let got: Vec<u64> = reader.episodes().iter().map(|e| e.seed).collect();
+    let mut sorted = got.clone();
+    sorted.sort_unstable();
+    if sorted != seeds.clone().collect::<Vec<_>>() {
+        return Err(BookError::Invalid(format!(
+            "shard for unit {unit} of '{}' must hold seeds {}..{} exactly once, holds {:?}",
+            spec.name, seeds.start, seeds.end, got
+        )));
+    }
+    let summaries = reader.summaries().map_err(|e| BookError::Invalid(e.to_string()))?;
+    if let Some((i, _)) = summaries.iter().find(|(i, _)| i.preset != spec.preset || i.planner != spec.planner)
+    {
+        return Err(BookError::Invalid(format!(
+            "shard for unit {unit} was made with {} / {}, the campaign is {} / {}",
+            i.preset, i.planner, spec.preset, spec.planner
+        )));
+    }
+    Ok((rows_of(&summaries, reader.episodes()), reader.episodes().to_vec(), reader.meta(), reader.bytes()))
+}

@@ -1,0 +1,386 @@
+//! The campaign and lease book. Its live state is in memory (`ledger`): acquire, heartbeat
+//! and status are answered from it without a database round trip, and its changes are written
+//! behind, in the next round of the one committer (`intake`), together with the shards that
+//! arrived meanwhile. What a worker is told is durable is durable before the reply: a
+//! completion, a failure, a campaign. A lease is not: one handed out just before a crash is
+//! unknown after the restart, its completion is refused and its unit done again, which loses
+//! nothing that was acknowledged.
+
+mod intake;
+mod ledger;
+mod store;
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use h2r_storage::campaign::CampaignSpec;
+use h2r_storage::index::{Index, ensure_campaign_tx};
+use h2r_storage::shard::ShardInfo;
+use rand::Rng;
+use sqlx::Row;
+use tokio::sync::{Notify, mpsc, oneshot};
+
+use intake::{CommitJob, Committer, Job, lock};
+pub use ledger::MAX_ATTEMPTS;
+use ledger::{Campaign, Ledger, UnitState};
+
+#[derive(Debug, thiserror::Error)]
+pub enum BookError {
+    #[error("{0}")]
+    Invalid(String),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Conflict(String),
+    #[error(transparent)]
+    Index(#[from] h2r_storage::index::IndexError),
+    #[error("index: {0}")]
+    Db(#[from] sqlx::Error),
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+}
+
+pub type Result<T> = std::result::Result<T, BookError>;
+
+pub fn now_ms() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as i64)
+        .unwrap_or(0)
+}
+
+#[derive(Clone, Debug)]
+pub struct Lease {
+    pub lease_id: String,
+    pub spec: CampaignSpec,
+    pub unit: u64,
+    pub deadline_ms: i64,
+    pub attempt: u32,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct Counts {
+    pub total: u64,
+    pub pending: u64,
+    pub leased: u64,
+    pub done: u64,
+    pub parked: u64,
+}
+
+#[derive(Clone, Debug)]
+pub struct ParkedUnit {
+    pub unit: u64,
+    pub seeds: std::ops::Range<u64>,
+    pub attempts: u32,
+    pub error: String,
+}
+
+#[derive(Clone, Debug)]
+pub struct CampaignStatus {
+    pub name: String,
+    pub state: String,
+    pub seeds: Counts,
+    pub units: Counts,
+    pub seeds_per_second: f64,
+    pub eta_s: f64,
+    pub parked: Vec<ParkedUnit>,
+    pub lease_expiries: u64,
+}
+
+/// What happened to a completion.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Completion {
+    Accepted {
+        shard: String,
+    },
+    /// The unit was already done: the shard was dropped.
+    Duplicate,
+}
+
+pub struct Book {
+    pub index: Index,
+    pub lease_ms: i64,
+    ledger: Arc<Mutex<Ledger>>,
+    /// SQLite has one writer; serialising writers here avoids lock-upgrade failures.
+    write: Arc<tokio::sync::Mutex<()>>,
+    jobs: mpsc::Sender<Job>,
+    changed: Arc<Notify>,
+}
+
+fn new_lease_id() -> String {
+    let mut r = rand::rng();
+    format!("{:016x}{:016x}", r.random::<u64>(), r.random::<u64>())
+}
+
+fn shutting_down<T>(_: T) -> BookError {
+    BookError::Invalid("the coordinator is shutting down".into())
+}
+
+impl Book {
+    /// The book of `index`, loaded from it, with its committer: one task that writes on a
+    /// connection of its own with `synchronous = FULL`, so that one disk sync covers every
+    /// change and completion that arrived meanwhile.
+    pub async fn open(index: Index, lease_ms: i64) -> Result<Book> {
+        let ledger = Arc::new(Mutex::new(store::load(index.pool(), now_ms(), lease_ms).await?));
+        let conn = index.durable_connection().await?;
+        let write = Arc::new(tokio::sync::Mutex::new(()));
+        let changed = Arc::new(Notify::new());
+        let (jobs, rx) = mpsc::channel(1024);
+        let committer = Committer {
+            conn,
+            data: index.data_dir().to_path_buf(),
+            ledger: ledger.clone(),
+            write: write.clone(),
+            changed: changed.clone(),
+        };
+        tokio::spawn(committer.run(rx));
+        Ok(Book { index, lease_ms, ledger, write, jobs, changed })
+    }
+
+    fn pool(&self) -> &sqlx::SqlitePool {
+        self.index.pool()
+    }
+
+    /// Returns once every change made before the call is committed.
+    pub async fn flush(&self) -> Result<()> {
+        let (reply, answer) = oneshot::channel();
+        self.jobs.send(Job::Flush(reply)).await.map_err(shutting_down)?;
+        answer.await.map_err(shutting_down)?
+    }
+
+    /// Creates a campaign; an existing one of the same name must have the same spec.
+    pub async fn create_campaign(&self, spec: &CampaignSpec) -> Result<bool> {
+        spec.validate().map_err(BookError::Invalid)?;
+        let _w = self.write.lock().await;
+        if let Some(c) = lock(&self.ledger).campaign_by_name(&spec.name) {
+            let old = &c.spec;
+            if old != spec {
+                return Err(BookError::Conflict(format!(
+                    "campaign '{}' exists with a different spec ({}..{}, {}, {}, unit {})",
+                    old.name, old.seed_start, old.seed_end, old.preset, old.planner, old.unit_size
+                )));
+            }
+            return Ok(false);
+        }
+        let mut tx = self.pool().begin().await?;
+        let id = ensure_campaign_tx(&mut tx, spec).await?;
+        tx.commit().await?;
+        lock(&self.ledger).campaigns.insert(id, Campaign::new(id, spec.clone(), true));
+        Ok(true)
+    }
+
+    pub async fn list(&self) -> Result<Vec<(CampaignSpec, String)>> {
+        let l = lock(&self.ledger);
+        Ok(l.campaigns.values().map(|c| (c.spec.clone(), state_name(c).into())).collect())
+    }
+
+    pub async fn cancel(&self, name: &str) -> Result<()> {
+        let _w = self.write.lock().await;
+        let n = sqlx::query("UPDATE campaigns SET state = 'cancelled' WHERE name = ?")
+            .bind(name)
+            .execute(self.pool())
+            .await?
+            .rows_affected();
+        if n == 0 {
+            return Err(BookError::NotFound(format!("no campaign named '{name}'")));
+        }
+        let mut l = lock(&self.ledger);
+        if let Some(c) = l.campaigns.values_mut().find(|c| c.spec.name == name) {
+            c.active = false;
+        }
+        Ok(())
+    }
+
+    pub async fn register(&self, hostname: &str, threads: u32, version: &str) -> Result<String> {
+        let id = format!("w-{}", &new_lease_id()[..12]);
+        let _w = self.write.lock().await;
+        sqlx::query(
+            "INSERT INTO workers (id, hostname, threads, version, registered_ms) VALUES (?, ?, ?, ?, ?)",
+        )
+        .bind(&id)
+        .bind(hostname)
+        .bind(i64::from(threads))
+        .bind(version)
+        .bind(now_ms())
+        .execute(self.pool())
+        .await?;
+        Ok(id)
+    }
+
+    /// Up to `max` units for `worker`; the flag says whether every campaign is finished.
+    pub async fn acquire(&self, worker: &str, max: u32) -> Result<(Vec<Lease>, bool)> {
+        let (leases, drained) = {
+            let mut l = lock(&self.ledger);
+            let (issued, drained) = l.acquire(worker, max, now_ms(), self.lease_ms, new_lease_id);
+            let leases: Vec<Lease> = issued
+                .into_iter()
+                .map(|i| Lease {
+                    lease_id: i.lease_id,
+                    spec: l.campaigns[&i.campaign].spec.clone(),
+                    unit: i.unit,
+                    deadline_ms: i.deadline_ms,
+                    attempt: i.attempt,
+                })
+                .collect();
+            (leases, drained)
+        };
+        if !leases.is_empty() {
+            self.changed.notify_one();
+        }
+        Ok((leases, drained))
+    }
+
+    /// Extends a live lease; `None` when it was lost (expired and re-queued, or done).
+    pub async fn heartbeat(&self, lease_id: &str) -> Result<Option<i64>> {
+        Ok(lock(&self.ledger).heartbeat(lease_id, now_ms(), self.lease_ms))
+    }
+
+    /// The campaign and unit a lease was for (live or not).
+    pub async fn lease_unit(&self, lease_id: &str) -> Result<(i64, CampaignSpec, u64)> {
+        let known = {
+            let l = lock(&self.ledger);
+            l.leases.get(lease_id).map(|&(cid, n)| (cid, l.campaigns[&cid].spec.clone(), n))
+        };
+        if let Some(k) = known {
+            return Ok(k);
+        }
+        // An old lease (its unit since returned or done, or from before a restart).
+        let r = sqlx::query("SELECT campaign_id, unit FROM leases WHERE id = ?")
+            .bind(lease_id)
+            .fetch_optional(self.pool())
+            .await?
+            .ok_or_else(|| BookError::NotFound(format!("no lease '{lease_id}'")))?;
+        let (cid, n): (i64, i64) = (r.get(0), r.get(1));
+        let spec = lock(&self.ledger).campaigns.get(&cid).map(|c| c.spec.clone());
+        let spec = spec.ok_or_else(|| BookError::NotFound(format!("no campaign for lease '{lease_id}'")))?;
+        Ok((cid, spec, n as u64))
+    }
+
+    /// A worker gave up on its unit; says whether the unit is now parked. Durable before it
+    /// returns.
+    pub async fn fail(&self, lease_id: &str, error: &str) -> Result<bool> {
+        let parked = lock(&self.ledger)
+            .fail(lease_id, error)
+            .map_err(|_| BookError::NotFound(format!("lease '{lease_id}' is not live")))?;
+        self.flush().await?;
+        Ok(parked)
+    }
+
+    /// Intake of a received, checksummed shard file at `file` for the unit of `lease_id`: checks
+    /// that it holds exactly the unit's seeds, syncs it, moves it under `DIR/shards/`, and
+    /// indexes it in the transaction that marks the unit done.
+    pub async fn complete(&self, lease_id: &str, file: &Path, sha256: &str) -> Result<Completion> {
+        let (cid, spec, unit) = self.lease_unit(lease_id).await?;
+        // Reading, checking and syncing the file is blocking work: off the async threads, in
+        // one hop.
+        let (path, sp, lid) = (file.to_path_buf(), spec.clone(), lease_id.to_string());
+        let checked = tokio::task::spawn_blocking(move || {
+            let checked = intake::check_shard(&path, &sp, unit, &lid)?;
+            std::fs::File::open(&path)
+                .and_then(|f| f.sync_all())
+                .map_err(|source| BookError::Io { path: path.clone(), source })?;
+            Ok::<_, BookError>(checked)
+        })
+        .await
+        .map_err(|e| BookError::Invalid(format!("checking the shard: {e}")))?;
+        let (rows, entries, meta, bytes) = checked?;
+
+        let info = ShardInfo {
+            path: PathBuf::new(),
+            bytes,
+            sha256: sha256.into(),
+            episodes: entries,
+            meta,
+            payload_bytes: 0,
+        };
+        let (reply, answer) = oneshot::channel();
+        let job =
+            CommitJob { cid, unit, campaign: spec.name.clone(), file: file.to_path_buf(), info, rows, reply };
+        self.jobs.send(Job::Complete(Box::new(job))).await.map_err(shutting_down)?;
+        answer.await.map_err(shutting_down)?
+    }
+
+    pub async fn status(&self, campaign: Option<&str>) -> Result<Vec<CampaignStatus>> {
+        let now = now_ms();
+        let l = lock(&self.ledger);
+        let out: Vec<CampaignStatus> = l
+            .campaigns
+            .values()
+            .filter(|c| campaign.is_none_or(|n| n == c.spec.name))
+            .map(|c| status_of(&l, c, now))
+            .collect();
+        if let Some(c) = campaign
+            && out.is_empty()
+        {
+            return Err(BookError::NotFound(format!("no campaign named '{c}'")));
+        }
+        Ok(out)
+    }
+}
+
+fn state_name(c: &Campaign) -> &'static str {
+    if c.active { "active" } else { "cancelled" }
+}
+
+fn status_of(l: &Ledger, c: &Campaign, now: i64) -> CampaignStatus {
+    let spec = &c.spec;
+    let last_unit = spec.units().saturating_sub(1);
+    let short = spec.unit_size - spec.unit_seeds(last_unit).count() as u64;
+    let last_state = c.state_of(last_unit);
+    let (mut leased, mut parked) = (0, 0);
+    for u in c.units.values() {
+        match u.state {
+            UnitState::Leased { .. } => leased += 1,
+            UnitState::Parked => parked += 1,
+            UnitState::Pending => {}
+        }
+    }
+    let seeds_in = |state: &str, n: u64| n * spec.unit_size - if last_state == state { short } else { 0 };
+    let units = Counts {
+        total: spec.units(),
+        pending: spec.units() - leased - c.done_units - parked,
+        leased,
+        done: c.done_units,
+        parked,
+    };
+    let mut seeds = Counts {
+        total: spec.seeds(),
+        pending: 0,
+        leased: seeds_in("leased", leased),
+        done: seeds_in("done", c.done_units),
+        parked: seeds_in("parked", parked),
+    };
+    seeds.pending = seeds.total - seeds.leased - seeds.done - seeds.parked;
+    let seeds_per_second = l.seeds_per_second(c, now);
+    let remaining = seeds.pending + seeds.leased;
+    let eta_s = if remaining == 0 {
+        0.0
+    } else if seeds_per_second > 0.0 {
+        remaining as f64 / seeds_per_second
+    } else {
+        -1.0
+    };
+    let mut parked: Vec<ParkedUnit> = c
+        .units
+        .iter()
+        .filter(|(_, u)| u.state == UnitState::Parked)
+        .map(|(&unit, u)| ParkedUnit {
+            unit,
+            seeds: spec.unit_seeds(unit),
+            attempts: u.attempts,
+            error: u.last_error.clone().unwrap_or_default(),
+        })
+        .collect();
+    parked.sort_by_key(|p| p.unit);
+    parked.truncate(100);
+    CampaignStatus {
+        name: spec.name.clone(),
+        state: state_name(c).into(),
+        seeds,
+        units,
+        seeds_per_second,
+        eta_s,
+        parked,
+        lease_expiries: c.lease_expiries,
+    }
+}
