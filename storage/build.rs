@@ -22,7 +22,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         f.source_code_info = None;
     }
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
-    std::fs::write(out.join("shard_descriptor_set.bin"), fds.encode_to_vec())?;
+    // Each message's schema record carries only its file and that file's imports, as MCAP's
+    // protobuf profile asks: the full set in all seven was 62 KB of every shard.
+    let mut table = String::from("&[\n");
+    for (i, root) in files.iter().enumerate() {
+        let mut own = protox::Compiler::new(["proto"])?
+            .include_imports(true)
+            .include_source_info(false)
+            .open_files([root])?
+            .file_descriptor_set();
+        for f in &mut own.file {
+            f.source_code_info = None;
+        }
+        let bin = format!("schema_{i}.bin");
+        std::fs::write(out.join(&bin), own.encode_to_vec())?;
+        let file = own.file.iter().find(|f| f.name() == *root).expect("the root file is in its set");
+        for m in &file.message_type {
+            table.push_str(&format!(
+                "    (\"{}.{}\", include_bytes!(concat!(env!(\"OUT_DIR\"), \"/{bin}\"))),\n",
+                file.package(),
+                m.name()
+            ));
+        }
+    }
+    table.push(']');
+    std::fs::write(out.join("schema_data.rs"), table)?;
     prost_build::Config::new().compile_fds(fds)?;
     git_revision();
     Ok(())

@@ -12,9 +12,14 @@ pub mod h2r {
     }
 }
 
-/// Every shard schema and its imports as one `google.protobuf.FileDescriptorSet` (no source
-/// info), the `data` of each MCAP schema record.
-pub const DESCRIPTOR_SET: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/shard_descriptor_set.bin"));
+/// Each top-level message of the shard schemas with its `google.protobuf.FileDescriptorSet`
+/// (its file and that file's imports, no source info): the `data` of its MCAP schema record.
+const SCHEMA_DATA: &[(&str, &[u8])] = include!(concat!(env!("OUT_DIR"), "/schema_data.rs"));
+
+/// The MCAP schema data of a shard message, by its full name.
+pub fn schema_data(message: &str) -> Option<&'static [u8]> {
+    SCHEMA_DATA.iter().find(|(m, _)| *m == message).map(|(_, d)| *d)
+}
 
 use h2r_sim::math::Pose;
 use nalgebra::{Quaternion, Translation3, UnitQuaternion};
@@ -45,4 +50,35 @@ pub fn from_pose(p: Option<&foxglove::Pose>) -> Pose {
 /// Nanoseconds of log time as a protobuf timestamp.
 pub fn timestamp(ns: u64) -> prost_types::Timestamp {
     prost_types::Timestamp { seconds: (ns / 1_000_000_000) as i64, nanos: (ns % 1_000_000_000) as i32 }
+}
+
+#[cfg(test)]
+mod tests {
+    use prost::Message;
+    use prost_types::FileDescriptorSet;
+
+    #[test]
+    fn every_channel_schema_carries_its_message_and_all_its_imports() {
+        for (topic, schema) in crate::shard::encode::CHANNELS {
+            let data = super::schema_data(schema).unwrap_or_else(|| panic!("{topic}: no schema data"));
+            let fds = FileDescriptorSet::decode(data).unwrap();
+            let names: Vec<&str> = fds.file.iter().map(|f| f.name()).collect();
+            let (package, message) = schema.rsplit_once('.').unwrap();
+            assert!(
+                fds.file
+                    .iter()
+                    .any(|f| f.package() == package && f.message_type.iter().any(|m| m.name() == message)),
+                "{schema} is not in its own set"
+            );
+            for f in &fds.file {
+                for dep in &f.dependency {
+                    assert!(
+                        names.contains(&dep.as_str()),
+                        "{schema}: {} imports {dep}, not in the set",
+                        f.name()
+                    );
+                }
+            }
+        }
+    }
 }

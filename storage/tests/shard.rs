@@ -153,3 +153,35 @@ fn unfinished_writers_leave_nothing_and_sets_rotate() {
         ShardWriter::create(&shards[0].path, meta(), &ShardOptions::default()).err().unwrap().to_string();
     assert!(err.contains("already exists"), "{err}");
 }
+
+#[test]
+fn infos_and_outcomes_sit_in_chunks_of_their_own() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = [3, 11].into_iter().map(common::episode).collect();
+    let path = dir.path().join("c.mcap");
+    write(&path, &eps);
+    let r = ShardReader::open(&path).unwrap();
+    let summary = r.summary();
+    let topic = |id: &u16| summary.channels[id].topic.clone();
+    let topics: Vec<Vec<String>> =
+        summary.chunk_indexes.iter().map(|c| c.message_index_offsets.keys().map(topic).collect()).collect();
+    // Info (with the schema records, in the first), the scene and steps, the outcome; twice.
+    assert_eq!(topics.len(), 6, "{topics:?}");
+    for (i, t) in topics.iter().enumerate() {
+        match i % 3 {
+            0 => assert_eq!(t, &["/episode/info"]),
+            1 => assert!(t.len() == 5 && !t.iter().any(|t| t.starts_with("/episode/")), "{t:?}"),
+            _ => assert_eq!(t, &["/episode/outcome"]),
+        }
+    }
+    // So reading the summaries decompresses a few KB, not the steps.
+    let small: u64 = summary
+        .chunk_indexes
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| i % 3 != 1)
+        .map(|(_, c)| c.uncompressed_size)
+        .sum();
+    assert!(small < 64 << 10, "{small} bytes in the info and outcome chunks");
+    assert_eq!(r.summaries().unwrap().len(), 2);
+}

@@ -15,7 +15,7 @@ use std::time::Duration;
 use sqlx::sqlite::{
     SqliteConnectOptions, SqliteJournalMode, SqlitePool, SqlitePoolOptions, SqliteSynchronous,
 };
-use sqlx::{Row, Sqlite, Transaction};
+use sqlx::{QueryBuilder, Row, Sqlite, Transaction};
 
 pub use audit::{Problem, RebuildReport, VerifyReport, file_sha256, rebuild, shard_files};
 pub use query::{Filter, Stats, StatsGroup};
@@ -204,23 +204,54 @@ pub async fn add_shard_tx(
     shard: &ShardInfo,
     rows: &[EpisodeRow],
 ) -> sqlx::Result<i64> {
-    let (log_start, log_end) = shard.log_range();
-    let r = sqlx::query(
-        "INSERT INTO shards (campaign_id, path, bytes, sha256, episodes, log_start, log_end, created_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-    )
-    .bind(campaign_id)
-    .bind(relative_path(data, &shard.path))
-    .bind(shard.bytes as i64)
-    .bind(&shard.sha256)
-    .bind(shard.episodes.len() as i64)
-    .bind(log_start as i64)
-    .bind(log_end as i64)
-    .bind(unix_now())
-    .fetch_one(&mut **tx)
-    .await?;
-    let shard_id: i64 = r.get(0);
-    rows::insert_episodes(tx, campaign_id, shard_id, rows).await?;
-    rows::count_episodes(tx, campaign_id, rows).await?;
-    Ok(shard_id)
+    Ok(add_shards_tx(tx, data, &[(campaign_id, shard, rows)]).await?[0])
+}
+
+/// Inserts shard rows, each with its campaign and episode rows, inside `tx`, in a few
+/// multi-row statements (what a batch of completions costs the coordinator's writer);
+/// returns the shard ids in order.
+pub async fn add_shards_tx(
+    tx: &mut Transaction<'_, Sqlite>,
+    data: &Path,
+    shards: &[(i64, &ShardInfo, &[EpisodeRow])],
+) -> sqlx::Result<Vec<i64>> {
+    let mut ids = Vec::with_capacity(shards.len());
+    let now = unix_now();
+    for batch in shards.chunks(32766 / 8) {
+        let mut q = QueryBuilder::<Sqlite>::new(
+            "INSERT INTO shards (campaign_id, path, bytes, sha256, episodes, log_start, log_end, created_at) ",
+        );
+        q.push_values(batch, |mut b, &(campaign_id, shard, _)| {
+            let (log_start, log_end) = shard.log_range();
+            b.push_bind(campaign_id)
+                .push_bind(relative_path(data, &shard.path))
+                .push_bind(shard.bytes as i64)
+                .push_bind(&shard.sha256)
+                .push_bind(shard.episodes.len() as i64)
+                .push_bind(log_start as i64)
+                .push_bind(log_end as i64)
+                .push_bind(now);
+        });
+        // RETURNING gives no order: the paths (unique) say which id is whose.
+        q.push(" RETURNING id, path");
+        let by_path: std::collections::HashMap<String, i64> = q
+            .build()
+            .fetch_all(&mut **tx)
+            .await?
+            .iter()
+            .map(|r| (r.get::<String, _>(1), r.get::<i64, _>(0)))
+            .collect();
+        for &(_, shard, _) in batch {
+            ids.push(*by_path.get(&relative_path(data, &shard.path)).ok_or(sqlx::Error::RowNotFound)?);
+        }
+    }
+    let episodes: Vec<(i64, i64, &EpisodeRow)> = shards
+        .iter()
+        .zip(&ids)
+        .flat_map(|(&(cid, _, rows), &sid)| rows.iter().map(move |r| (cid, sid, r)))
+        .collect();
+    rows::insert_episodes(tx, &episodes).await?;
+    let counted: Vec<(i64, &EpisodeRow)> = episodes.iter().map(|&(cid, _, r)| (cid, r)).collect();
+    rows::count_episodes(tx, &counted).await?;
+    Ok(ids)
 }

@@ -80,18 +80,18 @@ const COLUMNS: usize = 17;
 /// SQLite's default limit on bound parameters is 32766.
 const ROWS_PER_STATEMENT: usize = 32766 / COLUMNS;
 
+/// Inserts episode rows, each with its (campaign, shard), in as few statements as the
+/// parameter limit allows.
 pub(crate) async fn insert_episodes(
     tx: &mut Transaction<'_, Sqlite>,
-    campaign_id: i64,
-    shard_id: i64,
-    rows: &[EpisodeRow],
+    rows: &[(i64, i64, &EpisodeRow)],
 ) -> sqlx::Result<()> {
     for batch in rows.chunks(ROWS_PER_STATEMENT) {
         let mut q = QueryBuilder::<Sqlite>::new(
             "INSERT INTO episodes (campaign_id, shard_id, seed, scene_id, split, preset, object_family, object_index, \
              hand_side, planner, status, status_code, time_s, steps, log_start, log_end, wall_s) ",
         );
-        q.push_values(batch, |mut b, r| {
+        q.push_values(batch, |mut b, &(campaign_id, shard_id, r)| {
             b.push_bind(campaign_id)
                 .push_bind(shard_id)
                 .push_bind(r.seed as i64)
@@ -115,38 +115,40 @@ pub(crate) async fn insert_episodes(
     Ok(())
 }
 
-/// Adds the rows to the per-group counts that `stats` reads.
+/// Adds the rows, each with its campaign, to the per-group counts that `stats` reads.
 pub(crate) async fn count_episodes(
     tx: &mut Transaction<'_, Sqlite>,
-    campaign_id: i64,
-    rows: &[EpisodeRow],
+    rows: &[(i64, &EpisodeRow)],
 ) -> sqlx::Result<()> {
-    // (preset, planner, split, status, second) -> (episodes, summed time)
-    type Key<'a> = (&'a str, &'a str, &'a str, &'a str, i64);
+    // (campaign, preset, planner, split, status, second) -> (episodes, summed time)
+    type Key<'a> = (i64, &'a str, &'a str, &'a str, &'a str, i64);
     let mut groups: std::collections::BTreeMap<Key, (i64, f64)> = Default::default();
-    for r in rows {
+    for &(campaign_id, r) in rows {
         let second = (r.time_s.max(0.0) as i64).min(super::query::BINS as i64 - 1);
-        let g = groups.entry((&r.preset, &r.planner, &r.split, &r.status, second)).or_default();
+        let g = groups.entry((campaign_id, &r.preset, &r.planner, &r.split, &r.status, second)).or_default();
         g.0 += 1;
         g.1 += r.time_s;
     }
-    for ((preset, planner, split, status, second), (n, sum)) in groups {
-        sqlx::query(
-            "INSERT INTO episode_counts (campaign_id, preset, planner, split, status, second, n, time_sum) \
-             VALUES (?, ?, ?, ?, ?, ?, ?, ?) \
-             ON CONFLICT (campaign_id, preset, planner, split, status, second) \
+    let groups: Vec<_> = groups.into_iter().collect();
+    for batch in groups.chunks(32766 / 8) {
+        let mut q = QueryBuilder::<Sqlite>::new(
+            "INSERT INTO episode_counts (campaign_id, preset, planner, split, status, second, n, time_sum) ",
+        );
+        q.push_values(batch, |mut b, ((campaign_id, preset, planner, split, status, second), (n, sum))| {
+            b.push_bind(*campaign_id)
+                .push_bind(*preset)
+                .push_bind(*planner)
+                .push_bind(*split)
+                .push_bind(*status)
+                .push_bind(*second)
+                .push_bind(*n)
+                .push_bind(*sum);
+        });
+        q.push(
+            " ON CONFLICT (campaign_id, preset, planner, split, status, second) \
              DO UPDATE SET n = n + excluded.n, time_sum = time_sum + excluded.time_sum",
-        )
-        .bind(campaign_id)
-        .bind(preset)
-        .bind(planner)
-        .bind(split)
-        .bind(status)
-        .bind(second)
-        .bind(n)
-        .bind(sum)
-        .execute(&mut **tx)
-        .await?;
+        );
+        q.build().execute(&mut **tx).await?;
     }
     Ok(())
 }

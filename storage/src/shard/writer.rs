@@ -8,10 +8,10 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use mcap::records::{MessageHeader, Metadata};
 
-use super::encode::{CHANNELS, encode_episode};
+use super::encode::{CHANNELS, TOPIC_INFO, TOPIC_OUTCOME, encode_episode};
 use super::hashing::HashingFile;
 use super::{EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, Result, SLOT_NS, ShardError, ShardMeta};
-use crate::pb::DESCRIPTOR_SET;
+use crate::pb::schema_data;
 use crate::record::{Episode, GIT_REVISION, VERSION};
 
 #[derive(Clone, Debug)]
@@ -88,13 +88,6 @@ impl ShardWriter {
         let sink = HashingFile::new(file);
         let written = sink.position();
         let mut w = options.create(sink).map_err(ShardError::mcap(&tmp))?;
-        let mut channels = Vec::new();
-        for (topic, schema) in CHANNELS {
-            let sid = w.add_schema(schema, "protobuf", DESCRIPTOR_SET).map_err(ShardError::mcap(&tmp))?;
-            channels.push(
-                w.add_channel(sid, topic, "protobuf", &BTreeMap::new()).map_err(ShardError::mcap(&tmp))?,
-            );
-        }
         let shard_meta = BTreeMap::from([
             ("format".to_string(), FORMAT.to_string()),
             ("h2r_version".to_string(), VERSION.to_string()),
@@ -106,8 +99,18 @@ impl ShardWriter {
         if let Some(spec) = &meta.spec {
             shard_meta.insert("campaign_spec".into(), serde_json::to_string(spec).expect("spec serialises"));
         }
+        // Before the schema records: metadata is written outside chunks, and would close the
+        // chunk that they open, leaving them in one without messages (see `append`).
         w.write_metadata(&Metadata { name: META_SHARD.into(), metadata: shard_meta })
             .map_err(ShardError::mcap(&tmp))?;
+        let mut channels = Vec::new();
+        for (topic, schema) in CHANNELS {
+            let data = schema_data(schema).expect("every channel's schema is compiled in");
+            let sid = w.add_schema(schema, "protobuf", data).map_err(ShardError::mcap(&tmp))?;
+            channels.push(
+                w.add_channel(sid, topic, "protobuf", &BTreeMap::new()).map_err(ShardError::mcap(&tmp))?,
+            );
+        }
         Ok(ShardWriter {
             path: path.to_path_buf(),
             tmp,
@@ -156,6 +159,14 @@ impl ShardWriter {
         }
         let w = self.mcap.as_mut().expect("writer open until finish");
         for m in &msgs {
+            // An episode's info and outcome each get a chunk of their own (a few hundred bytes),
+            // so that the index, the coordinator's intake and `rebuild` read only those and never
+            // decompress the steps. The first info shares the chunk of the schema records: a
+            // chunk without messages has no message index, and readers read it whatever they ask.
+            let alone = [TOPIC_INFO, TOPIC_OUTCOME].contains(&CHANNELS[m.channel].0);
+            if alone && (ordinal > 0 || m.channel != 0) {
+                w.flush().map_err(ShardError::mcap(&self.tmp))?;
+            }
             let header = MessageHeader {
                 channel_id: self.channels[m.channel],
                 sequence: self.sequence,
@@ -164,6 +175,9 @@ impl ShardWriter {
             };
             self.sequence = self.sequence.wrapping_add(1);
             w.write_to_known_channel(&header, &m.data).map_err(ShardError::mcap(&self.tmp))?;
+            if alone {
+                w.flush().map_err(ShardError::mcap(&self.tmp))?;
+            }
             self.payload += m.data.len() as u64;
         }
         self.episodes.push(EpisodeEntry {
