@@ -174,7 +174,12 @@ impl Worker for Service {
             Ok(()) => self.book.complete(&h.lease_id, &path, &h.sha256).await.map_err(status_of),
             Err(e) => Err(e),
         };
-        let _ = std::fs::remove_file(&path);
+        // An accepted shard was moved into place; anything else leaves its upload here. (An
+        // unlink of the moved name would still take the directory's lock, which every upload's
+        // create needs.)
+        if !matches!(out, Ok(Completion::Accepted { .. })) {
+            let _ = std::fs::remove_file(&path);
+        }
         match out? {
             Completion::Accepted { shard } => {
                 self.metrics.completions.fetch_add(1, Ordering::Relaxed);
