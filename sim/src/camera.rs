@@ -130,9 +130,9 @@ impl Camera {
         (r.u0 <= r.u1 && r.v0 <= r.v1).then_some(r)
     }
 
-    /// All labelled hits, in the `panda_hand` frame, for a hand at `hand_pose` (world).
-    pub fn capture(&self, hand_pose: &Pose, view: &View) -> PointCloud {
-        let c = &self.config;
+    /// What to trace this frame, for a hand at `hand_pose` (world); `None` when nothing that
+    /// could be hit is in view.
+    fn tracer<'a>(&'a self, hand_pose: &Pose, view: &'a View) -> Option<Tracer<'a>> {
         let cam_world = hand_pose * mount();
         let world_to_cam = cam_world.inverse();
         // The object, traced in its own frame.
@@ -169,46 +169,105 @@ impl Camera {
                 }
             });
         }
+        Some(Tracer { config: &self.config, mesh: view.object_mesh, cam_to_obj, obj_rect, caps, all: rect? })
+    }
+
+    /// All labelled hits, in raster order, in the `panda_hand` frame, for a hand at
+    /// `hand_pose` (world).
+    pub fn capture(&self, hand_pose: &Pose, view: &View) -> PointCloud {
         let mut cloud = PointCloud::default();
-        let Some(all) = rect else { return cloud };
-        let cam_to_hand = mount();
-        let origin_obj = geometry::point(&Point3::from(cam_to_obj.translation.vector));
-        let far = c.far as f32;
-        for v in all.v0..=all.v1 {
-            for u in all.u0..=all.u1 {
-                // Ray through the pixel centre; with d.z = 1 the hit parameter is the depth.
-                let d = Vector3::new((u as f64 + 0.5 - c.cx) / c.fx, (v as f64 + 0.5 - c.cy) / c.fy, 1.0);
-                let mut best = f32::INFINITY;
-                let mut label = Label::Object;
-                if obj_rect.is_some_and(|r| r.contains(u, v)) {
-                    let ray = Ray::new(origin_obj, geometry::vec(&(cam_to_obj.rotation * d)));
-                    if let Some(t) = view.object_mesh.cast_local_ray(&ray, far, true) {
-                        best = t;
-                    }
-                }
-                let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
-                let dn = d.normalize();
-                for (cap, r, centre, reach2) in &caps {
-                    // A ray that misses the capsule's bounding sphere misses the capsule.
-                    let along = centre.dot(&dn);
-                    if r.contains(u, v)
-                        && centre.norm_squared() - along * along <= *reach2
-                        && let Some(t) = cap.cast_local_ray(&ray, best.min(far), true)
-                        && t < best
-                    {
-                        best = t;
-                        label = Label::Hand;
-                    }
-                }
-                let depth = best as f64;
-                if best.is_finite() && depth >= c.near && depth <= c.far {
-                    let p = cam_to_hand * Point3::from(d * depth);
-                    cloud.points.push([p.x as f32, p.y as f32, p.z as f32]);
+        let Some(t) = self.tracer(hand_pose, view) else { return cloud };
+        for v in t.all.v0..=t.all.v1 {
+            for u in t.all.u0..=t.all.u1 {
+                if let Some((p, label)) = t.trace(u, v) {
+                    cloud.points.push(p);
                     cloud.labels.push(label as u8);
                 }
             }
         }
         cloud
+    }
+
+    /// `n` labelled points drawn as [`resample`] draws them from [`Camera::capture`]'s cloud
+    /// (a uniform choice without replacement, or every hit plus random repeats when there are
+    /// fewer), but tracing pixels in a random order and stopping at the `n`-th hit: close up,
+    /// the object fills the image and a full capture traced up to 50,000 rays for 1,024 points.
+    pub fn capture_sample<R: Rng>(&self, hand_pose: &Pose, view: &View, n: usize, rng: &mut R) -> PointCloud {
+        let mut cloud = PointCloud::default();
+        let Some(t) = self.tracer(hand_pose, view) else { return cloud };
+        let width = (t.all.u1 - t.all.u0 + 1) as u32;
+        let mut pixels: Vec<u32> = (0..width * (t.all.v1 - t.all.v0 + 1) as u32).collect();
+        // A Fisher-Yates shuffle, drawn only as far as it is walked.
+        for i in 0..pixels.len() {
+            if cloud.len() == n {
+                return cloud;
+            }
+            let j = rng.random_range(i..pixels.len());
+            pixels.swap(i, j);
+            let (u, v) = ((pixels[i] % width) as i32 + t.all.u0, (pixels[i] / width) as i32 + t.all.v0);
+            if let Some((p, label)) = t.trace(u, v) {
+                cloud.points.push(p);
+                cloud.labels.push(label as u8);
+            }
+        }
+        let m = cloud.len();
+        if m > 0 {
+            for _ in m..n {
+                let k = rng.random_range(0..m);
+                cloud.points.push(cloud.points[k]);
+                cloud.labels.push(cloud.labels[k]);
+            }
+        }
+        cloud
+    }
+}
+
+/// One frame's ray caster.
+struct Tracer<'a> {
+    config: &'a CameraConfig,
+    mesh: &'a TriMesh,
+    cam_to_obj: Pose,
+    obj_rect: Option<Rect>,
+    caps: Vec<(Capsule, Rect, Vector3<f64>, f64)>,
+    /// The pixels that can hit anything.
+    all: Rect,
+}
+
+impl Tracer<'_> {
+    /// The nearest hit through pixel (u, v), in the `panda_hand` frame, with its label.
+    fn trace(&self, u: i32, v: i32) -> Option<([f32; 3], Label)> {
+        let c = self.config;
+        let far = c.far as f32;
+        // Ray through the pixel centre; with d.z = 1 the hit parameter is the depth.
+        let d = Vector3::new((u as f64 + 0.5 - c.cx) / c.fx, (v as f64 + 0.5 - c.cy) / c.fy, 1.0);
+        let mut best = f32::INFINITY;
+        let mut label = Label::Object;
+        if self.obj_rect.is_some_and(|r| r.contains(u, v)) {
+            let origin = geometry::point(&Point3::from(self.cam_to_obj.translation.vector));
+            let ray = Ray::new(origin, geometry::vec(&(self.cam_to_obj.rotation * d)));
+            if let Some(t) = self.mesh.cast_local_ray(&ray, far, true) {
+                best = t;
+            }
+        }
+        let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
+        let dn = d.normalize();
+        for (cap, r, centre, reach2) in &self.caps {
+            // A ray that misses the capsule's bounding sphere misses the capsule.
+            let along = centre.dot(&dn);
+            if r.contains(u, v)
+                && centre.norm_squared() - along * along <= *reach2
+                && let Some(t) = cap.cast_local_ray(&ray, best.min(far), true)
+                && t < best
+            {
+                best = t;
+                label = Label::Hand;
+            }
+        }
+        let depth = best as f64;
+        (best.is_finite() && depth >= c.near && depth <= c.far).then(|| {
+            let p = mount() * Point3::from(d * depth);
+            ([p.x as f32, p.y as f32, p.z as f32], label)
+        })
     }
 }
 
@@ -326,6 +385,50 @@ mod tests {
         assert!(cam_obj.capture(&hand, &cube_view(&tm, behind)).is_empty());
         let far = along_axis(&cam, 2.5);
         assert!(cam_obj.capture(&hand, &cube_view(&tm, far)).is_empty());
+    }
+
+    #[test]
+    fn a_sampled_capture_draws_from_the_full_one_without_bias() {
+        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
+        let tm = geometry::trimesh(&m).unwrap();
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let caps = [HandCapsule {
+            a: cam * Point3::new(-0.05, 0.0, 0.1),
+            b: cam * Point3::new(0.05, 0.0, 0.1),
+            radius: 0.01,
+            part: crate::hand::Part::Palm,
+        }];
+        let camera = Camera::new(CameraConfig::default());
+        let key = |p: &[f32; 3]| p.map(f32::to_bits);
+        // Close up: thousands of hits, some of them on the finger.
+        let view = View { hand: &caps, ..cube_view(&tm, along_axis(&cam, 0.12)) };
+        let full = camera.capture(&hand, &view);
+        assert!(full.len() > 5000, "{}", full.len());
+        let seen: std::collections::HashSet<[u32; 3]> = full.points.iter().map(key).collect();
+        let draw = |seed| {
+            camera.capture_sample(&hand, &view, 1024, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed))
+        };
+        let a = draw(7);
+        assert_eq!(a, draw(7), "deterministic for a seed");
+        assert_ne!(a, draw(8));
+        assert_eq!(a.len(), 1024);
+        let picked: std::collections::HashSet<[u32; 3]> = a.points.iter().map(key).collect();
+        assert_eq!(picked.len(), 1024, "without replacement");
+        assert!(picked.is_subset(&seen), "every point is one the full capture has");
+        // The finger's share over 20 draws matches its share of the full cloud.
+        let share = |c: &PointCloud| c.count(Label::Hand) as f64 / c.len() as f64;
+        assert!(share(&full) > 0.05, "{}", share(&full));
+        let mean = (0..20).map(|s| share(&draw(s))).sum::<f64>() / 20.0;
+        assert!((mean - share(&full)).abs() < 0.01, "{mean} vs {}", share(&full));
+        // Far away, fewer hits than points: all of them, then repeats.
+        let view = cube_view(&tm, along_axis(&cam, 0.6));
+        let full = camera.capture(&hand, &view);
+        assert!(full.len() < 1024 && !full.is_empty(), "{}", full.len());
+        let b = camera.capture_sample(&hand, &view, 1024, &mut rand_chacha::ChaCha8Rng::seed_from_u64(1));
+        assert_eq!(b.len(), 1024);
+        let picked: std::collections::HashSet<[u32; 3]> = b.points.iter().map(key).collect();
+        assert_eq!(picked, full.points.iter().map(key).collect());
     }
 
     #[test]

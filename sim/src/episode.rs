@@ -6,7 +6,7 @@ use std::sync::Arc;
 use nalgebra::{Point3, Translation3};
 use serde::{Deserialize, Serialize};
 
-use crate::camera::{self, Camera, PointCloud, View};
+use crate::camera::{Camera, PointCloud, View};
 use crate::config::SimConfig;
 use crate::geometry;
 use crate::math::Pose;
@@ -107,9 +107,8 @@ impl Observer {
             object_pose: world.object_pose(),
             hand: &caps,
         };
-        let raw = self.camera.capture(&ee, &view);
         let mut r = rng::stream("camera", &[self.scene_id, u64::from(step)]);
-        let cloud = camera::resample(&raw, self.camera.config.points, &mut r);
+        let cloud = self.camera.capture_sample(&ee, &view, self.camera.config.points, &mut r);
         if cloud.is_empty() {
             // Nothing in view: the last cloud seen, moved into the current end-effector frame.
             return self.last_world.as_ref().map(|w| w.transformed(&ee.inverse())).unwrap_or_default();
