@@ -6,7 +6,7 @@ use std::path::Path;
 use h2r_coordinator::book::{Book, Completion};
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::index::Index;
-use h2r_storage::record::{Episode, EpisodeInfo, EpisodeOutcome};
+use h2r_storage::record::Episode;
 use h2r_storage::shard::{ShardMeta, ShardWriter};
 
 fn spec() -> CampaignSpec {
@@ -25,27 +25,7 @@ fn spec() -> CampaignSpec {
 fn shard(path: &Path, seeds: std::ops::Range<u64>) -> String {
     let mut w = ShardWriter::create(path, ShardMeta::default(), &Default::default()).unwrap();
     for seed in seeds {
-        w.append(&Episode {
-            info: EpisodeInfo {
-                seed,
-                scene_id: seed,
-                campaign: "c".into(),
-                preset: "t0".into(),
-                planner: "idle".into(),
-                split: "train".into(),
-                ..Default::default()
-            },
-            geometry: None,
-            steps: vec![],
-            outcome: EpisodeOutcome {
-                seed,
-                status: "timeout".into(),
-                status_code: 8,
-                time_s: 13.0,
-                ..Default::default()
-            },
-        })
-        .unwrap();
+        w.append(&Episode::stepless(seed, "c", "idle")).unwrap();
     }
     w.finish().unwrap().sha256
 }

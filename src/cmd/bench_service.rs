@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use h2r_proto::v1 as pb;
-use h2r_storage::record::{Episode, EpisodeInfo, EpisodeOutcome};
+use h2r_storage::record::Episode;
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
 use serde::Serialize;
 
@@ -68,32 +68,13 @@ pub fn rss_mib(field: &str) -> f64 {
 
 fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(Vec<u8>, String)> {
     let path = dir.join(format!("s{seed}.mcap"));
-    let e = Episode {
-        info: EpisodeInfo {
-            seed,
-            scene_id: seed,
-            campaign: "lease".into(),
-            preset: "t0".into(),
-            planner: "idle".into(),
-            split: "train".into(),
-            ..Default::default()
-        },
-        geometry: None,
-        steps: vec![],
-        outcome: EpisodeOutcome {
-            seed,
-            status: "timeout".into(),
-            status_code: 8,
-            time_s: 13.0,
-            ..Default::default()
-        },
-    };
+    let e = Episode::stepless(seed, "lease", "idle");
     let mut w = ShardWriter::create(&path, ShardMeta::default(), &ShardOptions::default())?;
     w.append(&e)?;
     let info = w.finish()?;
-    // The file stays until the bench ends: deleting thousands of files just before the clock
-    // starts made every file the coordinator then created scan ext4's recently freed inodes
-    // (15 % of the run's CPU), a cost of this bench and not of the coordinator.
+    // The file stays until the bench ends: on ext4 without a journal, thousands of files
+    // deleted just before the clock starts would make every file the coordinator creates scan
+    // past their freshly freed inodes, a cost of this bench and not of the coordinator.
     Ok((std::fs::read(&path)?, info.sha256))
 }
 

@@ -64,6 +64,31 @@ impl Episode {
     pub fn seed(&self) -> u64 {
         self.info.seed
     }
+
+    /// A `t0` train-split episode of `seed` that timed out with no step recorded: the least a
+    /// shard can hold, for measuring and testing the service without simulating.
+    pub fn stepless(seed: u64, campaign: &str, planner: &str) -> Episode {
+        Episode {
+            info: EpisodeInfo {
+                seed,
+                scene_id: seed,
+                campaign: campaign.into(),
+                preset: "t0".into(),
+                planner: planner.into(),
+                split: "train".into(),
+                ..Default::default()
+            },
+            geometry: None,
+            steps: vec![],
+            outcome: EpisodeOutcome {
+                seed,
+                status: "timeout".into(),
+                status_code: 8,
+                time_s: 13.0,
+                ..Default::default()
+            },
+        }
+    }
 }
 
 /// What the simulator cannot know about an episode: who ran it and how.
