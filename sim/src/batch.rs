@@ -63,8 +63,9 @@ pub fn run_scenes<P: Policy, T: Send>(
     finish: &(dyn Fn(&P, &EpisodeResult) -> T + Sync),
     tick: &(dyn Fn() + Sync),
 ) -> Result<Vec<Finished<T>>, SceneError> {
+    let scenes = scene::SceneCache::new(ObjectSource::Procedural);
     par_try_map(ids, threads, &|&id| {
-        let scene = Arc::new(scene::synthesize(preset, id, &ObjectSource::Procedural)?);
+        let scene = Arc::new(scenes.scene(preset, id)?);
         let mut policy = make();
         let t = Instant::now();
         let result = run_episode(scene, &mut policy, opts);

@@ -1,9 +1,6 @@
 //! Parallel-jaw grasp sets: antipodal grasps sampled on an object's mesh, kept only where the
 //! open gripper does not collide with the object, scored, de-duplicated and sorted.
 
-use std::collections::{HashMap, VecDeque};
-use std::sync::{Arc, Mutex};
-
 use nalgebra::{Point3, Translation3, Unit, UnitQuaternion, Vector3};
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{Capsule, Compound, TriMesh};
@@ -323,77 +320,5 @@ mod tests {
         assert!(kept.len() < set.grasps.len());
         let far = HandCapsule { a: Point3::new(1.0, 1.0, 1.0), b: Point3::new(1.1, 1.0, 1.0), ..wall };
         assert_eq!(set.clear_of_hand(&[far], 0.0).len(), set.grasps.len());
-    }
-}
-
-/// Grasp sets by object, computed once each (a worker keeps one for its lifetime). Bounded:
-/// past `capacity` objects the oldest entry is evicted.
-pub struct GraspCache {
-    capacity: usize,
-    inner: Mutex<CacheState>,
-}
-
-#[derive(Default)]
-struct CacheState {
-    sets: HashMap<u64, Arc<GraspSet>>,
-    order: VecDeque<u64>,
-}
-
-impl GraspCache {
-    pub fn new(capacity: usize) -> Self {
-        GraspCache { capacity: capacity.max(1), inner: Mutex::new(CacheState::default()) }
-    }
-
-    /// The set for `object`, computing it on first use. Objects are keyed by their index, so a
-    /// cache serves one object source.
-    pub fn get(&self, object: &Object) -> Arc<GraspSet> {
-        if let Some(s) = self.inner.lock().expect("grasp cache lock").sets.get(&object.index) {
-            return s.clone();
-        }
-        // Computed outside the lock: other threads keep going meanwhile.
-        let computed = Arc::new(grasp_set(object));
-        let mut g = self.inner.lock().expect("grasp cache lock");
-        let set = match g.sets.entry(object.index) {
-            std::collections::hash_map::Entry::Occupied(e) => e.get().clone(),
-            std::collections::hash_map::Entry::Vacant(e) => {
-                e.insert(computed.clone());
-                g.order.push_back(object.index);
-                computed
-            }
-        };
-        while g.order.len() > self.capacity {
-            if let Some(old) = g.order.pop_front() {
-                g.sets.remove(&old);
-            }
-        }
-        set
-    }
-
-    pub fn len(&self) -> usize {
-        self.inner.lock().expect("grasp cache lock").sets.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
-#[cfg(test)]
-mod cache_tests {
-    use super::*;
-    use crate::objects::procedural;
-
-    #[test]
-    fn computes_once_and_evicts_the_oldest() {
-        let c = GraspCache::new(2);
-        let a1 = c.get(&procedural(1));
-        let a2 = c.get(&procedural(1));
-        assert!(Arc::ptr_eq(&a1, &a2), "the second lookup is served from the cache");
-        c.get(&procedural(2));
-        c.get(&procedural(3));
-        assert_eq!(c.len(), 2);
-        let a3 = c.get(&procedural(1));
-        assert!(!Arc::ptr_eq(&a1, &a3), "object 1 was evicted and recomputed");
-        assert_eq!(serde_json::to_string(&*a1).unwrap(), serde_json::to_string(&*a3).unwrap());
     }
 }

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use h2r_proto::v1 as pb;
 use h2r_sim::episode::{EpisodeOptions, run_episode};
 use h2r_sim::objects::ObjectSource;
-use h2r_sim::scene::{Preset, synthesize};
+use h2r_sim::scene::{Preset, SceneCache};
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::record::{Episode, Provenance, VERSION, from_sim};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
@@ -293,6 +293,11 @@ async fn upload(
     Err(Retry("upload kept failing".into()))
 }
 
+/// The process's recent objects: consecutive seeds share their object (20 trajectories each),
+/// so a unit and the next few reuse what the last built, across the workers of `generate` too.
+static SCENES: std::sync::LazyLock<SceneCache> =
+    std::sync::LazyLock::new(|| SceneCache::new(ObjectSource::Procedural));
+
 /// Runs the unit's episodes on `threads` threads and writes them, in seed order, to `path`.
 fn produce(
     lease: &pb::Lease,
@@ -304,15 +309,14 @@ fn produce(
     make_policy(&lease.planner, &lease.planner_params)?;
     let seeds: Vec<u64> = (lease.seed_start..lease.seed_end).collect();
     let episodes = h2r_sim::batch::par_try_map(&seeds, threads, &|&seed| {
-        let r = std::panic::catch_unwind(AssertUnwindSafe(|| episode(&preset, lease, seed))).unwrap_or_else(
-            |p| {
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| episode(&SCENES, &preset, lease, seed)))
+            .unwrap_or_else(|p| {
                 let msg = p
                     .downcast_ref::<String>()
                     .cloned()
                     .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()));
                 Err(format!("seed {seed}: panic: {}", msg.unwrap_or_default()))
-            },
-        );
+            });
         done.fetch_add(1, Ordering::Relaxed);
         r
     })?;
@@ -329,10 +333,8 @@ fn produce(
     Ok((info.sha256, info.bytes))
 }
 
-fn episode(preset: &Preset, lease: &pb::Lease, seed: u64) -> Result<Episode, String> {
-    let scene = Arc::new(
-        synthesize(preset, seed, &ObjectSource::Procedural).map_err(|e| format!("seed {seed}: {e}"))?,
-    );
+fn episode(scenes: &SceneCache, preset: &Preset, lease: &pb::Lease, seed: u64) -> Result<Episode, String> {
+    let scene = Arc::new(scenes.scene(preset, seed).map_err(|e| format!("seed {seed}: {e}"))?);
     let (mut policy, params) = make_policy(&lease.planner, &lease.planner_params)?;
     let opts = EpisodeOptions::default();
     let t = Instant::now();

@@ -2,6 +2,7 @@
 //! synthesizes them (A.1.1), plus playback with the reactive human (A.1.2).
 
 mod bezier;
+mod cache;
 mod playback;
 mod preset;
 #[cfg(test)]
@@ -9,6 +10,7 @@ mod tests;
 mod trajectory;
 
 pub use bezier::Bezier;
+pub use cache::SceneCache;
 pub use playback::Playback;
 pub use preset::{Behaviour, DEFAULT_ENDPOINTS, Preset, PresetError, TABLE_HEIGHT, TrajectoryParams};
 pub use trajectory::{Segment, Trajectory};
