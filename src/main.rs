@@ -10,6 +10,7 @@ use std::process::ExitCode;
 use clap::Parser;
 
 fn main() -> ExitCode {
+    quiet_on_closed_stdout();
     let cli = cmd::Cli::parse();
     output::init_logging(cli.is_service());
     match cmd::run(cli) {
@@ -19,4 +20,20 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `h2r index query ... | head`: a reader that stops early is not an error. Rust ignores
+/// SIGPIPE (so that sockets report EPIPE, which the services need), and `println!` then
+/// panics; this ends the process as SIGPIPE would have (status 141, nothing on stderr).
+fn quiet_on_closed_stdout() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let p = info.payload();
+        let msg =
+            p.downcast_ref::<String>().map(String::as_str).or_else(|| p.downcast_ref::<&str>().copied());
+        if msg.is_some_and(|m| m.starts_with("failed printing to stdout") && m.contains("Broken pipe")) {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
 }

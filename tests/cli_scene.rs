@@ -103,3 +103,20 @@ fn user_meshes_become_objects_and_broken_ones_are_named() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_reader_that_stops_early_ends_it_quietly() {
+    use std::process::{Command, Stdio};
+    // The reading end is closed before the scene is printed: the write fails with EPIPE.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_h2r"))
+        .args(["scene", "--seed", "7", "--format", "json"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(out.status.code(), Some(141), "{stderr}");
+}
