@@ -13,27 +13,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "foxglove/SceneUpdate.proto",
     ];
     println!("cargo:rerun-if-changed=proto");
-    let mut fds = protox::Compiler::new(["proto"])?
-        .include_imports(true)
-        .include_source_info(false)
-        .open_files(files)?
-        .file_descriptor_set();
-    for f in &mut fds.file {
-        f.source_code_info = None;
-    }
+    let fds = compile(&files)?;
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
     // Each message's schema record carries only its file and that file's imports, as MCAP's
     // protobuf profile asks: the full set in all seven was 62 KB of every shard.
     let mut table = String::from("&[\n");
     for (i, root) in files.iter().enumerate() {
-        let mut own = protox::Compiler::new(["proto"])?
-            .include_imports(true)
-            .include_source_info(false)
-            .open_files([root])?
-            .file_descriptor_set();
-        for f in &mut own.file {
-            f.source_code_info = None;
-        }
+        let own = compile(&[root])?;
         let bin = format!("schema_{i}.bin");
         std::fs::write(out.join(&bin), own.encode_to_vec())?;
         let file = own.file.iter().find(|f| f.name() == *root).expect("the root file is in its set");
@@ -50,6 +36,21 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     prost_build::Config::new().compile_fds(fds)?;
     git_revision();
     Ok(())
+}
+
+/// `files` and everything they import, without source info.
+fn compile(
+    files: &[&str],
+) -> Result<protox::prost_reflect::prost_types::FileDescriptorSet, Box<dyn std::error::Error>> {
+    let mut fds = protox::Compiler::new(["proto"])?
+        .include_imports(true)
+        .include_source_info(false)
+        .open_files(files)?
+        .file_descriptor_set();
+    for f in &mut fds.file {
+        f.source_code_info = None;
+    }
+    Ok(fds)
 }
 
 /// `H2R_GIT_REVISION` for records: the environment's value, else `git rev-parse`, else

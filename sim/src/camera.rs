@@ -169,7 +169,16 @@ impl Camera {
                 }
             });
         }
-        Some(Tracer { config: &self.config, mesh: view.object_mesh, cam_to_obj, obj_rect, caps, all: rect? })
+        Some(Tracer {
+            config: &self.config,
+            mesh: view.object_mesh,
+            origin_obj: geometry::point(&Point3::from(cam_to_obj.translation.vector)),
+            cam_to_obj,
+            cam_to_hand: mount(),
+            obj_rect,
+            caps,
+            all: rect?,
+        })
     }
 
     /// All labelled hits, in raster order, in the `panda_hand` frame, for a hand at
@@ -188,9 +197,9 @@ impl Camera {
         cloud
     }
 
-    /// `n` labelled points drawn as [`resample`] draws them from [`Camera::capture`]'s cloud
-    /// (a uniform choice without replacement, or every hit plus random repeats when there are
-    /// fewer), but tracing pixels in a random order and stopping at the `n`-th hit: close up,
+    /// `n` labelled points drawn from [`Camera::capture`]'s cloud as Handover-Sim2real and
+    /// GenH2R resample it (a uniform choice without replacement, or every hit plus random
+    /// repeats when there are fewer), but tracing pixels in a random order and stopping at the `n`-th hit: close up,
     /// the object fills the image and a full capture traced up to 50,000 rays for 1,024 points.
     pub fn capture_sample<R: Rng>(&self, hand_pose: &Pose, view: &View, n: usize, rng: &mut R) -> PointCloud {
         let mut cloud = PointCloud::default();
@@ -226,7 +235,10 @@ impl Camera {
 struct Tracer<'a> {
     config: &'a CameraConfig,
     mesh: &'a TriMesh,
+    /// The camera's centre in the object frame, where object rays start.
+    origin_obj: parry3d::math::Vector,
     cam_to_obj: Pose,
+    cam_to_hand: Pose,
     obj_rect: Option<Rect>,
     caps: Vec<(Capsule, Rect, Vector3<f64>, f64)>,
     /// The pixels that can hit anything.
@@ -243,8 +255,7 @@ impl Tracer<'_> {
         let mut best = f32::INFINITY;
         let mut label = Label::Object;
         if self.obj_rect.is_some_and(|r| r.contains(u, v)) {
-            let origin = geometry::point(&Point3::from(self.cam_to_obj.translation.vector));
-            let ray = Ray::new(origin, geometry::vec(&(self.cam_to_obj.rotation * d)));
+            let ray = Ray::new(self.origin_obj, geometry::vec(&(self.cam_to_obj.rotation * d)));
             if let Some(t) = self.mesh.cast_local_ray(&ray, far, true) {
                 best = t;
             }
@@ -265,7 +276,7 @@ impl Tracer<'_> {
         }
         let depth = best as f64;
         (best.is_finite() && depth >= c.near && depth <= c.far).then(|| {
-            let p = mount() * Point3::from(d * depth);
+            let p = self.cam_to_hand * Point3::from(d * depth);
             ([p.x as f32, p.y as f32, p.z as f32], label)
         })
     }
@@ -281,24 +292,6 @@ fn box_corners(lo: &Point3<f64>, hi: &Point3<f64>) -> [Point3<f64>; 8] {
     })
 }
 
-/// Resamples to exactly `n` points: without replacement when there are more, every point plus
-/// random repeats when there are fewer (as Handover-Sim2real and GenH2R do). Empty stays empty.
-pub fn resample<R: Rng>(cloud: &PointCloud, n: usize, rng: &mut R) -> PointCloud {
-    let m = cloud.len();
-    if m == 0 || m == n {
-        return cloud.clone();
-    }
-    let idx: Vec<usize> = if m > n {
-        rand::seq::index::sample(rng, m, n).into_vec()
-    } else {
-        (0..m).chain((0..n - m).map(|_| rng.random_range(0..m))).collect()
-    };
-    PointCloud {
-        points: idx.iter().map(|&i| cloud.points[i]).collect(),
-        labels: idx.iter().map(|&i| cloud.labels[i]).collect(),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -308,6 +301,11 @@ mod tests {
     /// A pose `depth` along the camera's optical axis, unrotated.
     fn along_axis(cam: &Pose, depth: f64) -> Pose {
         Pose::from_parts(Translation3::from(cam * Point3::new(0.0, 0.0, depth)), UnitQuaternion::identity())
+    }
+
+    /// The 6 cm cube that `cube_view` bounds.
+    fn cube() -> TriMesh {
+        geometry::trimesh(&Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03))).unwrap()
     }
 
     fn cube_view(mesh: &TriMesh, pose: Pose) -> View<'_> {
@@ -321,8 +319,7 @@ mod tests {
 
     #[test]
     fn a_box_in_front_is_seen_on_its_surface() {
-        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
-        let tm = geometry::trimesh(&m).unwrap();
+        let tm = cube();
         // Hand at the origin looking along +z; the box 0.3 in front of the camera.
         let hand = Pose::identity();
         let cam = hand * mount();
@@ -347,8 +344,7 @@ mod tests {
 
     #[test]
     fn hand_occludes_and_is_labelled() {
-        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
-        let tm = geometry::trimesh(&m).unwrap();
+        let tm = cube();
         let hand = Pose::identity();
         let cam = hand * mount();
         let obj = along_axis(&cam, 0.3);
@@ -376,8 +372,7 @@ mod tests {
 
     #[test]
     fn nothing_behind_or_beyond_far_is_seen() {
-        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
-        let tm = geometry::trimesh(&m).unwrap();
+        let tm = cube();
         let hand = Pose::identity();
         let cam = hand * mount();
         let cam_obj = Camera::new(CameraConfig::default());
@@ -389,8 +384,7 @@ mod tests {
 
     #[test]
     fn a_sampled_capture_draws_from_the_full_one_without_bias() {
-        let m = Mesh::cuboid(Vector3::new(0.03, 0.03, 0.03));
-        let tm = geometry::trimesh(&m).unwrap();
+        let tm = cube();
         let hand = Pose::identity();
         let cam = hand * mount();
         let caps = [HandCapsule {
@@ -429,28 +423,5 @@ mod tests {
         assert_eq!(b.len(), 1024);
         let picked: std::collections::HashSet<[u32; 3]> = b.points.iter().map(key).collect();
         assert_eq!(picked, full.points.iter().map(key).collect());
-    }
-
-    #[test]
-    fn resampling_gives_exactly_n_deterministically() {
-        let big =
-            PointCloud { points: (0..5000).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![0; 5000] };
-        let small =
-            PointCloud { points: (0..10).map(|i| [i as f32, 0.0, 0.0]).collect(), labels: vec![1; 10] };
-        let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let a = resample(&big, 1024, &mut r1);
-        assert_eq!(a, resample(&big, 1024, &mut r2));
-        assert_eq!(a.len(), 1024);
-        let mut xs: Vec<i64> = a.points.iter().map(|p| p[0] as i64).collect();
-        xs.sort();
-        xs.dedup();
-        assert_eq!(xs.len(), 1024, "without replacement");
-        let b = resample(&small, 1024, &mut r1);
-        assert_eq!(b.len(), 1024);
-        for i in 0..10 {
-            assert!(b.points.iter().any(|p| p[0] == i as f32), "every point kept");
-        }
-        assert!(resample(&PointCloud::default(), 1024, &mut r1).is_empty());
     }
 }

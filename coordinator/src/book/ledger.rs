@@ -148,7 +148,7 @@ impl Dirty {
 pub struct Ledger {
     /// By id: leases are handed out in campaign order.
     pub campaigns: BTreeMap<i64, Campaign>,
-    /// Live leases (and those of units that returned to the queue this run), to their unit.
+    /// Live leases, to their unit.
     pub leases: HashMap<String, (i64, u64)>,
     dirty_units: BTreeSet<(i64, u64)>,
     dirty_campaigns: BTreeSet<i64>,
@@ -169,6 +169,10 @@ impl Ledger {
 
     pub fn campaign_by_name(&self, name: &str) -> Option<&Campaign> {
         self.campaigns.values().find(|c| c.spec.name == name)
+    }
+
+    pub fn campaign_by_name_mut(&mut self, name: &str) -> Option<&mut Campaign> {
+        self.campaigns.values_mut().find(|c| c.spec.name == name)
     }
 
     /// Expired leases back to the queue (or parked after their last attempt), counted.
@@ -253,17 +257,17 @@ impl Ledger {
         (issued, drained)
     }
 
-    /// The unit of a lease that is live now.
-    fn live(&mut self, lease_id: &str) -> Option<&mut Unit> {
+    /// The campaign, unit number and unit of a lease that is live now.
+    fn live(&mut self, lease_id: &str) -> Option<(i64, u64, &mut Unit)> {
         let &(cid, n) = self.leases.get(lease_id)?;
         let u = self.campaigns.get_mut(&cid)?.units.get_mut(&n)?;
-        matches!(&u.state, UnitState::Leased { lease_id: l, .. } if l == lease_id).then_some(u)
+        matches!(&u.state, UnitState::Leased { lease_id: l, .. } if l == lease_id).then_some((cid, n, u))
     }
 
     /// Extends a live lease to `now + lease_ms`; `None` when it was lost (expired, re-queued
     /// or done). Not written: after a restart every live lease gets a full term anyway.
     pub fn heartbeat(&mut self, lease_id: &str, now: i64, lease_ms: i64) -> Option<i64> {
-        let u = self.live(lease_id)?;
+        let (_, _, u) = self.live(lease_id)?;
         let deadline = now + lease_ms;
         if let UnitState::Leased { deadline_ms, .. } = &mut u.state {
             *deadline_ms = deadline;
@@ -274,8 +278,7 @@ impl Ledger {
     /// A worker gave up on its unit: back to the queue, or parked after its last attempt;
     /// says whether it was parked.
     pub fn fail(&mut self, lease_id: &str, error: &str) -> Result<bool, NotLive> {
-        let &(cid, n) = self.leases.get(lease_id).ok_or(NotLive)?;
-        let u = self.live(lease_id).ok_or(NotLive)?;
+        let (cid, n, u) = self.live(lease_id).ok_or(NotLive)?;
         u.last_error = Some(error.to_string());
         let parked = u.attempts >= MAX_ATTEMPTS;
         if parked {

@@ -184,8 +184,7 @@ impl Book {
         if n == 0 {
             return Err(BookError::NotFound(format!("no campaign named '{name}'")));
         }
-        let mut l = lock(&self.ledger);
-        if let Some(c) = l.campaigns.values_mut().find(|c| c.spec.name == name) {
+        if let Some(c) = lock(&self.ledger).campaign_by_name_mut(name) {
             c.active = false;
         }
         Ok(())

@@ -2,12 +2,10 @@
 //! multi-row statements, so that a commit costs a handful of statements whatever its size.
 
 use h2r_storage::campaign::CampaignSpec;
+use h2r_storage::index::MAX_PARAMS;
 use sqlx::{QueryBuilder, Row, Sqlite, SqliteConnection};
 
 use super::ledger::{Campaign, Dirty, Ledger, Unit, UnitState};
-
-/// SQLite's default limit on bound parameters is 32766.
-const MAX_PARAMS: usize = 32766;
 
 pub fn spec_of(r: &sqlx::sqlite::SqliteRow) -> CampaignSpec {
     CampaignSpec {

@@ -196,6 +196,10 @@ pub fn relative_path(data: &Path, path: &Path) -> String {
     path.strip_prefix(data).unwrap_or(path).to_string_lossy().into_owned()
 }
 
+/// SQLite's default limit on the parameters one statement binds: multi-row statements are cut
+/// to fit.
+pub const MAX_PARAMS: usize = 32766;
+
 /// Inserts a shard row and its episode rows inside `tx`; returns the shard id.
 pub async fn add_shard_tx(
     tx: &mut Transaction<'_, Sqlite>,
@@ -217,7 +221,7 @@ pub async fn add_shards_tx(
 ) -> sqlx::Result<Vec<i64>> {
     let mut ids = Vec::with_capacity(shards.len());
     let now = unix_now();
-    for batch in shards.chunks(32766 / 8) {
+    for batch in shards.chunks(MAX_PARAMS / 8) {
         let mut q = QueryBuilder::<Sqlite>::new(
             "INSERT INTO shards (campaign_id, path, bytes, sha256, episodes, log_start, log_end, created_at) ",
         );

@@ -77,8 +77,7 @@ pub struct IndexedEpisode {
 }
 
 const COLUMNS: usize = 17;
-/// SQLite's default limit on bound parameters is 32766.
-const ROWS_PER_STATEMENT: usize = 32766 / COLUMNS;
+const ROWS_PER_STATEMENT: usize = super::MAX_PARAMS / COLUMNS;
 
 /// Inserts episode rows, each with its (campaign, shard), in as few statements as the
 /// parameter limit allows.
@@ -130,7 +129,7 @@ pub(crate) async fn count_episodes(
         g.1 += r.time_s;
     }
     let groups: Vec<_> = groups.into_iter().collect();
-    for batch in groups.chunks(32766 / 8) {
+    for batch in groups.chunks(super::MAX_PARAMS / 8) {
         let mut q = QueryBuilder::<Sqlite>::new(
             "INSERT INTO episode_counts (campaign_id, preset, planner, split, status, second, n, time_sum) ",
         );
