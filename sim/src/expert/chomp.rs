@@ -18,7 +18,9 @@ pub struct ChompParams {
     pub obstacle_weight: f64,
     /// Obstacle cost starts this far from an obstacle.
     pub epsilon: f64,
-    /// Largest joint change per iteration and waypoint (keeps steps in the linear regime).
+    /// Largest joint change per iteration and waypoint: keeps steps in the linear regime and
+    /// bounds how far the path may bend (0.5 rad over 50 iterations): a path that clears the
+    /// hand by a wide detour loses the moving object.
     pub max_update: f64,
     /// Stop early once no waypoint moves more than this in an iteration (radians).
     pub tolerance: f64,
@@ -33,7 +35,7 @@ impl Default for ChompParams {
             smoothness_weight: 0.1,
             obstacle_weight: 1.0,
             epsilon: 0.04,
-            max_update: 0.1,
+            max_update: 0.01,
             tolerance: 1e-4,
         }
     }
@@ -186,14 +188,15 @@ fn spheres(q: &Joints) -> (robot::Fk, Vec<(Point3<f64>, f64, Link)>) {
     (f, out)
 }
 
-/// Is the link part of the gripper (allowed near the object at the end of the path)?
+/// Is the link part of the gripper (allowed near the object)?
 fn gripper(l: Link) -> bool {
     matches!(l, Link::Hand | Link::LeftFinger | Link::RightFinger)
 }
 
 /// Optimises a path from `start` to one of `goals`, beginning with the straight line to
-/// `goals[first]`. The object's points count for every sphere except the gripper's over the
-/// last `free_tail` waypoints.
+/// `goals[first]`. The object's points count for the arm's spheres, not the gripper's: the
+/// gripper has to come to the object, and its last stretch is the straight stand-off approach
+/// (repelling it pushed every path that ended near the object into a detour).
 pub fn optimise(
     start: &Joints,
     goals: &[Joints],
@@ -206,7 +209,6 @@ pub fn optimise(
     let n = t - 2;
     let inv = metric_inverse(n);
     let field = Field::new(obstacles);
-    let free_tail = 5usize;
     let mut goal = first;
     let mut xi: Vec<Joints> = (1..=n)
         .map(|i| {
@@ -219,24 +221,38 @@ pub fn optimise(
         iterations += 1;
         // Gradient per waypoint (n x 7): smoothness A xi + b plus the obstacle term.
         let mut grad = DMatrix::<f64>::zeros(n, NUM_JOINTS);
+        // The spheres at every waypoint, the fixed ends included, for their velocities.
+        let all: Vec<(robot::Fk, Vec<(Point3<f64>, f64, Link)>)> = std::iter::once(start)
+            .chain(xi.iter())
+            .chain(std::iter::once(&goals[goal]))
+            .map(spheres)
+            .collect();
         for i in 0..n {
             let prev = if i == 0 { start } else { &xi[i - 1] };
             let next = if i + 1 == n { &goals[goal] } else { &xi[i + 1] };
             for k in 0..NUM_JOINTS {
                 grad[(i, k)] = p.smoothness_weight * (2.0 * xi[i][k] - prev[k] - next[k]);
             }
-            let (f, sph) = spheres(&xi[i]);
-            let near_goal = i + free_tail >= n;
-            for (x, r, link) in &sph {
-                let Some((d, g)) = field.query(x, *r, p.epsilon, !(near_goal && gripper(*link))) else {
+            let (f, sph) = &all[i + 1];
+            for (s, (x, r, link)) in sph.iter().enumerate() {
+                let Some((d, mut g)) = field.query(x, *r, p.epsilon, !gripper(*link)) else {
                     continue;
                 };
                 let (_, dc) = cost(d, p.epsilon);
                 if dc == 0.0 {
                     continue;
                 }
+                // CHOMP's workspace gradient: only the part across the sphere's motion. Along
+                // the motion it would only slide the waypoint back or forth along the path
+                // (an obstacle ahead of the gripper pushed the whole path backwards).
+                let v = all[i + 2].1[s].0 - all[i].1[s].0;
+                let vn = v.norm();
+                if vn > 1e-9 {
+                    let u = v / vn;
+                    g -= u * u.dot(&g);
+                }
                 // The linear rows of the sphere centre's Jacobian.
-                let j = robot::point_jacobian(&f, *link, &x.coords);
+                let j = robot::point_jacobian(f, *link, &x.coords);
                 let jt = j.fixed_rows::<3>(0).transpose() * (g * (dc * p.obstacle_weight));
                 for k in 0..NUM_JOINTS {
                     grad[(i, k)] += jt[k];
@@ -273,9 +289,8 @@ pub fn optimise(
         if i > 0 {
             sc += 0.5 * dist(&path[i - 1], w).powi(2);
         }
-        let near_goal = i + free_tail >= path.len();
         for (x, r, link) in spheres(w).1 {
-            if let Some((d, _)) = field.query(&x, r, f64::INFINITY, !(near_goal && gripper(link))) {
+            if let Some((d, _)) = field.query(&x, r, f64::INFINITY, !gripper(link)) {
                 oc += cost(d, p.epsilon).0;
                 min_d = min_d.min(d);
             }
@@ -321,22 +336,17 @@ mod tests {
     #[test]
     fn clears_an_obstacle_on_the_straight_line_path() {
         // An outstretched arm swings q1 by 1.6 rad: the hand sweeps an arc of radius ~0.6 m.
-        // A ball of obstacle points in the middle of that arc blocks the straight-line path.
+        // A ball (a human hand's capsule of zero length) in the middle of that arc blocks the
+        // straight-line path.
         let start: Joints = [-0.8, 0.4, 0.0, -1.6, 0.0, 2.0, 0.785];
         let mut goal = start;
         goal[0] = 0.8;
         let mid = {
             let mut m = start;
             m[0] = 0.0;
-            robot::fk_link(&m, Link::Hand, 0.04).translation.vector
+            Point3::from(robot::fk_link(&m, Link::Hand, 0.04).translation.vector)
         };
-        let pts: Vec<Point3<f64>> = (0..200)
-            .map(|i| {
-                let d = crate::math::random_unit_vector(&mut crate::rng::stream("ball", &[i]));
-                Point3::from(mid + d.into_inner() * 0.05)
-            })
-            .collect();
-        let obstacles = Obstacles { points: pts, ..Default::default() };
+        let obstacles = Obstacles { capsules: vec![(mid, mid, 0.05)], ..Default::default() };
         let p = ChompParams::default();
         let line: Vec<Joints> = (0..p.waypoints)
             .map(|i| {
@@ -351,7 +361,6 @@ mod tests {
         );
         assert!(line_min < 0.0, "the straight line must collide ({line_min})");
         let r = optimise(&start, &[goal], 0, &obstacles, &p);
-        // The object is excluded for the gripper only near the goal, so compare on all spheres.
         let (opt_cost, opt_min) = path_cost(&r.path, &obstacles, &p);
         assert!(opt_cost < line_cost * 0.2, "{opt_cost} vs {line_cost}");
         assert!(opt_min > 0.0, "still colliding: {opt_min}");

@@ -292,7 +292,9 @@ impl Expert {
     /// robot comes near, and for the next `hold_off_steps` no grasp's retreat would clear
     /// the hand there.
     fn holding_off(&self, p: &Privileged) -> bool {
-        if p.human_stopped || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
+        // Once the motion is over the object stays where it is: waiting cannot help.
+        let over = p.motion_time >= p.scene.trajectory.duration() - 1e-9;
+        if p.human_stopped || over || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
             return false;
         }
         let k = (p.motion_time / STEP_DT).round() as usize;
@@ -685,6 +687,12 @@ mod tests {
         assert!(e.holding_off(&privileged(&scene, (9 - steps) as f64 * STEP_DT, false)));
         // Once the human has stopped there is nothing to wait for.
         assert!(!e.holding_off(&privileged(&scene, 0.0, true)));
+        // Nor once the motion is over, where no retreat clears either (the expert used to wait
+        // there until the episode timed out).
+        let end = scene.trajectory.duration();
+        e.clear_at = vec![false; (end / STEP_DT).ceil() as usize + 1];
+        assert!(e.holding_off(&privileged(&scene, end - 2.0 * STEP_DT, false)));
+        assert!(!e.holding_off(&privileged(&scene, end, false)));
         // Turned off.
         e.params.hold_off = 0.0;
         assert!(!e.holding_off(&privileged(&scene, 0.0, false)));
