@@ -222,7 +222,7 @@ pub fn optimise(
         // Gradient per waypoint (n x 7): smoothness A xi + b plus the obstacle term.
         let mut grad = DMatrix::<f64>::zeros(n, NUM_JOINTS);
         // The spheres at every waypoint, the fixed ends included, for their velocities.
-        let all: Vec<(robot::Fk, Vec<(Point3<f64>, f64, Link)>)> = std::iter::once(start)
+        let all: Vec<_> = std::iter::once(start)
             .chain(xi.iter())
             .chain(std::iter::once(&goals[goal]))
             .map(spheres)
