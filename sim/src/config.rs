@@ -15,6 +15,10 @@ pub struct SimConfig {
     pub time_limit: f64,
     /// The fingers' closing force, newtons.
     pub finger_force: f64,
+    /// Rubber pads on the fingers' inner faces, modelled as a patch of contacts (see
+    /// `world::pads`); off, each finger is its bare convex hull.
+    #[serde(default = "pads_on")]
+    pub finger_pads: bool,
     /// How long a release or success condition must hold, seconds.
     pub hold_time: f64,
     /// GenH2R's release on drift: the object this far from its scripted pose is let go.
@@ -37,6 +41,7 @@ impl Default for SimConfig {
             close_time: 0.5,
             time_limit: 13.0,
             finger_force: 20.0,
+            finger_pads: true,
             hold_time: 0.1,
             drift_release: 0.03,
             goal: Point3::new(0.61, -0.20, 1.25),
@@ -46,6 +51,10 @@ impl Default for SimConfig {
             camera: CameraConfig::default(),
         }
     }
+}
+
+fn pads_on() -> bool {
+    true
 }
 
 impl SimConfig {

@@ -14,6 +14,9 @@ use crate::robot::{self, Joints};
 use crate::scene::Scene;
 
 pub struct ScriptedGrasp {
+    /// Take the clear grasp whose closing line passes farthest from the centre of mass (a
+    /// test of the grip) instead of the nearest.
+    off_centre: bool,
     grasps: Arc<GraspSet>,
     clear: Vec<usize>,
     chosen: Option<usize>,
@@ -23,11 +26,19 @@ pub struct ScriptedGrasp {
 impl Default for ScriptedGrasp {
     fn default() -> Self {
         ScriptedGrasp {
+            off_centre: false,
             grasps: Arc::new(GraspSet { object_index: 0, grasps: Vec::new(), samples: 0 }),
             clear: Vec::new(),
             chosen: None,
             stage: 0,
         }
+    }
+}
+
+impl ScriptedGrasp {
+    /// Takes the clear grasp whose closing line passes farthest from the centre of mass.
+    pub fn off_centre() -> ScriptedGrasp {
+        ScriptedGrasp { off_centre: true, ..Default::default() }
     }
 }
 
@@ -77,6 +88,11 @@ impl Policy for ScriptedGrasp {
                     (d, i)
                 })
                 .collect();
+            if self.off_centre {
+                for (d, i) in &mut order {
+                    *d = -self.grasps.grasps[*i].com_distance();
+                }
+            }
             order.sort_by(|a, b| a.0.total_cmp(&b.0));
             self.chosen = order
                 .iter()

@@ -262,3 +262,32 @@ fn the_expert_grasps_and_delivers_a_static_unobstructed_object() {
     }
     assert!(wins >= 4, "the expert delivered only {wins}/5 static objects");
 }
+
+#[test]
+fn the_pads_hold_what_bare_fingers_let_turn_out() {
+    // The scripted grasp that passes farthest from the centre of mass, on static objects 25..35
+    // (one of them, object 29, a 0.31 kg capsule held off its middle): with the bare finger
+    // hulls each finger touches at one point, the object turns about the line between them and
+    // falls; the pads' several contacts resist the turn as a rubber patch does.
+    let mut dropped = [Vec::new(), Vec::new()];
+    for object in 25u64..35 {
+        let scene = static_scene(object, IN_FRONT);
+        let mut held = [false; 2];
+        for (k, pads) in [false, true].into_iter().enumerate() {
+            let config = SimConfig { finger_pads: pads, ..Default::default() };
+            let options = EpisodeOptions { record: false, config };
+            let r = run_episode(scene.clone(), &mut ScriptedGrasp::off_centre(), &options);
+            held[k] = r.outcome.status == Status::Success;
+            if r.outcome.status == Status::ObjectDrop {
+                dropped[k].push(object);
+            }
+        }
+        assert!(held[1] || !held[0], "object {object}: held by bare fingers, dropped with pads");
+    }
+    assert!(
+        dropped[1].len() < dropped[0].len(),
+        "drops without pads {:?}, with {:?}",
+        dropped[0],
+        dropped[1]
+    );
+}

@@ -50,24 +50,32 @@ impl World {
         !self.touch_points(a, b).is_empty()
     }
 
+    /// Contact points of a finger's colliders (its hull and its pads) with `b`, in the
+    /// finger's frame.
+    fn finger_points(&self, i: usize, b: ColliderHandle) -> Vec<Vector> {
+        let mut out = self.touch_points(self.finger_colliders[i], b);
+        for pc in &self.pad_colliders[i] {
+            let offset =
+                self.physics.colliders[*pc].position_wrt_parent().map(|p| p.translation).unwrap_or_default();
+            out.extend(self.touch_points(*pc, b).into_iter().map(|p| p + offset));
+        }
+        out
+    }
+
     pub fn contacts(&self) -> Contacts {
         let robot_links =
             super::ARM_LINKS.iter().chain(&[crate::robot::Link::LeftFinger, crate::robot::Link::RightFinger]);
-        let human_link = self
-            .link_colliders
-            .iter()
-            .chain(&self.finger_colliders)
-            .zip(robot_links)
-            .find(|(r, _)| self.touching(**r, self.hand_collider))
-            .map(|(_, l)| *l);
+        let arm = self.link_colliders.iter().map(|c| self.touching(*c, self.hand_collider));
+        let fingers = (0..2).map(|i| !self.finger_points(i, self.hand_collider).is_empty());
+        let human_link = arm.chain(fingers).zip(robot_links).find(|(t, _)| *t).map(|(_, l)| *l);
         let mut c = Contacts {
             human: human_link.is_some(),
             human_link,
             table: self.touching(self.object_collider, self.table_collider),
             ..Default::default()
         };
-        for (i, f) in self.finger_colliders.iter().enumerate() {
-            let pts = self.touch_points(*f, self.object_collider);
+        for i in 0..2 {
+            let pts = self.finger_points(i, self.object_collider);
             c.fingers[i] = !pts.is_empty();
             let in_pad =
                 |p: &Vector| p.x.abs() < PAD_X && p.y.abs() < PAD_Y && p.z > PAD_Z.0 && p.z < PAD_Z.1;

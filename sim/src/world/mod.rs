@@ -6,6 +6,7 @@
 //! release and outcome rules.
 
 mod contacts;
+mod pads;
 
 use std::sync::Arc;
 
@@ -82,6 +83,8 @@ pub struct World {
     link_colliders: Vec<ColliderHandle>,
     finger_bodies: [RigidBodyHandle; 2],
     finger_colliders: [ColliderHandle; 2],
+    /// Each finger's pad contacts: small balls on its inner face, in the pad box.
+    pad_colliders: [Vec<ColliderHandle>; 2],
     finger_joints: [ImpulseJointHandle; 2],
     hand_caps: Vec<HandCapsule>,
     /// Arm joint positions and the controller's targets.
@@ -225,6 +228,7 @@ impl World {
         let mut finger_bodies = Vec::new();
         let mut finger_colliders = Vec::new();
         let mut finger_joints = Vec::new();
+        let mut pad_colliders: [Vec<ColliderHandle>; 2] = [Vec::new(), Vec::new()];
         for (link, sign) in [(Link::LeftFinger, 1.0f32), (Link::RightFinger, -1.0f32)] {
             let b = physics
                 .bodies
@@ -241,6 +245,9 @@ impl World {
                 b,
                 &mut physics.bodies,
             );
+            if config.finger_pads {
+                pad_colliders[finger_colliders.len()] = pads::attach(&mut physics, b, sign);
+            }
             let mut joint = PrismaticJointBuilder::new(Vector::Y * sign)
                 .local_anchor1(Vector::new(0.0, 0.0, FINGER_JOINT_Z as f32))
                 .local_anchor2(Vector::ZERO)
@@ -274,6 +281,7 @@ impl World {
             link_colliders,
             finger_bodies: [finger_bodies[0], finger_bodies[1]],
             finger_colliders: [finger_colliders[0], finger_colliders[1]],
+            pad_colliders,
             finger_joints: [finger_joints[0], finger_joints[1]],
             hand_caps,
             q,
