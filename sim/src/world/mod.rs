@@ -31,6 +31,14 @@ const G_HAND: Group = Group::GROUP_3;
 const G_ARM: Group = Group::GROUP_4;
 const G_FINGER: Group = Group::GROUP_5;
 
+/// A collider of a finger (its hull or a pad): its friction and what it touches.
+fn finger_part(builder: ColliderBuilder) -> ColliderBuilder {
+    builder
+        .friction(1.0)
+        .collision_groups(groups(G_FINGER, G_TABLE | G_OBJECT | G_HAND))
+        .active_collision_types(ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_KINEMATIC)
+}
+
 fn groups(member: Group, filter: Group) -> InteractionGroups {
     InteractionGroups::new(member, filter, InteractionTestMode::And)
 }
@@ -235,13 +243,7 @@ impl World {
                 .insert(RigidBodyBuilder::dynamic().pose(geometry::pose(fk.pose(link))).can_sleep(false));
             let hull = robot::link_hull(link).expect("finger mesh");
             let c = physics.colliders.insert_with_parent(
-                ColliderBuilder::new(SharedShape::new(hull))
-                    .mass(0.05)
-                    .friction(1.0)
-                    .collision_groups(groups(G_FINGER, G_TABLE | G_OBJECT | G_HAND))
-                    .active_collision_types(
-                        ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_KINEMATIC,
-                    ),
+                finger_part(ColliderBuilder::new(SharedShape::new(hull)).mass(0.05)),
                 b,
                 &mut physics.bodies,
             );

@@ -10,15 +10,15 @@
 
 use rapier3d::prelude::*;
 
-use super::{G_FINGER, G_HAND, G_OBJECT, G_TABLE, groups};
+use super::finger_part;
 
-pub(super) const RADIUS: f32 = 0.003;
+const RADIUS: f32 = 0.003;
 /// How far the balls stand out of the inner face (y = 0 of the finger frame).
-pub(super) const PROUD: f32 = 0.0005;
+const PROUD: f32 = 0.0005;
 /// Grid positions in the finger frame: across the finger and along it, near the tip, all
 /// inside HandoverSim's pad box (|x| < 0.011, 0 < z < 0.055).
-pub(super) const X: [f32; 2] = [-0.006, 0.006];
-pub(super) const Z: [f32; 2] = [0.038, 0.05];
+const X: [f32; 2] = [-0.006, 0.006];
+const Z: [f32; 2] = [0.038, 0.05];
 
 /// Attaches the pad balls to finger body `b`, whose inner face looks along `-sign * y`.
 pub(super) fn attach(physics: &mut PhysicsWorld, b: RigidBodyHandle, sign: f32) -> Vec<ColliderHandle> {
@@ -26,21 +26,9 @@ pub(super) fn attach(physics: &mut PhysicsWorld, b: RigidBodyHandle, sign: f32) 
     for x in X {
         for z in Z {
             let centre = Vector::new(x, sign * (RADIUS - PROUD), z);
-            out.push(
-                physics.colliders.insert_with_parent(
-                    ColliderBuilder::ball(RADIUS)
-                        .translation(centre)
-                        // The finger's mass is its hull's; the pads only add contacts.
-                        .density(0.0)
-                        .friction(1.0)
-                        .collision_groups(groups(G_FINGER, G_TABLE | G_OBJECT | G_HAND))
-                        .active_collision_types(
-                            ActiveCollisionTypes::default() | ActiveCollisionTypes::KINEMATIC_KINEMATIC,
-                        ),
-                    b,
-                    &mut physics.bodies,
-                ),
-            );
+            // The finger's mass is its hull's; the pads only add contacts.
+            let pad = finger_part(ColliderBuilder::ball(RADIUS).translation(centre).density(0.0));
+            out.push(physics.colliders.insert_with_parent(pad, b, &mut physics.bodies));
         }
     }
     out
