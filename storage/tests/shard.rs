@@ -129,6 +129,29 @@ fn damaged_shards_are_rejected_by_name_and_truncated_ones_recovered() {
     let result = ShardReader::open(&flipped).and_then(|r| r.validate());
     let err = result.expect_err("a flipped byte is detected").to_string();
     assert!(err.contains("flipped.mcap"), "{err}");
+
+    // A flipped byte anywhere: every read either works or names the file, none panics or asks
+    // for an absurd allocation (the deep check once asked for 225 GB and aborted).
+    for k in 0..128 {
+        let at = 8 + k * (bytes.len() - 16) / 128;
+        let mut b = bytes.clone();
+        b[at] ^= 0xff;
+        fs::write(&flipped, &b).unwrap();
+        let checks = ShardReader::open(&flipped).and_then(|r| {
+            let n = r.validate();
+            let read: Vec<_> = r.episodes().iter().map(|e| r.read_episode(e.seed).map(|_| ())).collect();
+            n.map(|_| read)
+        });
+        let named = |e: &dyn std::fmt::Display| e.to_string().contains("flipped.mcap");
+        match checks {
+            Ok(reads) => {
+                for e in reads.iter().filter_map(|r| r.as_ref().err()) {
+                    assert!(named(e), "byte {at}: {e}");
+                }
+            }
+            Err(e) => assert!(named(&e), "byte {at}: {e}"),
+        }
+    }
 }
 
 #[test]

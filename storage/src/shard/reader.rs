@@ -5,6 +5,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use memmap2::Mmap;
 use prost::Message;
 use serde::Serialize;
@@ -18,6 +19,12 @@ use crate::pb::foxglove as fx;
 use crate::pb::from_pose;
 use crate::pb::h2r::v1 as h2rpb;
 use crate::record::{Episode, EpisodeInfo, EpisodeOutcome, Geometry, Step, phase_from_pb};
+
+/// The largest record or uncompressed chunk a reader accepts. Shards are written in 1 MiB
+/// chunks (`ShardOptions::chunk_size`) of messages of a few KB; the bound keeps a damaged or
+/// hostile file (an upload's checksum only proves it arrived as sent) from making the reader
+/// allocate whatever its length fields claim.
+pub const MAX_RECORD_BYTES: usize = 256 << 20;
 
 /// An open, complete shard.
 pub struct ShardReader {
@@ -181,6 +188,7 @@ impl ShardReader {
         opts: IndexedReaderOptions,
         mut f: impl FnMut(&str, u64, &[u8]) -> Result<()>,
     ) -> Result<()> {
+        let opts = opts.with_record_length_limit(MAX_RECORD_BYTES);
         let mut reader =
             IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
         while let Some(event) = reader.next_event() {
@@ -213,18 +221,37 @@ impl ShardReader {
 
     /// Decodes every message of the file in one pass, checking chunk CRCs: the deep check.
     pub fn validate(&self) -> Result<usize> {
-        let opts = mcap::read::Options::ValidateChunkCrcs.into();
+        // mcap's MessageStream reads a chunk's records before it checks the chunk's CRC and
+        // trusts their lengths, so one damaged byte could ask for any allocation (a flipped byte
+        // asked for 225 GB and aborted the process). The sans-io reader checks each chunk's CRC
+        // before reading into it and refuses anything larger than MAX_RECORD_BYTES.
+        let opts = LinearReaderOptions::default()
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(MAX_RECORD_BYTES);
+        let mut reader = LinearReader::new_with_options(opts);
+        let mut rest: &[u8] = &self.map;
         let mut n = 0;
         let mut asms: BTreeMap<u64, Assembler> = BTreeMap::new();
-        for m in
-            mcap::MessageStream::new_with_options(&self.map, opts).map_err(ShardError::mcap(&self.path))?
-        {
-            let m = m.map_err(ShardError::mcap(&self.path))?;
-            asms.entry(m.log_time / SLOT_NS)
-                .or_default()
-                .add(&m.channel.topic, m.log_time, &m.data)
-                .map_err(|w| ShardError::invalid(&self.path, w))?;
-            n += 1;
+        while let Some(event) = reader.next_event() {
+            match event.map_err(ShardError::mcap(&self.path))? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let len = need.min(rest.len());
+                    reader.insert(len).copy_from_slice(&rest[..len]);
+                    reader.notify_read(len);
+                    rest = &rest[len..];
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    let record = mcap::parse_record(opcode, data).map_err(ShardError::mcap(&self.path))?;
+                    if let mcap::records::Record::Message { header, data } = record {
+                        let topic = self.topic(header.channel_id)?;
+                        asms.entry(header.log_time / SLOT_NS)
+                            .or_default()
+                            .add(&topic, header.log_time, &data)
+                            .map_err(|w| ShardError::invalid(&self.path, w))?;
+                        n += 1;
+                    }
+                }
+            }
         }
         if asms.len() != self.episodes.len() {
             return Err(ShardError::invalid(
