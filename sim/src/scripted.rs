@@ -76,23 +76,23 @@ impl Policy for ScriptedGrasp {
         let standoff =
             Pose::from_parts(Translation3::new(0.0, 0.0, -0.08), nalgebra::UnitQuaternion::identity());
         if self.chosen.is_none() {
-            // The clear grasp nearest the end effector (translation + 0.25 x rotation angle)
-            // whose stand-off pose IK can reach.
+            // The clear grasp nearest the end effector (translation + 0.25 x rotation angle),
+            // or farthest from the centre of mass when off centre, whose stand-off pose IK
+            // can reach.
             let mut order: Vec<(f64, usize)> = self
                 .clear
                 .iter()
                 .map(|&i| {
-                    let g = p.object_pose * self.grasps.grasps[i].pose;
+                    let grasp = &self.grasps.grasps[i];
+                    if self.off_centre {
+                        return (-grasp.com_distance(), i);
+                    }
+                    let g = p.object_pose * grasp.pose;
                     let d = (g.translation.vector - obs.ee_pose.translation.vector).norm()
                         + 0.25 * g.rotation.angle_to(&obs.ee_pose.rotation);
                     (d, i)
                 })
                 .collect();
-            if self.off_centre {
-                for (d, i) in &mut order {
-                    *d = -self.grasps.grasps[*i].com_distance();
-                }
-            }
             order.sort_by(|a, b| a.0.total_cmp(&b.0));
             self.chosen = order
                 .iter()

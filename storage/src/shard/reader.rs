@@ -204,18 +204,18 @@ impl ShardReader {
                 }
                 IndexedReadEvent::Message { header, data } => {
                     let topic = self.topic(header.channel_id)?;
-                    f(&topic, header.log_time, data)?;
+                    f(topic, header.log_time, data)?;
                 }
             }
         }
         Ok(())
     }
 
-    fn topic(&self, channel: u16) -> Result<String> {
+    fn topic(&self, channel: u16) -> Result<&str> {
         self.summary
             .channels
             .get(&channel)
-            .map(|c| c.topic.clone())
+            .map(|c| c.topic.as_str())
             .ok_or_else(|| ShardError::invalid(&self.path, format!("message on unknown channel {channel}")))
     }
 
@@ -246,7 +246,7 @@ impl ShardReader {
                         let topic = self.topic(header.channel_id)?;
                         asms.entry(header.log_time / SLOT_NS)
                             .or_default()
-                            .add(&topic, header.log_time, &data)
+                            .add(topic, header.log_time, &data)
                             .map_err(|w| ShardError::invalid(&self.path, w))?;
                         n += 1;
                     }
