@@ -86,12 +86,29 @@ mod tests {
         let items: Vec<u32> = (0..100).collect();
         let r: Result<Vec<u32>, String> = par_try_map(&items, 3, &|&i| Ok(i * 2));
         assert_eq!(r.unwrap(), items.iter().map(|i| i * 2).collect::<Vec<_>>());
+        // One thread: nothing after the failing item starts.
         let started = AtomicU32::new(0);
-        let r: Result<Vec<u32>, String> = par_try_map(&items, 2, &|&i| {
+        let r: Result<Vec<u32>, String> = par_try_map(&items, 1, &|&i| {
             started.fetch_add(1, Ordering::Relaxed);
             if i == 10 { Err(format!("item {i}")) } else { Ok(i) }
         });
         assert_eq!(r.unwrap_err(), "item 10");
-        assert!(started.load(Ordering::Relaxed) < 20, "work went on after the error");
+        assert_eq!(started.load(Ordering::Relaxed), 11);
+        // Two threads: the other thread stops soon after. Its items take 5 ms each so that the
+        // failing thread's store of the stop flag (a few instructions after the error) comes long
+        // before the other could finish the rest (450 ms); the bound leaves room for a loaded CI
+        // machine descheduling the failing thread for a while.
+        let started = AtomicU32::new(0);
+        let r: Result<Vec<u32>, String> = par_try_map(&items, 2, &|&i| {
+            started.fetch_add(1, Ordering::Relaxed);
+            if i == 10 {
+                Err(format!("item {i}"))
+            } else {
+                std::thread::sleep(std::time::Duration::from_millis(5));
+                Ok(i)
+            }
+        });
+        assert_eq!(r.unwrap_err(), "item 10");
+        assert!(started.load(Ordering::Relaxed) < 60, "work went on after the error");
     }
 }
