@@ -36,6 +36,8 @@ struct LeaseBench {
     /// Process CPU time (coordinator and simulated workers together) per cycle, in ms: with
     /// `seconds`, how far the lease cycle is from using both cores.
     cpu_ms_per_cycle: f64,
+    /// Size of each simulated worker's shard (bytes).
+    shard_bytes: u64,
     /// Coordinator process resident memory after creating it (MiB; the process also ran this bench).
     rss_mib: f64,
 }
@@ -160,6 +162,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             cycles_per_second: a.units as f64 / seconds,
             seconds,
             cpu_ms_per_cycle,
+            shard_bytes: shards.first().map_or(0, |s| s.0.len() as u64),
             create_1m_campaign_ms,
             rss_mib: rss_mib("VmRSS:"),
         };

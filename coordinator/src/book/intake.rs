@@ -2,6 +2,7 @@
 //! that arrived and the ledger's changes since the last round, and commits them in one
 //! transaction with one disk sync; every completion is answered after its commit.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -144,34 +145,30 @@ impl Committer {
     /// units done); on error the moves are undone and nothing is committed.
     async fn commit(&mut self, dirty: &Dirty, shards: &mut [CommitJob]) -> Result<Vec<Completion>> {
         use sqlx::Connection;
-        let mut moved: Vec<(PathBuf, PathBuf)> = Vec::new();
+        let mut results = Vec::with_capacity(shards.len());
+        let mut taken = std::collections::HashSet::new();
+        let mut accepted = Vec::new();
+        let mut moves = Vec::new();
+        for (i, job) in shards.iter_mut().enumerate() {
+            // Done before, or by an earlier shard of this round: the shard is dropped.
+            if lock(&self.ledger).is_done(job.cid, job.unit) || !taken.insert((job.cid, job.unit)) {
+                results.push(Completion::Duplicate);
+                continue;
+            }
+            let dir = self.data.join(h2r_storage::index::SHARD_DIR).join(&job.campaign);
+            let target = dir.join(format!("unit-{:08}.mcap", job.unit));
+            moves.push((job.file.clone(), target.clone()));
+            job.info.path = target.clone();
+            results.push(Completion::Accepted { shard: relative_path(&self.data, &target) });
+            accepted.push(i);
+        }
+        // The moves and the disk sync are blocking and take the longest: off the async threads,
+        // while the transaction's statements run.
+        let data = self.data.clone();
+        let files = tokio::task::spawn_blocking(move || move_and_sync(&data, moves));
         let r = async {
             let mut tx = self.conn.begin().await?;
             store::write(&mut tx, dirty).await?;
-            let mut results = Vec::with_capacity(shards.len());
-            let mut dirs = std::collections::BTreeSet::new();
-            let mut taken = std::collections::HashSet::new();
-            let mut accepted = Vec::new();
-            for (i, job) in shards.iter_mut().enumerate() {
-                // Done before, or by an earlier shard of this round: the shard is dropped.
-                if lock(&self.ledger).is_done(job.cid, job.unit) || !taken.insert((job.cid, job.unit)) {
-                    results.push(Completion::Duplicate);
-                    continue;
-                }
-                let dir = self.data.join(h2r_storage::index::SHARD_DIR).join(&job.campaign);
-                std::fs::create_dir_all(&dir)
-                    .map_err(|source| BookError::Io { path: dir.clone(), source })?;
-                let target = dir.join(format!("unit-{:08}.mcap", job.unit));
-                // A file here that the index does not know is an orphan of a crash between move
-                // and commit: it was never acknowledged, and this shard replaces it.
-                std::fs::rename(&job.file, &target)
-                    .map_err(|source| BookError::Io { path: target.clone(), source })?;
-                moved.push((target.clone(), job.file.clone()));
-                dirs.insert(dir);
-                job.info.path = target.clone();
-                results.push(Completion::Accepted { shard: relative_path(&self.data, &target) });
-                accepted.push(i);
-            }
             let new: Vec<(i64, &ShardInfo, &[EpisodeRow])> = accepted
                 .iter()
                 .map(|&i| (shards[i].cid, &shards[i].info, shards[i].rows.as_slice()))
@@ -180,22 +177,73 @@ impl Committer {
             let done: Vec<(i64, u64, i64)> =
                 accepted.iter().zip(ids).map(|(&i, id)| (shards[i].cid, shards[i].unit, id)).collect();
             store::write_done(&mut tx, &done, now_ms()).await?;
-            // The renames must be on disk before the index says the shards exist.
-            for d in dirs {
-                if let Ok(f) = std::fs::File::open(&d) {
-                    let _ = f.sync_all();
-                }
-            }
-            tx.commit().await?;
-            Ok(results)
+            Ok::<_, BookError>(tx)
         }
         .await;
+        let (moved, synced) = files.await.map_err(|e| BookError::Invalid(format!("moving shards: {e}")))?;
+        // The shards' bytes and their renames are on disk before the index says they exist.
+        let r = match (r, synced) {
+            (Ok(tx), Ok(())) => tx.commit().await.map_err(BookError::from),
+            (Err(e), _) | (Ok(_), Err(e)) => Err(e),
+        };
         if r.is_err() {
-            for (target, original) in &moved {
+            for (original, target) in &moved {
                 let _ = std::fs::rename(target, original);
             }
         }
-        r
+        r.map(|()| results)
+    }
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> BookError {
+    let path = path.to_path_buf();
+    move |source| BookError::Io { path, source }
+}
+
+/// Moves each received shard to its place and makes the files and their directory entries
+/// durable; returns the moves done (to undo them if the commit fails) and whether all went well.
+/// A file at a target that the index does not know is an orphan of a crash between move and
+/// commit: it was never acknowledged, and the new shard replaces it.
+fn move_and_sync(data: &Path, moves: Vec<(PathBuf, PathBuf)>) -> (Vec<(PathBuf, PathBuf)>, Result<()>) {
+    let mut moved = Vec::with_capacity(moves.len());
+    let mut dirs = BTreeSet::new();
+    for (from, to) in moves {
+        let dir = to.parent().unwrap_or(data).to_path_buf();
+        if dirs.insert(dir.clone())
+            && let Err(e) = std::fs::create_dir_all(&dir).map_err(io(&dir))
+        {
+            return (moved, Err(e));
+        }
+        if let Err(e) = std::fs::rename(&from, &to).map_err(io(&to)) {
+            return (moved, Err(e));
+        }
+        moved.push((from, to));
+    }
+    if moved.is_empty() {
+        return (moved, Ok(()));
+    }
+    let synced = sync_shards(data, &dirs, &moved);
+    (moved, synced)
+}
+
+/// Makes the round's shards and their directory entries durable. On Linux one `syncfs` of
+/// the data directory's file system does it for the whole round: one journal commit and one
+/// cache flush, where a sync of each file and directory costs one of each per shard. Elsewhere,
+/// each file and directory is synced.
+fn sync_shards(data: &Path, dirs: &BTreeSet<PathBuf>, moved: &[(PathBuf, PathBuf)]) -> Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        let _ = (dirs, moved);
+        let d = std::fs::File::open(data).map_err(io(data))?;
+        rustix::fs::syncfs(&d).map_err(|e| io(data)(e.into()))
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = data;
+        for p in moved.iter().map(|m| &m.1).chain(dirs) {
+            std::fs::File::open(p).and_then(|f| f.sync_all()).map_err(io(p))?;
+        }
+        Ok(())
     }
 }
 

@@ -266,22 +266,16 @@ impl Book {
     }
 
     /// Intake of a received, checksummed shard file at `file` for the unit of `lease_id`: checks
-    /// that it holds exactly the unit's seeds, syncs it, moves it under `DIR/shards/`, and
-    /// indexes it in the transaction that marks the unit done.
+    /// that it holds exactly the unit's seeds; the committer moves it under `DIR/shards/`,
+    /// syncs it and indexes it in the transaction that marks the unit done.
     pub async fn complete(&self, lease_id: &str, file: &Path, sha256: &str) -> Result<Completion> {
         let (cid, spec, unit) = self.lease_unit(lease_id).await?;
-        // Reading, checking and syncing the file is blocking work: off the async threads, in
-        // one hop.
+        // Reading and checking the file is blocking work: off the async threads. (The committer
+        // makes it durable with the other shards of its round, in one sync.)
         let (path, sp, lid) = (file.to_path_buf(), spec.clone(), lease_id.to_string());
-        let checked = tokio::task::spawn_blocking(move || {
-            let checked = intake::check_shard(&path, &sp, unit, &lid)?;
-            std::fs::File::open(&path)
-                .and_then(|f| f.sync_all())
-                .map_err(|source| BookError::Io { path: path.clone(), source })?;
-            Ok::<_, BookError>(checked)
-        })
-        .await
-        .map_err(|e| BookError::Invalid(format!("checking the shard: {e}")))?;
+        let checked = tokio::task::spawn_blocking(move || intake::check_shard(&path, &sp, unit, &lid))
+            .await
+            .map_err(|e| BookError::Invalid(format!("checking the shard: {e}")))?;
         let (rows, entries, meta, bytes) = checked?;
 
         let info = ShardInfo {
