@@ -26,19 +26,47 @@ use crate::record::{Episode, EpisodeInfo, EpisodeOutcome, Geometry, Step, phase_
 /// allocate whatever its length fields claim.
 pub const MAX_RECORD_BYTES: usize = 256 << 20;
 
+/// Files up to this size are read into memory rather than mapped: for a small shard (the
+/// coordinator checks every upload, some of a few KB) a map's page faults and the unmap's
+/// TLB shootdown on every core cost more than copying the bytes.
+const READ_BELOW: u64 = 1 << 20;
+
+/// A shard's bytes: mapped, or read when small.
+enum Bytes {
+    Mapped(Mmap),
+    Read(Vec<u8>),
+}
+
+impl std::ops::Deref for Bytes {
+    type Target = [u8];
+    fn deref(&self) -> &[u8] {
+        match self {
+            Bytes::Mapped(m) => m,
+            Bytes::Read(v) => v,
+        }
+    }
+}
+
 /// An open, complete shard.
 pub struct ShardReader {
     path: PathBuf,
-    map: Mmap,
+    map: Bytes,
     summary: mcap::Summary,
     meta: BTreeMap<String, String>,
     episodes: Vec<EpisodeEntry>,
 }
 
-fn map_file(path: &Path) -> Result<Mmap> {
-    let f = File::open(path).map_err(ShardError::io(path))?;
+fn map_file(path: &Path) -> Result<Bytes> {
+    use std::io::Read;
+    let mut f = File::open(path).map_err(ShardError::io(path))?;
+    let len = f.metadata().map_err(ShardError::io(path))?.len();
+    if len < READ_BELOW {
+        let mut v = Vec::with_capacity(len as usize);
+        f.read_to_end(&mut v).map_err(ShardError::io(path))?;
+        return Ok(Bytes::Read(v));
+    }
     // SAFETY: shards are immutable once renamed into place; nothing writes a mapped file.
-    unsafe { Mmap::map(&f) }.map_err(ShardError::io(path))
+    unsafe { Mmap::map(&f) }.map(Bytes::Mapped).map_err(ShardError::io(path))
 }
 
 impl ShardReader {
