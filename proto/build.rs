@@ -14,6 +14,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .file_descriptor_set();
     let out = PathBuf::from(std::env::var("OUT_DIR")?);
     std::fs::write(out.join("coordinator_descriptor_set.bin"), fds.encode_to_vec())?;
-    tonic_prost_build::configure().compile_fds(fds)?;
+    // Shard bytes as `Bytes`: a worker's chunks are slices of the file it read, and the
+    // coordinator's are the received buffer, without a copy per chunk on either side.
+    tonic_prost_build::configure().bytes(".h2r.v1.CompleteChunk.data").compile_fds(fds)?;
     Ok(())
 }

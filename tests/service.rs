@@ -342,11 +342,9 @@ fn duplicate_and_malformed_completions_are_fenced() {
                     pb::CompleteHeader { lease_id, sha256: sha, bytes: bytes.len() as u64, outcomes: vec![] };
                 let mut chunks =
                     vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) }];
-                chunks.extend(
-                    bytes.chunks(1 << 16).map(|d| pb::CompleteChunk {
-                        part: Some(pb::complete_chunk::Part::Data(d.to_vec())),
-                    }),
-                );
+                chunks.extend(bytes.chunks(1 << 16).map(|d| pb::CompleteChunk {
+                    part: Some(pb::complete_chunk::Part::Data(h2r_proto::Bytes::copy_from_slice(d))),
+                }));
                 c.complete(tokio_stream::iter(chunks)).await
             }
         };

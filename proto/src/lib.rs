@@ -9,6 +9,9 @@ pub mod v1 {
 pub const FILE_DESCRIPTOR_SET: &[u8] =
     include_bytes!(concat!(env!("OUT_DIR"), "/coordinator_descriptor_set.bin"));
 
+/// The type of shard-byte chunks (`CompleteChunk::data`).
+pub use prost::bytes::Bytes;
+
 /// Largest gRPC message either side accepts (shard bytes travel in chunks well below it).
 pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
 /// Shard bytes per `CompleteChunk`.

@@ -68,7 +68,7 @@ pub fn rss_mib(field: &str) -> f64 {
         .unwrap_or(0.0)
 }
 
-fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(Vec<u8>, String)> {
+fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(h2r_proto::Bytes, String)> {
     let path = dir.join(format!("s{seed}.mcap"));
     let e = Episode::stepless(seed, "lease", "idle");
     let mut w = ShardWriter::create(&path, ShardMeta::default(), &ShardOptions::default())?;
@@ -77,7 +77,7 @@ fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(Vec<u8>, Stri
     // The file stays until the bench ends: on ext4 without a journal, thousands of files
     // deleted just before the clock starts would make every file the coordinator creates scan
     // past their freshly freed inodes, a cost of this bench and not of the coordinator.
-    Ok((std::fs::read(&path)?, info.sha256))
+    Ok((std::fs::read(&path)?.into(), info.sha256))
 }
 
 pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
@@ -99,7 +99,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         let scratch = dir.path().join("scratch");
         std::fs::create_dir_all(&scratch)?;
         // The workers' shards are made before the clock starts: this measures the coordinator.
-        let shards: Arc<Vec<(Vec<u8>, String)>> =
+        let shards: Arc<Vec<(h2r_proto::Bytes, String)>> =
             Arc::new((0..a.units).map(|s| tiny_shard(&scratch, s)).collect::<anyhow::Result<_>>()?);
         let done = Arc::new(AtomicU64::new(0));
         let (start, cpu_start) = (Instant::now(), cpu_seconds());

@@ -264,7 +264,9 @@ async fn upload(
     sha256: &str,
     bytes: u64,
 ) -> Result<pb::CompleteResponse, SessionError> {
-    let data = std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?;
+    let data = h2r_proto::Bytes::from(
+        std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?,
+    );
     let mut delay = Duration::from_millis(200);
     for attempt in 0..6 {
         let header = pb::CompleteHeader {
@@ -274,10 +276,10 @@ async fn upload(
             outcomes: vec![],
         };
         let mut chunks = vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) }];
-        chunks.extend(
-            data.chunks(h2r_proto::CHUNK_BYTES)
-                .map(|d| pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d.to_vec())) }),
-        );
+        chunks.extend((0..data.len()).step_by(h2r_proto::CHUNK_BYTES).map(|i| {
+            let d = data.slice(i..(i + h2r_proto::CHUNK_BYTES).min(data.len()));
+            pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d)) }
+        }));
         match c.complete(tokio_stream::iter(chunks)).await {
             Ok(r) => return Ok(r.into_inner()),
             Err(s) => match classify(s) {
