@@ -274,3 +274,40 @@ pub fn check_shard(file: &Path, spec: &CampaignSpec, unit: u64, lease_id: &str) 
     }
     Ok((rows_of(&summaries, reader.episodes()), reader.episodes().to_vec(), reader.meta(), reader.bytes()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moves_land_in_new_directories_and_a_failed_move_reports_the_ones_to_undo() {
+        let dir = tempfile::tempdir().unwrap();
+        let data = dir.path();
+        let incoming = data.join("incoming");
+        std::fs::create_dir_all(&incoming).unwrap();
+        let up = |name: &str| {
+            let p = incoming.join(name);
+            std::fs::write(&p, name).unwrap();
+            p
+        };
+        let target = |c: &str, n: u32| data.join("shards").join(c).join(format!("unit-{n:08}.mcap"));
+        // Two campaigns' directories made on the way; the bytes arrive intact.
+        let moves = vec![(up("a"), target("x", 0)), (up("b"), target("y", 3))];
+        let (moved, r) = move_and_sync(data, moves.clone());
+        r.unwrap();
+        assert_eq!(moved, moves);
+        assert_eq!(std::fs::read(target("y", 3)).unwrap(), b"b");
+        assert!(!incoming.join("a").exists());
+        // The second upload is missing: the first was moved and is reported, so that the
+        // committer can put it back; the error names the target.
+        let moves = vec![(up("c"), target("x", 1)), (incoming.join("gone"), target("x", 2))];
+        let (moved, r) = move_and_sync(data, moves.clone());
+        let e = r.unwrap_err().to_string();
+        assert!(e.contains("unit-00000002.mcap"), "{e}");
+        assert_eq!(moved, moves[..1]);
+        assert!(target("x", 1).exists() && !target("x", 2).exists());
+        // Nothing to move: nothing synced, no error.
+        let (moved, r) = move_and_sync(&data.join("missing"), Vec::new());
+        assert!(moved.is_empty() && r.is_ok());
+    }
+}
