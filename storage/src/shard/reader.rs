@@ -32,17 +32,17 @@ pub const MAX_RECORD_BYTES: usize = 256 << 20;
 const READ_BELOW: u64 = 1 << 20;
 
 /// A shard's bytes: mapped, or read when small.
-enum Bytes {
+enum FileBytes {
     Mapped(Mmap),
     Read(Vec<u8>),
 }
 
-impl std::ops::Deref for Bytes {
+impl std::ops::Deref for FileBytes {
     type Target = [u8];
     fn deref(&self) -> &[u8] {
         match self {
-            Bytes::Mapped(m) => m,
-            Bytes::Read(v) => v,
+            FileBytes::Mapped(m) => m,
+            FileBytes::Read(v) => v,
         }
     }
 }
@@ -50,23 +50,23 @@ impl std::ops::Deref for Bytes {
 /// An open, complete shard.
 pub struct ShardReader {
     path: PathBuf,
-    map: Bytes,
+    map: FileBytes,
     summary: mcap::Summary,
     meta: BTreeMap<String, String>,
     episodes: Vec<EpisodeEntry>,
 }
 
-fn map_file(path: &Path) -> Result<Bytes> {
+fn map_file(path: &Path) -> Result<FileBytes> {
     use std::io::Read;
     let mut f = File::open(path).map_err(ShardError::io(path))?;
     let len = f.metadata().map_err(ShardError::io(path))?.len();
     if len < READ_BELOW {
         let mut v = Vec::with_capacity(len as usize);
         f.read_to_end(&mut v).map_err(ShardError::io(path))?;
-        return Ok(Bytes::Read(v));
+        return Ok(FileBytes::Read(v));
     }
     // SAFETY: shards are immutable once renamed into place; nothing writes a mapped file.
-    unsafe { Mmap::map(&f) }.map(Bytes::Mapped).map_err(ShardError::io(path))
+    unsafe { Mmap::map(&f) }.map(FileBytes::Mapped).map_err(ShardError::io(path))
 }
 
 impl ShardReader {
