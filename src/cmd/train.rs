@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use h2r_storage::index::{Filter, Index};
-use h2r_trainer::config::{ModelConfig, TrainConfig};
+use h2r_trainer::config::{LrSchedule, ModelConfig, TrainConfig};
 use h2r_trainer::dataset::Dataset;
 use h2r_trainer::flow::Features;
 use h2r_trainer::train::{self, TrainRequest};
@@ -39,12 +39,19 @@ pub struct Args {
     batch: usize,
     #[arg(long, default_value_t = 1e-3)]
     lr: f64,
+    /// How the rate falls over the run: cosine (from --lr to zero at the last iteration) or
+    /// constant (the paper's text names no schedule).
+    #[arg(long, value_enum, default_value_t = Schedule::Cosine)]
+    lr_schedule: Schedule,
     /// Ablation: position and label only (no ICP flow).
     #[arg(long)]
     no_flow: bool,
     /// Ablation: no prediction head and loss.
     #[arg(long)]
     no_prediction: bool,
+    /// Also feed the end effector's last 3 measured motions to the network (not in the paper).
+    #[arg(long)]
+    proprioception: bool,
     /// Ablation: stack the past 3 clouds instead of flow.
     #[arg(long, conflicts_with = "no_flow")]
     frame_stack: bool,
@@ -63,6 +70,21 @@ pub struct Args {
     resume: bool,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum Schedule {
+    Constant,
+    Cosine,
+}
+
+impl From<Schedule> for LrSchedule {
+    fn from(s: Schedule) -> LrSchedule {
+        match s {
+            Schedule::Constant => LrSchedule::Constant,
+            Schedule::Cosine => LrSchedule::Cosine,
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -107,6 +129,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.no_prediction {
         model.prediction_steps = 0;
     }
+    if a.proprioception {
+        model.proprioception = true;
+    }
     if a.batch == 0 {
         anyhow::bail!("--batch must be at least 1");
     }
@@ -117,6 +142,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         iterations: a.iterations,
         batch: a.batch,
         learning_rate: a.lr,
+        lr_schedule: a.lr_schedule.into(),
         seed: a.seed,
         loader_threads: a.loader_threads.max(1),
         checkpoint_every: a.checkpoint_every.max(1),

@@ -27,6 +27,11 @@ pub struct ModelConfig {
     pub fc: Vec<usize>,
     /// Future steps the prediction head forecasts the object's motion over; 0 disables it.
     pub prediction_steps: usize,
+    /// Feed the end effector's last 3 measured motions (what the robot's own joint encoders
+    /// tell it) to the fully connected layers beside the global point feature. Not in the
+    /// paper; off in its configuration (and in checkpoints from before the option).
+    #[serde(default)]
+    pub proprioception: bool,
 }
 
 impl ModelConfig {
@@ -41,6 +46,7 @@ impl ModelConfig {
             global: vec![256, 256, 512],
             fc: vec![512, 1024, 512],
             prediction_steps: 3,
+            proprioception: false,
         }
     }
 
@@ -56,6 +62,7 @@ impl ModelConfig {
             global: vec![128, 128, 256],
             fc: vec![256, 256],
             prediction_steps: 3,
+            proprioception: false,
         }
     }
 
@@ -97,11 +104,40 @@ impl ModelConfig {
     }
 }
 
+/// How the learning rate moves over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The configured rate throughout (the paper states no schedule).
+    #[default]
+    Constant,
+    /// Half a cosine from the configured rate down to zero at the last iteration. With the
+    /// point-matching L1 loss, Adam's steps keep their size however close the fit is, so a
+    /// constant rate stalls at a noise floor that only a falling rate gets below.
+    Cosine,
+}
+
+impl LrSchedule {
+    /// The rate for optimiser step `t` (0-based) of `iterations`.
+    pub fn rate(self, base: f64, t: u64, iterations: u64) -> f64 {
+        match self {
+            LrSchedule::Constant => base,
+            LrSchedule::Cosine => {
+                let x = t as f64 / iterations.max(1) as f64;
+                base * 0.5 * (1.0 + (std::f64::consts::PI * x.min(1.0)).cos())
+            }
+        }
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
     pub iterations: u64,
     pub batch: usize,
     pub learning_rate: f64,
+    /// Checkpoints written before schedules existed trained at a constant rate.
+    #[serde(default)]
+    pub lr_schedule: LrSchedule,
     /// L2 weight decay added to the gradient (PyTorch Adam's `weight_decay`, as the paper).
     pub weight_decay: f64,
     /// Weight of the prediction loss (the paper's lambda).
@@ -119,6 +155,7 @@ impl Default for TrainConfig {
             iterations: 80_000,
             batch: 256,
             learning_rate: 1e-3,
+            lr_schedule: LrSchedule::Constant,
             weight_decay: 1e-4,
             prediction_weight: 0.1,
             seed: 0,
@@ -126,5 +163,33 @@ impl Default for TrainConfig {
             checkpoint_every: 1000,
             log_every: 10,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cosine_rate_falls_from_the_base_to_zero_and_constant_stays() {
+        let s = LrSchedule::Cosine;
+        assert_eq!(s.rate(1e-3, 0, 100), 1e-3);
+        assert!((s.rate(1e-3, 50, 100) - 5e-4).abs() < 1e-12);
+        assert!(s.rate(1e-3, 100, 100).abs() < 1e-12);
+        let rates: Vec<f64> = (0..=100).map(|t| s.rate(1e-3, t, 100)).collect();
+        assert!(rates.windows(2).all(|w| w[1] < w[0]), "not falling: {rates:?}");
+        // Past the end (a resumed run's extra steps never get there, but no negative rate).
+        assert!(s.rate(1e-3, 150, 100).abs() < 1e-12);
+        assert!((0..100).all(|t| LrSchedule::Constant.rate(1e-3, t, 100) == 1e-3));
+    }
+
+    #[test]
+    fn a_configuration_from_before_schedules_reads_as_constant() {
+        let mut json = serde_json::to_value(TrainConfig::default()).unwrap();
+        json.as_object_mut().unwrap().remove("lr_schedule");
+        let cfg: TrainConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(cfg.lr_schedule, LrSchedule::Constant);
+        let cosine = TrainConfig { lr_schedule: LrSchedule::Cosine, ..TrainConfig::default() };
+        assert_eq!(serde_json::to_value(&cosine).unwrap()["lr_schedule"], "cosine");
     }
 }

@@ -271,6 +271,13 @@ mod tests {
         let kept: Vec<&h2r_storage::record::Step> = ep.steps.iter().filter(|s| is_sample(s)).collect();
         let i = steps.len() / 2;
         assert_eq!(steps.actions[i], kept[i].ee_delta.map(|v| v as f32));
+        // The past motions the network may see are the recorded end-effector poses' changes.
+        let seen = crate::sample::proprioception(&steps.view(i));
+        let last = six(&(kept[i - 1].ee_pose.inverse() * kept[i].ee_pose));
+        for j in 0..6 {
+            assert!((seen[j] * crate::model::ACTION_SCALE[j] - last[j]).abs() < 1e-6, "{seen:?} vs {last:?}");
+        }
+        assert!(last[..3].iter().any(|v| v.abs() > 1e-3), "the hand did not move: no test");
         // future[0] carries the object from now to the next step, in the end-effector frame.
         let next = ep.steps.iter().position(|s| s.step == kept[i].step).unwrap() + 1;
         let f = steps.future[i][0].map(f64::from);

@@ -25,6 +25,9 @@ pub struct Batch {
     pub sa2_index: Vec<u32>,
     pub sa2_offset: Vec<f32>,
     pub centres2: Vec<f32>,
+    /// The end effector's past motions, `sample::PROPRIO` per sample (always filled; the
+    /// network reads them only when its configuration asks).
+    pub proprio: Vec<f32>,
     /// Expert actions, 6 per sample.
     pub actions: Vec<f32>,
     /// Future object motions, FUTURE x 6 per sample.
@@ -32,8 +35,16 @@ pub struct Batch {
 }
 
 impl Batch {
-    pub fn push(&mut self, cfg: &ModelConfig, g: Grouped, action: &[f32; 6], future: &[[f32; 6]; FUTURE]) {
+    pub fn push(
+        &mut self,
+        cfg: &ModelConfig,
+        g: Grouped,
+        proprio: &[f32; sample::PROPRIO],
+        action: &[f32; 6],
+        future: &[[f32; 6]; FUTURE],
+    ) {
         let base = (self.size * cfg.sa1.centres) as u32;
+        self.proprio.extend_from_slice(proprio);
         self.sa1.extend_from_slice(&g.sa1);
         self.sa2_index.extend(g.sa2_index.iter().map(|i| i + base));
         self.sa2_offset.extend_from_slice(&g.sa2_offset);
@@ -81,9 +92,10 @@ impl BatchMaker {
             let i = self.at(b * self.batch as u64 + slot as u64);
             let mut rng = h2r_sim::rng::stream("trainer-points", &[self.seed, b, slot as u64]);
             let (ep, step) = self.dataset.sample(i);
-            let features = sample::point_features(&self.cfg, &ep.view(step), &mut rng);
+            let view = ep.view(step);
+            let features = sample::point_features(&self.cfg, &view, &mut rng);
             let g = sample::group(&self.cfg, &features);
-            out.push(&self.cfg, g, &ep.actions[step], &ep.future[step]);
+            out.push(&self.cfg, g, &sample::proprioception(&view), &ep.actions[step], &ep.future[step]);
         }
         out
     }

@@ -53,7 +53,8 @@ pub fn layers(cfg: &ModelConfig) -> Vec<(String, usize, usize)> {
     let c1 = stack("sa1", 3 + c, &cfg.sa1.mlp);
     let c2 = stack("sa2", 3 + c1, &cfg.sa2.mlp);
     let c3 = stack("global", 3 + c2, &cfg.global);
-    let f = stack("fc", c3, &cfg.fc);
+    let proprio = if cfg.proprioception { crate::sample::PROPRIO } else { 0 };
+    let f = stack("fc", c3 + proprio, &cfg.fc);
     out.push(("action".into(), f, 6));
     if cfg.prediction_steps > 0 {
         out.push(("prediction".into(), f, 6 * cfg.prediction_steps));
@@ -146,6 +147,12 @@ impl Model<'_> {
             (Tensor::from_slice(&batch.centres2, (b * m2, 3), device)? * f64::from(POSITION_SCALE))?;
         let x3 = Tensor::cat(&[&centres, &h2], 1)?;
         let g = self.mlp("global", cfg.global.len(), x3)?.reshape((b, m2, ()))?.max(1)?;
+        let g = if cfg.proprioception {
+            let p = Tensor::from_slice(&batch.proprio, (b, crate::sample::PROPRIO), device)?;
+            Tensor::cat(&[&g, &p], 1)?
+        } else {
+            g
+        };
         let f = self.mlp("fc", cfg.fc.len(), g)?;
         let action_scale = Tensor::from_slice(&ACTION_SCALE, (1, 6), device)?;
         let action = self.linear("action", &f)?.broadcast_mul(&action_scale)?;
@@ -242,7 +249,8 @@ mod tests {
             let a: [f32; 6] = std::array::from_fn(|i| {
                 if i < 3 { r.random_range(-0.03..0.03) } else { r.random_range(-0.2..0.2) }
             });
-            batch.push(cfg, sample::group(cfg, &feats), &a, &[a; 3]);
+            let proprio: [f32; sample::PROPRIO] = std::array::from_fn(|_| r.random_range(-1.0..1.0));
+            batch.push(cfg, sample::group(cfg, &feats), &proprio, &a, &[a; 3]);
         }
         batch
     }
@@ -306,6 +314,25 @@ mod tests {
             adam.step(&vars, &l.total.backward().unwrap()).unwrap();
         }
         assert!(value(&loss()) < 0.8 * value(&before), "loss {} -> {}", value(&before), value(&loss()));
+    }
+
+    #[test]
+    fn the_past_motions_reach_the_action_only_with_proprioception() {
+        let dev = Device::Cpu;
+        for on in [false, true] {
+            let cfg = ModelConfig { proprioception: on, ..ModelConfig::small() };
+            let params = init(&cfg, 4, &dev).unwrap();
+            let fc_in = params["fc.0.weight"].dims()[1];
+            assert_eq!(fc_in, cfg.global.last().unwrap() + if on { sample::PROPRIO } else { 0 });
+            let batch = synthetic_batch(&cfg, 2);
+            let mut moved = batch.clone();
+            moved.proprio.iter_mut().for_each(|v| *v += 0.5);
+            let out = |b: &Batch| -> Vec<f32> {
+                let o = Model { cfg: &cfg, params: &params }.forward(b, &dev).unwrap();
+                o.action.flatten_all().unwrap().to_vec1().unwrap()
+            };
+            assert_eq!(out(&batch) != out(&moved), on, "proprioception {on}");
+        }
     }
 
     #[test]

@@ -76,6 +76,23 @@ pub fn point_features<R: Rng>(cfg: &ModelConfig, obs: &ObservationView, rng: &mu
     out
 }
 
+/// Floats of [`proprioception`].
+pub const PROPRIO: usize = 6 * PAST;
+
+/// The end effector's last `PAST` motions, newest first, each the step's pose change in the
+/// frame it started from (translation, XYZ Euler), divided by the action scale so that they
+/// enter the network at about unit size; zero before the episode's start.
+pub fn proprioception(obs: &ObservationView) -> [f32; PROPRIO] {
+    let mut out = [0f32; PROPRIO];
+    for k in 0..PAST {
+        let (t, r) = h2r_sim::policy::delta_components(&(obs.ee[k + 1].inverse() * obs.ee[k]));
+        for (i, v) in t.iter().chain(r.iter()).enumerate() {
+            out[6 * k + i] = *v as f32 / crate::model::ACTION_SCALE[i];
+        }
+    }
+    out
+}
+
 fn dist2(a: &[f32], b: &[f32]) -> f32 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }
@@ -212,6 +229,30 @@ mod tests {
         assert_eq!(g, firsts);
         // The flow channels carry the motion: 1 cm along x per past step.
         assert!((f[5] - (f[0] + 0.01)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn proprioception_gives_the_past_motions_in_action_units_and_zero_before_the_start() {
+        let cloud = PointCloud { points: vec![[0.0, 0.0, 0.3]], labels: vec![0] };
+        let motions = [[Pose::identity(); PAST]; 2];
+        // Newest first: 1 cm along x in the last step; in the one before, 2 cm along y and a
+        // quarter turn about z; the episode started at the step before that.
+        let turned = Pose::from_parts(
+            nalgebra::Translation3::new(0.0, 0.0, 0.0),
+            nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, std::f64::consts::FRAC_PI_2),
+        );
+        let p2 = Pose::identity();
+        let p1 = Pose::translation(0.0, 0.02, 0.0) * turned;
+        let p0 = p1 * Pose::translation(0.01, 0.0, 0.0);
+        let view = ObservationView { clouds: [&cloud; PAST + 1], ee: [p0, p1, p2, p2], motions: &motions };
+        let x = proprioception(&view);
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-4);
+        assert!(close(&x[0..6], &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]), "{:?}", &x[0..6]);
+        // A quarter turn is pi/2 / 0.05 action units.
+        let turn = std::f32::consts::FRAC_PI_2 / 0.05;
+        assert!(close(&x[6..12], &[0.0, 2.0, 0.0, 0.0, 0.0, turn]), "{:?}", &x[6..12]);
+        // Before the episode's start the pose repeats: no motion.
+        assert!(x[12..].iter().all(|v| v.abs() < 1e-6), "{:?}", &x[12..]);
     }
 
     #[test]

@@ -265,6 +265,7 @@ pub fn train(
     let (mut sum, mut sum_a, mut sum_p, mut n) = (0.0, 0.0, 0.0, 0u64);
     while ck.iteration < ck.train.iterations {
         let (_, batch) = loader.next_batch();
+        adam.lr = ck.train.lr_schedule.rate(ck.train.learning_rate, ck.iteration, ck.train.iterations);
         let m = Model { cfg: &ck.model, params: &params };
         let o = m.forward(&batch, &dev)?;
         let l = model::losses(&o, &batch, ck.train.prediction_weight, &dev)?;
@@ -339,6 +340,10 @@ mod tests {
             checkpoint_every: 2,
             log_every: 1,
             loader_threads: 2,
+            // Constant: this test stops a run by giving it fewer iterations, which would also
+            // shorten a cosine schedule (a run killed and resumed with the same --iterations
+            // keeps its schedule: the rate is a function of the iteration and the total only).
+            lr_schedule: crate::config::LrSchedule::Constant,
             ..Default::default()
         };
         TrainRequest { out, model: ModelConfig::small(), train, query: "test".into(), resume }
