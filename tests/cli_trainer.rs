@@ -104,6 +104,53 @@ fn train_resume_and_evaluate_a_policy_from_generated_shards() {
     assert_eq!(cfg["model"]["features"], "frame_stack");
     assert_eq!(cfg["model"]["prediction_steps"], 0);
     json(&["eval", "--model", a, "--seeds", "0..1", "--format", "json"]);
+
+    // DAgger: two rounds of one train-split scene each, the policy driving and the expert
+    // labelling; the data grows by their episodes and training goes on after each.
+    let dg = tmp.path().join("dagger");
+    let g = dg.to_str().unwrap();
+    let s = json(&[
+        "train",
+        "--data",
+        d,
+        "--out",
+        g,
+        "--query",
+        "split=train",
+        "--iterations",
+        "2",
+        "--batch",
+        "2",
+        "--proprioception",
+        "--proprio-dropout",
+        "0.5",
+        "--dagger-rounds",
+        "2",
+        "--dagger-seeds",
+        "0..2",
+        "--dagger-iterations",
+        "1",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(s["iterations"], 4, "{s}");
+    let rounds = s["dagger"].as_array().unwrap();
+    assert_eq!(rounds.len(), 2, "{s}");
+    let mut added = 0;
+    for (i, r) in rounds.iter().enumerate() {
+        assert_eq!(r["round"], i + 1);
+        assert_eq!(r["scenes"], 1);
+        assert!(r["samples"].as_u64().unwrap() > 0, "{s}");
+        added += usize::from(r["samples"].as_u64().unwrap() > 0);
+    }
+    assert_eq!(s["episodes"].as_u64().unwrap(), 4 + added as u64, "{s}");
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dg.join("config.json")).unwrap()).unwrap();
+    assert_eq!(cfg["model"]["proprioception"], true);
+    assert_eq!(cfg["train"]["proprio_dropout"], 0.5);
+    assert_eq!(cfg["train"]["lr_schedule"], "cosine");
+    assert_eq!(cfg["dataset"]["episodes"], s["episodes"]);
+    json(&["eval", "--model", g, "--seeds", "0..1", "--format", "json"]);
 }
 
 #[test]
@@ -157,5 +204,12 @@ fn bad_trainer_input_is_named() {
     assert!(e.contains("--seeds"), "{e}");
     let e = fails(&["eval", "--policy", "straight", "--seeds", "0..2", "--cage-far", "0.05"]);
     assert!(e.contains("--cage-far 0.05"), "{e}");
+    let e = fails(&["train", "--data", ".", "--out", "m", "--proprioception", "--proprio-dropout", "2"]);
+    assert!(e.contains("--proprio-dropout 2"), "{e}");
+    let e = fails(&["train", "--data", ".", "--out", "m", "--dagger-rounds", "3", "--dagger-seeds", "0..2"]);
+    assert!(e.contains("--dagger-seeds 0..2") && e.contains("3 rounds"), "{e}");
+    // The options that only mean something together are refused apart.
+    fails(&["train", "--data", ".", "--out", "m", "--proprio-dropout", "0.5"]);
+    fails(&["train", "--data", ".", "--out", "m", "--dagger-rounds", "2"]);
     assert!(!tmp.path().join("m").exists());
 }

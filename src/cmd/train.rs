@@ -6,10 +6,14 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
+use h2r_sim::expert::ExpertParams;
+use h2r_sim::scene::{Preset, Split};
 use h2r_storage::index::{Filter, Index};
 use h2r_trainer::config::{LrSchedule, ModelConfig, TrainConfig};
+use h2r_trainer::dagger::{self, Collect};
 use h2r_trainer::dataset::Dataset;
 use h2r_trainer::flow::Features;
+use h2r_trainer::policy::GraspTrigger;
 use h2r_trainer::train::{self, TrainRequest};
 use serde::Serialize;
 
@@ -52,6 +56,24 @@ pub struct Args {
     /// Also feed the end effector's last 3 measured motions to the network (not in the paper).
     #[arg(long)]
     proprioception: bool,
+    /// With --proprioception: the share of training samples whose past motions are hidden.
+    #[arg(long, default_value_t = 0.0, requires = "proprioception")]
+    proprio_dropout: f32,
+    /// DAgger rounds after the first training: each runs the policy on a share of
+    /// --dagger-seeds with the expert labelling the states it reaches, adds them to the data
+    /// (in memory) and trains --dagger-iterations more.
+    #[arg(long, default_value_t = 0, requires = "dagger_seeds")]
+    dagger_rounds: usize,
+    /// The benchmark's train-split scenes for DAgger (A..B: the split's i-th scenes), shared
+    /// equally among the rounds.
+    #[arg(long)]
+    dagger_seeds: Option<String>,
+    /// Iterations per DAgger round (default: --iterations).
+    #[arg(long)]
+    dagger_iterations: Option<u64>,
+    /// The benchmark the DAgger scenes come from.
+    #[arg(long, default_value = "t0")]
+    benchmark: String,
     /// Ablation: stack the past 3 clouds instead of flow.
     #[arg(long, conflicts_with = "no_flow")]
     frame_stack: bool,
@@ -88,6 +110,16 @@ impl From<Schedule> for LrSchedule {
 }
 
 #[derive(Serialize)]
+struct Round {
+    round: usize,
+    scenes: usize,
+    /// The policy's successes on the round's scenes before it learnt from them.
+    successes: usize,
+    samples: usize,
+    collect_seconds: f64,
+}
+
+#[derive(Serialize)]
 struct Summary {
     model: String,
     iterations: u64,
@@ -99,6 +131,7 @@ struct Summary {
     load_seconds: f64,
     train_seconds: f64,
     samples_per_second: f64,
+    dagger: Vec<Round>,
 }
 
 /// The episodes of `query` in `data` (at most `limit`), read and prepared on `threads` threads.
@@ -135,6 +168,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.batch == 0 {
         anyhow::bail!("--batch must be at least 1");
     }
+    if !(0.0..=1.0).contains(&a.proprio_dropout) {
+        anyhow::bail!("--proprio-dropout {}: expected a share between 0 and 1", a.proprio_dropout);
+    }
     if !(a.lr.is_finite() && a.lr > 0.0) {
         anyhow::bail!("--lr {}: expected a positive number", a.lr);
     }
@@ -143,10 +179,24 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         batch: a.batch,
         learning_rate: a.lr,
         lr_schedule: a.lr_schedule.into(),
+        proprio_dropout: a.proprio_dropout,
         seed: a.seed,
         loader_threads: a.loader_threads.max(1),
         checkpoint_every: a.checkpoint_every.max(1),
         ..TrainConfig::default()
+    };
+    let dagger_scenes = match &a.dagger_seeds {
+        Some(s) if a.dagger_rounds > 0 => {
+            let preset =
+                Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+            let ids = crate::seeds::scene_ids(&preset, crate::seeds::parse_range(s)?, Some(Split::Train))
+                .with_context(|| format!("--dagger-seeds {s}"))?;
+            if ids.len() < a.dagger_rounds {
+                anyhow::bail!("--dagger-seeds {s}: {} scenes for {} rounds", ids.len(), a.dagger_rounds);
+            }
+            Some((preset, ids))
+        }
+        _ => None,
     };
     let t0 = Instant::now();
     let dataset = Arc::new(load_dataset(&a.data, &a.query, None, a.read_threads.unwrap_or_else(cores))?);
@@ -161,8 +211,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         b
     });
     let t1 = Instant::now();
-    let req = TrainRequest { out: &a.out, model, train: cfg, query: a.query.clone(), resume: a.resume };
-    let (ck, _) = train::train(req, dataset.clone(), &mut |p| {
+    let mut progress = |p: &train::Progress| {
         if let Some(b) = &bar {
             b.set_length(p.iterations);
             b.set_position(p.iteration);
@@ -170,8 +219,70 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 b.set_message(format!("loss {:.4} ({:.0} samples/s)", l.loss, l.samples_per_second));
             }
         }
-    })
-    .with_context(|| format!("training into {}", a.out.display()))?;
+    };
+    let context = || format!("training into {}", a.out.display());
+    let req = TrainRequest {
+        out: &a.out,
+        model,
+        train: cfg.clone(),
+        query: a.query.clone(),
+        resume: a.resume,
+        // Resuming a DAgger run: its earlier rounds' samples were held in memory only, so the
+        // checkpoint's data was the query's grown by them; the new rounds grow it again.
+        data_grown: a.resume && dagger_scenes.is_some(),
+    };
+    let (mut ck, mut params) = train::train(req, dataset.clone(), &mut progress).with_context(context)?;
+    let mut dataset = dataset;
+    let mut rounds = Vec::new();
+    if let Some((preset, ids)) = &dagger_scenes {
+        let per = ids.len() / a.dagger_rounds;
+        for r in 0..a.dagger_rounds {
+            let t = Instant::now();
+            let c = Collect {
+                preset,
+                scene_ids: &ids[r * per..(r + 1) * per],
+                threads: cores(),
+                model: &ck.model,
+                params: Arc::new(params),
+                device: train::device(),
+                trigger: GraspTrigger::default(),
+                expert: ExpertParams::default(),
+                name: format!("dagger-{}", r + 1),
+            };
+            let (new, outcome) = dagger::collect(&c, &|| ()).context("running a DAgger round")?;
+            let round = Round {
+                round: r + 1,
+                scenes: outcome.episodes,
+                successes: outcome.successes,
+                samples: outcome.samples,
+                collect_seconds: t.elapsed().as_secs_f64(),
+            };
+            tracing::info!(
+                round = round.round,
+                scenes = round.scenes,
+                successes = round.successes,
+                samples = round.samples,
+                "DAgger round collected"
+            );
+            rounds.push(round);
+            let mut episodes = match Arc::try_unwrap(dataset) {
+                Ok(d) => d.episodes,
+                Err(shared) => shared.episodes.clone(),
+            };
+            episodes.extend(new);
+            dataset = Arc::new(Dataset::from_episodes(episodes)?);
+            let more = a.dagger_iterations.unwrap_or(a.iterations);
+            let req = TrainRequest {
+                out: &a.out,
+                model: ck.model.clone(),
+                train: TrainConfig { iterations: ck.iteration + more, ..cfg.clone() },
+                query: format!("{} + {} DAgger rounds", a.query, r + 1),
+                resume: true,
+                data_grown: true,
+            };
+            (ck, params) = train::train(req, dataset.clone(), &mut progress).with_context(context)?;
+        }
+    }
     if let Some(b) = bar {
         b.finish_and_clear();
     }
@@ -187,6 +298,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         load_seconds,
         train_seconds,
         samples_per_second: ck.last_loss.as_ref().map_or(0.0, |l| l.samples_per_second),
+        dagger: rounds,
     };
     match a.format {
         Format::Json => print_json(&s),

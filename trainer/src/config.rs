@@ -142,6 +142,9 @@ pub struct TrainConfig {
     pub weight_decay: f64,
     /// Weight of the prediction loss (the paper's lambda).
     pub prediction_weight: f64,
+    /// With proprioception: the share of samples whose past motions are hidden in training.
+    #[serde(default)]
+    pub proprio_dropout: f32,
     pub seed: u64,
     /// Loader threads assembling batches ahead of the optimiser.
     pub loader_threads: usize,
@@ -158,6 +161,7 @@ impl Default for TrainConfig {
             lr_schedule: LrSchedule::Constant,
             weight_decay: 1e-4,
             prediction_weight: 0.1,
+            proprio_dropout: 0.0,
             seed: 0,
             loader_threads: 1,
             checkpoint_every: 1000,

@@ -37,11 +37,14 @@ pub enum DatasetError {
 }
 
 /// One episode's approach steps.
+#[derive(Clone)]
 pub struct EpisodeSteps {
     pub campaign: String,
     pub seed: u64,
     pub clouds: Vec<PointCloud>,
     pub ee: Vec<Pose>,
+    /// The 7 arm joints' positions (what the encoders read at the observation).
+    pub joints: Vec<[f32; 7]>,
     pub motions: Vec<PastMotions>,
     /// The expert's 6-D egocentric action (translation, XYZ Euler).
     pub actions: Vec<[f32; 6]>,
@@ -81,34 +84,60 @@ pub fn is_sample(s: &h2r_storage::record::Step) -> bool {
     s.phase == Phase::Approach && !s.cloud.is_empty()
 }
 
+/// What a sample needs of a recorded step, whether from a shard or straight from the simulator.
+pub struct StepView<'a> {
+    pub phase: Phase,
+    pub cloud: &'a PointCloud,
+    pub ee_pose: Pose,
+    pub object_pose: Pose,
+    pub joints: [f64; 9],
+    /// The action to imitate (6-D egocentric).
+    pub action: [f64; 6],
+}
+
 /// The samples of one recorded episode: its approach steps with a non-empty view.
 pub fn episode_steps(campaign: &str, ep: &Episode) -> EpisodeSteps {
+    let views = ep.steps.iter().map(|s| StepView {
+        phase: s.phase,
+        cloud: &s.cloud,
+        ee_pose: s.ee_pose,
+        object_pose: s.object_pose,
+        joints: s.joints,
+        action: s.ee_delta,
+    });
+    samples_of(campaign, ep.info.seed, &views.collect::<Vec<_>>())
+}
+
+/// The samples of an episode's steps (all of them, in order): the approach steps with a view.
+pub fn samples_of(campaign: &str, seed: u64, steps: &[StepView]) -> EpisodeSteps {
     let mut out = EpisodeSteps {
         campaign: campaign.to_string(),
-        seed: ep.info.seed,
+        seed,
         clouds: Vec::new(),
         ee: Vec::new(),
+        joints: Vec::new(),
         motions: Vec::new(),
         actions: Vec::new(),
         future: Vec::new(),
     };
     let mut tracker = FlowTracker::default();
-    let last = ep.steps.len().saturating_sub(1);
-    for (i, s) in ep.steps.iter().enumerate() {
-        if !is_sample(s) {
+    let last = steps.len().saturating_sub(1);
+    for (i, s) in steps.iter().enumerate() {
+        if s.phase != Phase::Approach || s.cloud.is_empty() {
             continue;
         }
-        let motions = tracker.push(&s.cloud, &s.ee_pose);
+        let motions = tracker.push(s.cloud, &s.ee_pose);
         let ee_inv = s.ee_pose.inverse();
         let now = ee_inv * s.object_pose;
         let future = std::array::from_fn(|k| {
-            let later = &ep.steps[(i + k + 1).min(last)];
+            let later = &steps[(i + k + 1).min(last)];
             six(&((ee_inv * later.object_pose) * now.inverse()))
         });
         out.clouds.push(s.cloud.clone());
         out.ee.push(s.ee_pose);
+        out.joints.push(std::array::from_fn(|j| s.joints[j] as f32));
         out.motions.push(motions);
-        out.actions.push(s.ee_delta.map(|v| v as f32));
+        out.actions.push(s.action.map(|v| v as f32));
         out.future.push(future);
     }
     out

@@ -4,6 +4,7 @@
 
 pub mod adam;
 pub mod config;
+pub mod dagger;
 pub mod dataset;
 pub mod flow;
 pub mod loader;

@@ -10,6 +10,7 @@ use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
+use rand::Rng;
 use rand::seq::SliceRandom;
 
 use crate::config::ModelConfig;
@@ -68,12 +69,23 @@ pub struct BatchMaker {
     cfg: ModelConfig,
     batch: usize,
     seed: u64,
+    /// The share of samples whose past motions are hidden (zeroed), as at an episode's start.
+    proprio_dropout: f32,
     perm: Option<(u64, Vec<u32>)>,
 }
 
 impl BatchMaker {
     pub fn new(dataset: Arc<Dataset>, cfg: ModelConfig, batch: usize, seed: u64) -> BatchMaker {
-        BatchMaker { dataset, cfg, batch, seed, perm: None }
+        BatchMaker { dataset, cfg, batch, seed, proprio_dropout: 0.0, perm: None }
+    }
+
+    /// Hides the past motions of a share `p` of the samples. A network that sees them leans on
+    /// them (the expert's next step is mostly its last one) and, driving the arm itself, then
+    /// repeats and amplifies its own first, poorly seen motions; samples without them make it
+    /// learn the motion from the cloud as well.
+    pub fn with_proprio_dropout(mut self, p: f32) -> BatchMaker {
+        self.proprio_dropout = p;
+        self
     }
 
     /// The sample at stream position `p`.
@@ -95,7 +107,11 @@ impl BatchMaker {
             let view = ep.view(step);
             let features = sample::point_features(&self.cfg, &view, &mut rng);
             let g = sample::group(&self.cfg, &features);
-            out.push(&self.cfg, g, &sample::proprioception(&view), &ep.actions[step], &ep.future[step]);
+            let mut proprio = sample::proprioception(&view);
+            if self.proprio_dropout > 0.0 && rng.random::<f32>() < self.proprio_dropout {
+                proprio = [0.0; sample::PROPRIO];
+            }
+            out.push(&self.cfg, g, &proprio, &ep.actions[step], &ep.future[step]);
         }
         out
     }
@@ -123,7 +139,8 @@ impl Loader {
         let mut handles = Vec::new();
         for w in 0..threads as u64 {
             let (tx, rx): (SyncSender<Batch>, Receiver<Batch>) = sync_channel(2);
-            let mut m = BatchMaker::new(maker.dataset.clone(), maker.cfg.clone(), maker.batch, maker.seed);
+            let mut m = BatchMaker::new(maker.dataset.clone(), maker.cfg.clone(), maker.batch, maker.seed)
+                .with_proprio_dropout(maker.proprio_dropout);
             let step = threads as u64;
             handles.push(std::thread::spawn(move || {
                 let mut b = start + w;
@@ -177,6 +194,7 @@ pub(crate) mod tests {
                     seed,
                     clouds: (0..steps).map(|_| cloud(&mut r)).collect(),
                     ee: vec![Pose::identity(); steps],
+                    joints: vec![[0.0; 7]; steps],
                     motions: vec![identity_motions(); steps],
                     actions: (0..steps)
                         .map(|s| [s as f32 * 1e-3, 0.0, 0.0, 0.0, 0.0, seed as f32 * 1e-2])

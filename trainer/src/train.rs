@@ -186,6 +186,9 @@ pub struct TrainRequest<'a> {
     pub query: String,
     /// Continue the checkpoint in `out` (whose configuration then wins).
     pub resume: bool,
+    /// On resume, the dataset is the checkpoint's grown by new episodes (a DAgger round), not
+    /// another one: accept its new fingerprint.
+    pub data_grown: bool,
 }
 
 /// Trains (or continues training) a policy on `dataset`, checkpointing into `req.out`.
@@ -206,7 +209,7 @@ pub fn train(
     let existing = out.join("config.json").exists();
     let (mut ck, params, opt_state) = if req.resume {
         let (ck, params) = load(out, &dev)?;
-        if ck.dataset.fingerprint != info.fingerprint {
+        if ck.dataset.fingerprint != info.fingerprint && !req.data_grown {
             return Err(TrainError::Config(format!(
                 "{}: the checkpoint was trained on other episodes ({} episodes, query '{}'); this query gives {} \
                  episodes. Resume with the same data and query, or train into a new directory",
@@ -222,6 +225,7 @@ pub fn train(
             what: format!("unreadable optimiser state: {e}"),
         })?;
         let mut ck = ck;
+        ck.dataset = info.clone();
         // More iterations may be asked for on resume; the rest of the configuration is the run's.
         ck.train.iterations = req.train.iterations.max(ck.iteration);
         (ck, params, Some(state))
@@ -259,7 +263,8 @@ pub fn train(
             .map_err(|what| TrainError::Invalid { path: out.join(&ck.optimizer), what })?;
     }
     let mut rows = read_losses(&out.join("losses.csv"), ck.iteration)?;
-    let maker = BatchMaker::new(dataset.clone(), ck.model.clone(), ck.train.batch, ck.train.seed);
+    let maker = BatchMaker::new(dataset.clone(), ck.model.clone(), ck.train.batch, ck.train.seed)
+        .with_proprio_dropout(ck.train.proprio_dropout);
     let mut loader = Loader::new(&maker, ck.iteration, ck.train.loader_threads);
     let mut window = (Instant::now(), 0u64);
     let (mut sum, mut sum_a, mut sum_p, mut n) = (0.0, 0.0, 0.0, 0u64);
@@ -346,7 +351,14 @@ mod tests {
             lr_schedule: crate::config::LrSchedule::Constant,
             ..Default::default()
         };
-        TrainRequest { out, model: ModelConfig::small(), train, query: "test".into(), resume }
+        TrainRequest {
+            out,
+            model: ModelConfig::small(),
+            train,
+            query: "test".into(),
+            resume,
+            data_grown: false,
+        }
     }
 
     fn outputs(cfg: &ModelConfig, params: &Params, ds: &Arc<Dataset>) -> Vec<f32> {

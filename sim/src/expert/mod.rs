@@ -458,6 +458,14 @@ impl Expert {
     }
 }
 
+impl Expert {
+    /// Plans afresh at the next `act`, from wherever the robot then is: a teacher labelling the
+    /// states another policy drives into (DAgger) must not follow a plan made from elsewhere.
+    pub fn replan_next(&mut self) {
+        self.last_plan_step = None;
+    }
+}
+
 impl Policy for Expert {
     fn name(&self) -> String {
         self.params.variant.name().to_string()
