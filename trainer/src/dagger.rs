@@ -29,11 +29,12 @@ pub struct Shadowed {
     expert: Expert,
     /// The expert's action (6-D egocentric) for each step the learner moved in.
     labels: BTreeMap<u32, [f64; 6]>,
+    scene_id: u64,
 }
 
 impl Shadowed {
     pub fn new(learner: LearnedPolicy, expert: Expert) -> Shadowed {
-        Shadowed { learner, expert, labels: BTreeMap::new() }
+        Shadowed { learner, expert, labels: BTreeMap::new(), scene_id: 0 }
     }
 
     pub fn labels(&self) -> &BTreeMap<u32, [f64; 6]> {
@@ -61,6 +62,7 @@ impl Policy for Shadowed {
         self.learner.reset(scene);
         self.expert.reset(scene);
         self.labels.clear();
+        self.scene_id = scene.index.scene_id;
     }
 
     fn act(&mut self, obs: &Observation) -> Action {
@@ -97,7 +99,6 @@ pub fn labelled_samples(
             cloud: &r.cloud,
             ee_pose: r.ee_pose,
             object_pose: r.object_pose,
-            joints: r.joints,
             // Every approach step with a view has a label (the learner moved in it).
             action: labels.get(&r.step).copied().unwrap_or([0.0; 6]),
         })
@@ -138,14 +139,13 @@ pub fn collect(
         Shadowed::new(learner, Expert::new(c.expert.clone()))
     };
     let finish = |p: &Shadowed, r: &h2r_sim::episode::EpisodeResult| {
-        (labelled_samples(&c.name, 0, &r.records, p.labels()), r.outcome.status)
+        (labelled_samples(&c.name, p.scene_id, &r.records, p.labels()), r.outcome.status)
     };
     let done = run_scenes(c.preset, c.scene_ids, c.threads, &opts, &make, &finish, tick)?;
     let mut out = RoundOutcomes { episodes: done.len(), ..Default::default() };
     let mut episodes = Vec::with_capacity(done.len());
     for f in done {
-        let (mut steps, status) = f.extra;
-        steps.seed = f.scene_id;
+        let (steps, status) = f.extra;
         out.successes += usize::from(status == h2r_sim::rules::Status::Success);
         out.samples += steps.len();
         if !steps.is_empty() {
@@ -181,6 +181,7 @@ mod tests {
         let cfg = ModelConfig::small();
         let mut shadowed = Shadowed::new(learner(&cfg), Expert::new(ExpertParams::default()));
         let r = run_episode(scene, &mut shadowed, &opts);
+        assert_eq!(shadowed.scene_id, 5, "the samples are named after their scene");
         let got = shadowed.labels()[&0];
         for i in 0..6 {
             assert!((got[i] - want[i]).abs() < 1e-9, "label {got:?}, expert's own step {want:?}");
@@ -189,11 +190,8 @@ mod tests {
         // The learner's own path differs from the expert's, and every sample carries the
         // expert's label for its state.
         let steps = labelled_samples("t", 5, &r.records, shadowed.labels());
-        let approach: Vec<&StepRecord> = r
-            .records
-            .iter()
-            .filter(|s| s.phase == h2r_sim::episode::Phase::Approach && !s.cloud.is_empty())
-            .collect();
+        let approach: Vec<&StepRecord> =
+            r.records.iter().filter(|s| crate::dataset::is_sample_view(s.phase, &s.cloud)).collect();
         assert_eq!(steps.len(), approach.len());
         assert!(steps.len() > 5);
         for (i, s) in approach.iter().enumerate() {

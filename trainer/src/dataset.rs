@@ -43,8 +43,6 @@ pub struct EpisodeSteps {
     pub seed: u64,
     pub clouds: Vec<PointCloud>,
     pub ee: Vec<Pose>,
-    /// The 7 arm joints' positions (what the encoders read at the observation).
-    pub joints: Vec<[f32; 7]>,
     pub motions: Vec<PastMotions>,
     /// The expert's 6-D egocentric action (translation, XYZ Euler).
     pub actions: Vec<[f32; 6]>,
@@ -81,7 +79,12 @@ fn six(p: &Pose) -> [f32; 6] {
 /// only while approaching; the step that closes the gripper is recorded in the Close phase and
 /// is not an action to imitate; an empty view has nothing to learn from.
 pub fn is_sample(s: &h2r_storage::record::Step) -> bool {
-    s.phase == Phase::Approach && !s.cloud.is_empty()
+    is_sample_view(s.phase, &s.cloud)
+}
+
+/// [`is_sample`] for a step of any source.
+pub fn is_sample_view(phase: Phase, cloud: &PointCloud) -> bool {
+    phase == Phase::Approach && !cloud.is_empty()
 }
 
 /// What a sample needs of a recorded step, whether from a shard or straight from the simulator.
@@ -90,7 +93,6 @@ pub struct StepView<'a> {
     pub cloud: &'a PointCloud,
     pub ee_pose: Pose,
     pub object_pose: Pose,
-    pub joints: [f64; 9],
     /// The action to imitate (6-D egocentric).
     pub action: [f64; 6],
 }
@@ -102,7 +104,6 @@ pub fn episode_steps(campaign: &str, ep: &Episode) -> EpisodeSteps {
         cloud: &s.cloud,
         ee_pose: s.ee_pose,
         object_pose: s.object_pose,
-        joints: s.joints,
         action: s.ee_delta,
     });
     samples_of(campaign, ep.info.seed, &views.collect::<Vec<_>>())
@@ -115,7 +116,6 @@ pub fn samples_of(campaign: &str, seed: u64, steps: &[StepView]) -> EpisodeSteps
         seed,
         clouds: Vec::new(),
         ee: Vec::new(),
-        joints: Vec::new(),
         motions: Vec::new(),
         actions: Vec::new(),
         future: Vec::new(),
@@ -123,7 +123,7 @@ pub fn samples_of(campaign: &str, seed: u64, steps: &[StepView]) -> EpisodeSteps
     let mut tracker = FlowTracker::default();
     let last = steps.len().saturating_sub(1);
     for (i, s) in steps.iter().enumerate() {
-        if s.phase != Phase::Approach || s.cloud.is_empty() {
+        if !is_sample_view(s.phase, s.cloud) {
             continue;
         }
         let motions = tracker.push(s.cloud, &s.ee_pose);
@@ -135,7 +135,6 @@ pub fn samples_of(campaign: &str, seed: u64, steps: &[StepView]) -> EpisodeSteps
         });
         out.clouds.push(s.cloud.clone());
         out.ee.push(s.ee_pose);
-        out.joints.push(std::array::from_fn(|j| s.joints[j] as f32));
         out.motions.push(motions);
         out.actions.push(s.action.map(|v| v as f32));
         out.future.push(future);

@@ -26,8 +26,8 @@ pub struct Batch {
     pub sa2_index: Vec<u32>,
     pub sa2_offset: Vec<f32>,
     pub centres2: Vec<f32>,
-    /// The end effector's past motions, `sample::PROPRIO` per sample (always filled; the
-    /// network reads them only when its configuration asks).
+    /// The end effector's past motions, `sample::PROPRIO` per sample (zeros, unread, when the
+    /// configuration has no proprioception).
     pub proprio: Vec<f32>,
     /// Expert actions, 6 per sample.
     pub actions: Vec<f32>,
@@ -107,7 +107,7 @@ impl BatchMaker {
             let view = ep.view(step);
             let features = sample::point_features(&self.cfg, &view, &mut rng);
             let g = sample::group(&self.cfg, &features);
-            let mut proprio = sample::proprioception(&view);
+            let mut proprio = sample::proprio_input(&self.cfg, &view);
             if self.proprio_dropout > 0.0 && rng.random::<f32>() < self.proprio_dropout {
                 proprio = [0.0; sample::PROPRIO];
             }
@@ -194,7 +194,6 @@ pub(crate) mod tests {
                     seed,
                     clouds: (0..steps).map(|_| cloud(&mut r)).collect(),
                     ee: vec![Pose::identity(); steps],
-                    joints: vec![[0.0; 7]; steps],
                     motions: vec![identity_motions(); steps],
                     actions: (0..steps)
                         .map(|s| [s as f32 * 1e-3, 0.0, 0.0, 0.0, 0.0, seed as f32 * 1e-2])

@@ -109,7 +109,7 @@ impl LearnedPolicy {
         let mut rng = h2r_sim::rng::stream("eval-points", &[self.scene_id, u64::from(step)]);
         let features = sample::point_features(&self.cfg, &view, &mut rng);
         let mut batch = Batch::default();
-        let proprio = sample::proprioception(&view);
+        let proprio = sample::proprio_input(&self.cfg, &view);
         batch.push(&self.cfg, sample::group(&self.cfg, &features), &proprio, &[0.0; 6], &Default::default());
         let out = Model { cfg: &self.cfg, params: &self.params }.forward(&batch, &self.device)?;
         let a: Vec<f32> = out.action.flatten_all()?.to_vec1()?;

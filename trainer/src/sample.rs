@@ -93,6 +93,12 @@ pub fn proprioception(obs: &ObservationView) -> [f32; PROPRIO] {
     out
 }
 
+/// The proprioceptive input of a network configured as `cfg`: the past motions, or zeros
+/// (unread) when it takes none, so that neither the loader nor the policy computes them then.
+pub fn proprio_input(cfg: &ModelConfig, obs: &ObservationView) -> [f32; PROPRIO] {
+    if cfg.proprioception { proprioception(obs) } else { [0.0; PROPRIO] }
+}
+
 fn dist2(a: &[f32], b: &[f32]) -> f32 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
 }

@@ -197,6 +197,12 @@ impl Expert {
         }
     }
 
+    /// Plans afresh at the next `act`, from wherever the robot then is: a teacher labelling the
+    /// states another policy drives into (DAgger) must not follow a plan made from elsewhere.
+    pub fn replan_next(&mut self) {
+        self.last_plan_step = None;
+    }
+
     /// The resampled path being followed (9-D waypoints).
     pub fn current_plan(&self) -> &[[f64; 9]] {
         &self.plan
@@ -455,14 +461,6 @@ impl Expert {
             points,
             boxes: vec![(a.inf(&b), a.sup(&b))],
         }
-    }
-}
-
-impl Expert {
-    /// Plans afresh at the next `act`, from wherever the robot then is: a teacher labelling the
-    /// states another policy drives into (DAgger) must not follow a plan made from elsewhere.
-    pub fn replan_next(&mut self) {
-        self.last_plan_step = None;
     }
 }
 
