@@ -14,6 +14,10 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::book::{Book, BookError, Completion};
 
+/// Uploads smaller than this are kept in memory as they arrive, besides being written, and
+/// checked from there (most shards of small units; a 32-seed unit's shard is larger).
+const KEEP_BELOW: u64 = 1 << 20;
+
 /// Counters for `/metrics`.
 #[derive(Default)]
 pub struct Metrics {
@@ -171,7 +175,9 @@ impl Worker for Service {
         let path = incoming.join(format!("{}-{:016x}.partial", h.lease_id, rand::random::<u64>()));
         let result = self.receive(&mut stream, &h, &path).await;
         let out = match result {
-            Ok(()) => self.book.complete(&h.lease_id, &path, &h.sha256).await.map_err(status_of),
+            Ok(kept) => {
+                self.book.complete_received(&h.lease_id, &path, &h.sha256, kept).await.map_err(status_of)
+            }
             Err(e) => Err(e),
         };
         // An accepted shard was moved into place; anything else leaves its upload here. (An
@@ -207,17 +213,19 @@ impl Worker for Service {
 }
 
 impl Service {
-    /// Streams the shard's bytes to `path`, checking size and checksum.
+    /// Streams the shard's bytes to `path`, checking size and checksum; returns the bytes of a
+    /// small shard (under `KEEP_BELOW`), so that the check need not read them back.
     async fn receive(
         &self,
         stream: &mut Streaming<pb::CompleteChunk>,
         h: &pb::CompleteHeader,
         path: &std::path::Path,
-    ) -> Result<(), Status> {
+    ) -> Result<Option<Vec<u8>>, Status> {
         let io = |e: std::io::Error| Status::internal(format!("{}: {e}", path.display()));
         let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
         let mut hasher = Sha256::new();
         let mut n = 0u64;
+        let mut kept = (h.bytes < KEEP_BELOW).then(|| Vec::with_capacity(h.bytes as usize));
         while let Some(chunk) = stream.next().await {
             match chunk?.part {
                 Some(pb::complete_chunk::Part::Data(d)) => {
@@ -225,6 +233,9 @@ impl Service {
                     require(n <= h.bytes, format!("more than the announced {} bytes", h.bytes))?;
                     hasher.update(&d);
                     f.write_all(&d).map_err(io)?;
+                    if let Some(k) = kept.as_mut() {
+                        k.extend_from_slice(&d);
+                    }
                 }
                 _ => return Err(Status::invalid_argument("only data chunks may follow the header")),
             }
@@ -237,7 +248,7 @@ impl Service {
         )?;
         // The book syncs it to disk, once it has checked what it holds.
         f.into_inner().map_err(|e| io(e.into_error()))?;
-        Ok(())
+        Ok(kept)
     }
 }
 

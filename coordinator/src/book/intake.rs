@@ -251,10 +251,20 @@ pub type Checked =
     (Vec<EpisodeRow>, Vec<h2r_storage::shard::EpisodeEntry>, h2r_storage::shard::ShardMeta, u64);
 
 /// The shard holds exactly the unit's seeds, made with the campaign's preset and planner.
-pub fn check_shard(file: &Path, spec: &CampaignSpec, unit: u64, lease_id: &str) -> Result<Checked> {
+/// `bytes`, when given, are the file's (kept from the upload): not read back.
+pub fn check_shard(
+    file: &Path,
+    bytes: Option<Vec<u8>>,
+    spec: &CampaignSpec,
+    unit: u64,
+    lease_id: &str,
+) -> Result<Checked> {
     let seeds = spec.unit_seeds(unit);
-    let reader = ShardReader::open(file)
-        .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: {e}")))?;
+    let reader = match bytes {
+        Some(b) => ShardReader::from_bytes(file, b),
+        None => ShardReader::open(file),
+    }
+    .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: {e}")))?;
     let got: Vec<u64> = reader.episodes().iter().map(|e| e.seed).collect();
     let mut sorted = got.clone();
     sorted.sort_unstable();

@@ -269,11 +269,23 @@ impl Book {
     /// that it holds exactly the unit's seeds; the committer moves it under `DIR/shards/`,
     /// syncs it and indexes it in the transaction that marks the unit done.
     pub async fn complete(&self, lease_id: &str, file: &Path, sha256: &str) -> Result<Completion> {
+        self.complete_received(lease_id, file, sha256, None).await
+    }
+
+    /// `complete` for an upload whose bytes the caller still holds (small shards): the check
+    /// reads them rather than the file.
+    pub async fn complete_received(
+        &self,
+        lease_id: &str,
+        file: &Path,
+        sha256: &str,
+        bytes: Option<Vec<u8>>,
+    ) -> Result<Completion> {
         let (cid, spec, unit) = self.lease_unit(lease_id).await?;
         // Reading and checking the file is blocking work: off the async threads. (The committer
         // makes it durable with the other shards of its round, in one sync.)
         let (path, sp, lid) = (file.to_path_buf(), spec.clone(), lease_id.to_string());
-        let checked = tokio::task::spawn_blocking(move || intake::check_shard(&path, &sp, unit, &lid))
+        let checked = tokio::task::spawn_blocking(move || intake::check_shard(&path, bytes, &sp, unit, &lid))
             .await
             .map_err(|e| BookError::Invalid(format!("checking the shard: {e}")))?;
         let (rows, entries, meta, bytes) = checked?;

@@ -9,6 +9,7 @@ pub mod encode;
 mod hashing;
 pub mod reader;
 pub mod writer;
+mod zstd_pool;
 
 use std::path::{Path, PathBuf};
 

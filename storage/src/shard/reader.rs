@@ -71,7 +71,16 @@ fn map_file(path: &Path) -> Result<FileBytes> {
 
 impl ShardReader {
     pub fn open(path: &Path) -> Result<ShardReader> {
-        let map = map_file(path)?;
+        Self::parse(path, map_file(path)?)
+    }
+
+    /// A shard whose bytes are already in memory (an upload just received and written to
+    /// `path`, the name its messages give): the same checks as `open`, without reading it back.
+    pub fn from_bytes(path: &Path, bytes: Vec<u8>) -> Result<ShardReader> {
+        Self::parse(path, FileBytes::Read(bytes))
+    }
+
+    fn parse(path: &Path, map: FileBytes) -> Result<ShardReader> {
         if map.len() < 8 || &map[..8] != mcap::MAGIC {
             return Err(ShardError::invalid(path, "not an MCAP file (bad magic at the start)"));
         }
@@ -219,6 +228,9 @@ impl ShardReader {
         let opts = opts.with_record_length_limit(MAX_RECORD_BYTES);
         let mut reader =
             IndexedReader::new_with_options(&self.summary, opts).map_err(ShardError::mcap(&self.path))?;
+        reader
+            .add_decompressor(super::zstd_pool::PooledZstd::new().map_err(ShardError::mcap(&self.path))?)
+            .map_err(ShardError::mcap(&self.path))?;
         while let Some(event) = reader.next_event() {
             match event.map_err(ShardError::mcap(&self.path))? {
                 IndexedReadEvent::ReadChunkRequest { offset, length } => {
