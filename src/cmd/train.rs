@@ -56,6 +56,10 @@ pub struct Args {
     /// Also feed the end effector's last 3 measured motions to the network (not in the paper).
     #[arg(long)]
     proprioception: bool,
+    /// Normalise the global and fully connected layers' activations across channels before
+    /// each ReLU (not in the paper's text; its PointNet++ uses batch norm).
+    #[arg(long)]
+    layer_norm: bool,
     /// With --proprioception: the share of training samples whose past motions are hidden.
     #[arg(long, default_value_t = 0.0, requires = "proprioception")]
     proprio_dropout: f32,
@@ -164,6 +168,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     }
     if a.proprioception {
         model.proprioception = true;
+    }
+    if a.layer_norm {
+        model.layer_norm = true;
     }
     if a.batch == 0 {
         anyhow::bail!("--batch must be at least 1");

@@ -32,6 +32,13 @@ pub struct ModelConfig {
     /// paper; off in its configuration (and in checkpoints from before the option).
     #[serde(default)]
     pub proprioception: bool,
+    /// Normalise the hidden activations of the global level (per centre) and of the fully
+    /// connected layers (per sample) across channels, without a learnt gain or bias, before
+    /// each ReLU. The paper's PointNet++ normalises (batch norm); without any normalisation the
+    /// 12-layer stack learns slowly on CPU budgets. Not in the paper's text; off in both named
+    /// configurations and in checkpoints from before the option.
+    #[serde(default)]
+    pub layer_norm: bool,
 }
 
 impl ModelConfig {
@@ -47,6 +54,7 @@ impl ModelConfig {
             fc: vec![512, 1024, 512],
             prediction_steps: 3,
             proprioception: false,
+            layer_norm: false,
         }
     }
 
@@ -63,6 +71,7 @@ impl ModelConfig {
             fc: vec![256, 256],
             prediction_steps: 3,
             proprioception: false,
+            layer_norm: false,
         }
     }
 

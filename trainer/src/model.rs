@@ -124,7 +124,14 @@ impl Model<'_> {
     fn mlp(&self, prefix: &str, n: usize, x: Tensor) -> Result<Tensor> {
         let mut x = x;
         for i in 0..n {
-            x = self.linear(&format!("{prefix}.{i}"), &x)?.relu()?;
+            x = self.linear(&format!("{prefix}.{i}"), &x)?;
+            // Only where rows are few (per centre of the last level, per sample): normalising
+            // the per-point levels too fits a little faster per iteration but costs 2.3 times
+            // the iteration on CPU.
+            if self.cfg.layer_norm && (prefix == "global" || prefix == "fc") {
+                x = layer_norm(&x)?;
+            }
+            x = x.relu()?;
         }
         Ok(x)
     }
@@ -164,6 +171,13 @@ impl Model<'_> {
         };
         Ok(Output { action, prediction })
     }
+}
+
+/// Each row of `x` (N x C) shifted to mean 0 and scaled to variance 1 across its channels.
+fn layer_norm(x: &Tensor) -> Result<Tensor> {
+    let centred = x.broadcast_sub(&x.mean_keepdim(1)?)?;
+    let std = (centred.sqr()?.mean_keepdim(1)? + 1e-5)?.sqrt()?;
+    centred.broadcast_div(&std)
 }
 
 /// The control points moved by 6-D motions `x` (N x 6: translation, XYZ-Euler angles with
@@ -291,29 +305,31 @@ mod tests {
     #[test]
     fn one_training_step_lowers_the_loss_on_a_fixed_batch() {
         let dev = Device::Cpu;
-        let cfg = ModelConfig::small();
-        let batch = synthetic_batch(&cfg, 8);
-        let vars = to_vars(&init(&cfg, 3, &dev).unwrap()).unwrap();
-        let params = from_vars(&vars);
-        let loss = || {
-            let o = Model { cfg: &cfg, params: &params }.forward(&batch, &dev).unwrap();
-            losses(&o, &batch, 0.1, &dev).unwrap()
-        };
-        let value = |l: &Losses| l.total.to_scalar::<f32>().unwrap();
-        // Adam's first step moves every parameter by about the learning rate; at a tenth of the
-        // training rate that is a small step along the gradient, which must lower the loss.
-        let mut adam = crate::adam::Adam::new(&vars, 1e-4, 1e-4).unwrap();
-        let before = loss();
-        adam.step(&vars, &before.total.backward().unwrap()).unwrap();
-        let after = loss();
-        assert!(value(&after) < value(&before), "loss {} -> {}", value(&before), value(&after));
-        // And at the training rate, a few steps fit the fixed batch better.
-        adam.lr = 1e-3;
-        for _ in 0..10 {
-            let l = loss();
-            adam.step(&vars, &l.total.backward().unwrap()).unwrap();
+        for layer_norm in [false, true] {
+            let cfg = ModelConfig { layer_norm, ..ModelConfig::small() };
+            let batch = synthetic_batch(&cfg, 8);
+            let vars = to_vars(&init(&cfg, 3, &dev).unwrap()).unwrap();
+            let params = from_vars(&vars);
+            let loss = || {
+                let o = Model { cfg: &cfg, params: &params }.forward(&batch, &dev).unwrap();
+                losses(&o, &batch, 0.1, &dev).unwrap()
+            };
+            let value = |l: &Losses| l.total.to_scalar::<f32>().unwrap();
+            // Adam's first step moves every parameter by about the learning rate; at a tenth of the
+            // training rate that is a small step along the gradient, which must lower the loss.
+            let mut adam = crate::adam::Adam::new(&vars, 1e-4, 1e-4).unwrap();
+            let before = loss();
+            adam.step(&vars, &before.total.backward().unwrap()).unwrap();
+            let after = loss();
+            assert!(value(&after) < value(&before), "loss {} -> {}", value(&before), value(&after));
+            // And at the training rate, a few steps fit the fixed batch better.
+            adam.lr = 1e-3;
+            for _ in 0..10 {
+                let l = loss();
+                adam.step(&vars, &l.total.backward().unwrap()).unwrap();
+            }
+            assert!(value(&loss()) < 0.8 * value(&before), "loss {} -> {}", value(&before), value(&loss()));
         }
-        assert!(value(&loss()) < 0.8 * value(&before), "loss {} -> {}", value(&before), value(&loss()));
     }
 
     #[test]
@@ -333,6 +349,37 @@ mod tests {
             };
             assert_eq!(out(&batch) != out(&moved), on, "proprioception {on}");
         }
+    }
+
+    #[test]
+    fn layer_norm_gives_each_row_zero_mean_and_unit_variance_and_needs_no_parameters() {
+        let dev = Device::Cpu;
+        let x = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 6.0, -4.0, 0.0, 0.0, 4.0], (2, 4), &dev).unwrap();
+        let y: Vec<Vec<f32>> = layer_norm(&x).unwrap().to_vec2().unwrap();
+        // Row one: mean 3, variance 3.5.
+        let s = 3.5f32.sqrt();
+        for (got, want) in y[0].iter().zip([-2.0 / s, -1.0 / s, 0.0, 3.0 / s]) {
+            assert!((got - want).abs() < 1e-4, "{:?}", y[0]);
+        }
+        for row in &y {
+            let mean = row.iter().sum::<f32>() / 4.0;
+            let var = row.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / 4.0;
+            assert!(mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-3, "{row:?}");
+        }
+        // The option changes the network's output, not its parameters; an old configuration
+        // (without the field) reads as off.
+        let on = ModelConfig { layer_norm: true, ..ModelConfig::small() };
+        let params = init(&on, 5, &dev).unwrap();
+        assert!(check(&ModelConfig::small(), &params).is_ok());
+        let batch = synthetic_batch(&on, 2);
+        let out = |cfg: &ModelConfig| -> Vec<f32> {
+            let o = Model { cfg, params: &params }.forward(&batch, &dev).unwrap();
+            o.action.flatten_all().unwrap().to_vec1().unwrap()
+        };
+        assert_ne!(out(&on), out(&ModelConfig::small()));
+        let mut old = serde_json::to_value(ModelConfig::small()).unwrap();
+        old.as_object_mut().unwrap().remove("layer_norm");
+        assert!(!serde_json::from_value::<ModelConfig>(old).unwrap().layer_norm);
     }
 
     #[test]
