@@ -18,6 +18,9 @@ use tokio::net::TcpListener;
 use tonic::{Request, Status};
 
 pub use book::Book;
+
+/// Uploads in progress, under the data directory.
+pub const INCOMING_DIR: &str = "incoming";
 pub use service::{Metrics, Service};
 
 #[derive(Clone, Debug)]
@@ -46,14 +49,16 @@ pub enum ServeError {
 }
 
 /// Removes what a crash can leave: partial uploads, and unit shards that were moved into place
-/// but never committed to the index (never acknowledged to their worker).
+/// but never committed to the index (never acknowledged to their worker). Makes `incoming/`,
+/// where uploads are written while they arrive.
 async fn clean_up(index: &Index) -> Result<(), ServeError> {
-    let incoming = index.data_dir().join("incoming");
+    let incoming = index.data_dir().join(INCOMING_DIR);
     if let Ok(entries) = std::fs::read_dir(&incoming) {
         for e in entries.flatten() {
             let _ = std::fs::remove_file(e.path());
         }
     }
+    std::fs::create_dir_all(&incoming).map_err(|e| ServeError::Io(format!("{}: {e}", incoming.display())))?;
     let indexed: std::collections::HashSet<String> =
         sqlx::query_scalar::<_, String>("SELECT path FROM shards")
             .fetch_all(index.pool())

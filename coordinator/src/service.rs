@@ -8,15 +8,12 @@ use h2r_proto::v1 as pb;
 use h2r_proto::v1::admin_server::Admin;
 use h2r_proto::v1::worker_server::Worker;
 use h2r_storage::campaign::CampaignSpec;
+use h2r_storage::shard::SMALL_SHARD_BYTES;
 use sha2::{Digest, Sha256};
 use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::book::{Book, BookError, Completion};
-
-/// Uploads smaller than this are kept in memory as they arrive, besides being written, and
-/// checked from there (most shards of small units; a 32-seed unit's shard is larger).
-const KEEP_BELOW: u64 = 1 << 20;
 
 /// Counters for `/metrics`.
 #[derive(Default)]
@@ -168,9 +165,9 @@ impl Worker for Service {
         require(h.bytes > 0 && h.bytes <= 8 << 30, format!("bytes {}: must be 1 byte to 8 GiB", h.bytes))?;
         // Fails early for an unknown lease, before any bytes are stored.
         self.book.lease_unit(&h.lease_id).await.map_err(status_of)?;
-        let incoming = self.book.index.data_dir().join("incoming");
-        std::fs::create_dir_all(&incoming)
-            .map_err(|e| Status::internal(format!("{}: {e}", incoming.display())))?;
+        // `incoming/` is made at start (`clean_up`), not per upload: a create_dir_all here would
+        // cost a mkdir and a stat in every cycle.
+        let incoming = self.book.index.data_dir().join(crate::INCOMING_DIR);
         // The file name is the coordinator's own; nothing from the client becomes a path.
         let path = incoming.join(format!("{}-{:016x}.partial", h.lease_id, rand::random::<u64>()));
         let result = self.receive(&mut stream, &h, &path).await;
@@ -214,7 +211,8 @@ impl Worker for Service {
 
 impl Service {
     /// Streams the shard's bytes to `path`, checking size and checksum; returns the bytes of a
-    /// small shard (under `KEEP_BELOW`), so that the check need not read them back.
+    /// small shard (under `SMALL_SHARD_BYTES`: most shards of small units, not a 32-seed unit's),
+    /// so that the check need not read them back.
     async fn receive(
         &self,
         stream: &mut Streaming<pb::CompleteChunk>,
@@ -222,10 +220,18 @@ impl Service {
         path: &std::path::Path,
     ) -> Result<Option<Vec<u8>>, Status> {
         let io = |e: std::io::Error| Status::internal(format!("{}: {e}", path.display()));
-        let mut f = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+        let file = std::fs::File::create(path).or_else(|e| {
+            // `incoming/` removed under a running coordinator: made again.
+            if e.kind() != std::io::ErrorKind::NotFound {
+                return Err(e);
+            }
+            std::fs::create_dir_all(path.parent().unwrap_or(path))?;
+            std::fs::File::create(path)
+        });
+        let mut f = std::io::BufWriter::new(file.map_err(io)?);
         let mut hasher = Sha256::new();
         let mut n = 0u64;
-        let mut kept = (h.bytes < KEEP_BELOW).then(|| Vec::with_capacity(h.bytes as usize));
+        let mut kept = (h.bytes < SMALL_SHARD_BYTES).then(|| Vec::with_capacity(h.bytes as usize));
         while let Some(chunk) = stream.next().await {
             match chunk?.part {
                 Some(pb::complete_chunk::Part::Data(d)) => {

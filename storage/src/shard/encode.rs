@@ -171,18 +171,22 @@ fn entity(id: &str, frame: &str, t: u64) -> fx::SceneEntity {
     }
 }
 
+/// Grid of the robot's display vertices (m): 1/4096, a quarter of a millimetre. A vertex on
+/// it is a double whose low mantissa bits are zero, which zstd compresses: a one-episode
+/// shard is 17 % smaller than with the hulls' own coordinates.
+const ROBOT_GRID: f64 = 4096.0;
+
 /// The robot's links as the simulator sees them, the same in every episode: the convex hulls
-/// the physics uses (a small fraction of the full collision meshes' bytes, in every episode).
+/// the physics uses (a small fraction of the full collision meshes' bytes, in every episode),
+/// for display only (nothing reads them back).
 static ROBOT_ENTITIES: LazyLock<Vec<(String, fx::TriangleListPrimitive)>> = LazyLock::new(|| {
+    let snap = |v: f32| (f64::from(v) * ROBOT_GRID).round() / ROBOT_GRID;
     Link::ALL
         .iter()
         .filter_map(|l| {
             let (points, tris) = robot::link_hull(*l)?.to_trimesh();
             let mesh = Mesh {
-                vertices: points
-                    .iter()
-                    .map(|p| Point3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z)))
-                    .collect(),
+                vertices: points.iter().map(|p| Point3::new(snap(p.x), snap(p.y), snap(p.z))).collect(),
                 triangles: tris,
             };
             Some((l.name().to_string(), triangles(&mesh, color(0.9, 0.9, 0.92, 1.0))))

@@ -26,10 +26,10 @@ use crate::record::{Episode, EpisodeInfo, EpisodeOutcome, Geometry, Step, phase_
 /// allocate whatever its length fields claim.
 pub const MAX_RECORD_BYTES: usize = 256 << 20;
 
-/// Files up to this size are read into memory rather than mapped: for a small shard (the
-/// coordinator checks every upload, some of a few KB) a map's page faults and the unmap's
-/// TLB shootdown on every core cost more than copying the bytes.
-const READ_BELOW: u64 = 1 << 20;
+/// A small shard: read into memory rather than mapped (for the coordinator's checks of uploads
+/// of a few KB, a map's page faults and the unmap's TLB shootdown on every core cost more than
+/// copying the bytes), and kept in memory by the coordinator as it arrives.
+pub const SMALL_SHARD_BYTES: u64 = 1 << 20;
 
 /// A shard's bytes: mapped, or read when small.
 enum FileBytes {
@@ -60,7 +60,7 @@ fn map_file(path: &Path) -> Result<FileBytes> {
     use std::io::Read;
     let mut f = File::open(path).map_err(ShardError::io(path))?;
     let len = f.metadata().map_err(ShardError::io(path))?.len();
-    if len < READ_BELOW {
+    if len < SMALL_SHARD_BYTES {
         let mut v = Vec::with_capacity(len as usize);
         f.read_to_end(&mut v).map_err(ShardError::io(path))?;
         return Ok(FileBytes::Read(v));
