@@ -83,3 +83,30 @@ fn bench_expert_reports_s_t_as() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("empty"));
 }
+
+#[test]
+fn planner_parameters_reach_the_expert_and_bad_ones_are_named() {
+    // The default expert on this scene gets the object from the human...
+    let a = json(&["episode", "--seed", "180", "--format", "json"]);
+    assert!(a["release_frame"].is_u64(), "{a}");
+    // ...and one allowed no grasp to plan towards never does.
+    let b =
+        json(&["episode", "--seed", "180", "--planner-params", r#"{"max_grasps": 0}"#, "--format", "json"]);
+    assert!(b["release_frame"].is_null(), "{b}");
+    assert_ne!(b["status"], "success");
+    for args in [
+        &["episode", "--seed", "1", "--planner-params", r#"{"nope": 0}"#][..],
+        &["bench", "expert", "--seeds", "0..1", "--planner-params", "[1]"][..],
+        &["bench", "expert", "--seeds", "0..1", "--planner-params", "not json"][..],
+    ] {
+        let out = h2r(args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--planner-params"), "{args:?}: {err}");
+    }
+    let err = String::from_utf8_lossy(
+        &h2r(&["episode", "--seed", "1", "--planner-params", r#"{"nope": 0}"#]).stderr,
+    )
+    .into_owned();
+    assert!(err.contains("unknown key 'nope'"), "{err}");
+}

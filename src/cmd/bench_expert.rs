@@ -8,7 +8,7 @@ use anyhow::Context;
 use h2r_sim::batch::{Finished, run_scenes};
 use h2r_sim::config::SimConfig;
 use h2r_sim::episode::EpisodeOptions;
-use h2r_sim::expert::{Expert, ExpertParams, Variant};
+use h2r_sim::expert::{Expert, Variant};
 use h2r_sim::rules::{Outcome, metrics};
 use h2r_sim::scene::{Preset, Split};
 use serde::Serialize;
@@ -58,6 +58,10 @@ pub struct Args {
     scenes: SceneSetArgs,
     #[arg(long, default_value = "landmark")]
     planner: String,
+    /// The expert's parameters as a JSON object, e.g. '{"retreat_check": 0.15}' (missing keys
+    /// at their defaults), as `campaign create --planner-params` takes them.
+    #[arg(long, default_value = "{}")]
+    planner_params: String,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -103,6 +107,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             a.planner
         )
     })?;
+    let params = h2r_worker::policies::expert_params(variant, &a.planner_params)
+        .map_err(|e| anyhow::anyhow!("--planner-params '{}': {e}", a.planner_params))?;
     let (preset, ids, threads) = a.scenes.resolve()?;
     let cfg = SimConfig::default();
     let opts = EpisodeOptions { config: cfg.clone(), record: false };
@@ -113,7 +119,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         &ids,
         threads,
         &opts,
-        &|| Expert::new(ExpertParams { variant, ..Default::default() }),
+        &|| Expert::new(params.clone()),
         &|e: &Expert, _| e.plan_ms.clone(),
         &|| {
             if let Some(b) = &bar {

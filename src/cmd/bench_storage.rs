@@ -49,7 +49,7 @@ fn real_episodes() -> anyhow::Result<Vec<Episode>> {
     let mut out = Vec::new();
     for (seed, planner) in [(101, "landmark"), (202, "scripted"), (303, "landmark"), (404, "scripted")] {
         let scene = Arc::new(scene::synthesize(&preset, seed, &ObjectSource::Procedural)?);
-        let (mut policy, params) = super::episode::make_policy(planner)?;
+        let (mut policy, params) = super::episode::make_policy(planner, "{}")?;
         let opts = EpisodeOptions::default();
         let r = run_episode(scene.clone(), policy.as_mut(), &opts);
         let prov = Provenance { campaign: "bench".into(), planner_params_json: params, wall_time_s: 0.0 };

@@ -21,6 +21,9 @@ pub struct Args {
     /// object pose, for tests) or `idle` (never moves).
     #[arg(long, default_value = "landmark")]
     planner: String,
+    /// The expert's parameters as a JSON object (missing keys at their defaults).
+    #[arg(long, default_value = "{}")]
+    planner_params: String,
     /// Write the episode, every step with its point cloud, as a one-episode MCAP shard.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<std::path::PathBuf>,
@@ -58,13 +61,14 @@ struct Recorded {
     sha256: String,
 }
 
-/// The policy called `name` at its default parameters, and those parameters as JSON.
-pub fn make_policy(name: &str) -> anyhow::Result<(Box<dyn Policy>, String)> {
-    h2r_worker::policies::make_policy(name, "{}").map_err(|e| anyhow::anyhow!("--planner '{name}': {e}"))
+/// The policy called `name` with `params` (JSON), and its parameters as recorded.
+pub fn make_policy(name: &str, params: &str) -> anyhow::Result<(Box<dyn Policy>, String)> {
+    h2r_worker::policies::make_policy(name, params)
+        .map_err(|e| anyhow::anyhow!("--planner '{name}' --planner-params '{params}': {e}"))
 }
 
 pub fn run(a: Args) -> anyhow::Result<()> {
-    let (mut policy, params) = make_policy(&a.planner)?;
+    let (mut policy, params) = make_policy(&a.planner, &a.planner_params)?;
     let (preset, scene) = a.scene.synthesize()?;
     if let Some(p) = &a.record {
         check_record_path(p)?;

@@ -30,6 +30,9 @@ pub struct Args {
     benchmark: String,
     #[arg(long, default_value = "landmark")]
     planner: String,
+    /// The expert's parameters as a JSON object (missing keys at their defaults).
+    #[arg(long, default_value = "{}")]
+    planner_params: String,
     /// Worker tasks, one episode thread each (default: all cores).
     #[arg(long)]
     workers: Option<usize>,
@@ -59,8 +62,9 @@ struct Report {
 pub fn run(a: Args) -> anyhow::Result<()> {
     let range = crate::seeds::parse_range(&a.seeds)?;
     h2r_sim::scene::Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
-    h2r_worker::policies::make_policy(&a.planner, "{}")
-        .map_err(|e| anyhow::anyhow!("--planner {}: {e}", a.planner))?;
+    h2r_worker::policies::make_policy(&a.planner, &a.planner_params).map_err(|e| {
+        anyhow::anyhow!("--planner {} --planner-params '{}': {e}", a.planner, a.planner_params)
+    })?;
     let workers = a.workers.unwrap_or_else(cores);
     if workers == 0 {
         bail!("--workers must be at least 1");
@@ -78,7 +82,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             name: CAMPAIGN.into(),
             preset: a.benchmark.clone(),
             planner: a.planner.clone(),
-            planner_params: "{}".into(),
+            planner_params: a.planner_params.clone(),
             seed_start: range.start,
             seed_end: range.end,
             unit_size,
