@@ -79,6 +79,10 @@ fn bench_expert_reports_s_t_as() {
         .map(|k| v["outcomes"][k].as_u64().unwrap())
         .sum();
     assert_eq!(total, 2);
+    // Every success was handed over first; contacts after the hand-over are among both.
+    let (released, after) = (v["released"].as_u64().unwrap(), v["contact_after_release"].as_u64().unwrap());
+    assert!(v["outcomes"]["success"].as_u64().unwrap() <= released && released <= 2, "{v}");
+    assert!(after <= released && after <= v["outcomes"]["human_contact"].as_u64().unwrap(), "{v}");
     let out = h2r(&["bench", "expert", "--seeds", "5..5"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("empty"));

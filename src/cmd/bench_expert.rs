@@ -9,7 +9,7 @@ use h2r_sim::batch::{Finished, run_scenes};
 use h2r_sim::config::SimConfig;
 use h2r_sim::episode::EpisodeOptions;
 use h2r_sim::expert::{Expert, Variant};
-use h2r_sim::rules::{Outcome, metrics};
+use h2r_sim::rules::{Outcome, Status, metrics};
 use h2r_sim::scene::{Preset, Split};
 use serde::Serialize;
 
@@ -90,6 +90,11 @@ pub struct Report {
     pub mean_time_s: f64,
     pub average_success: f64,
     pub outcomes: Outcomes,
+    /// Episodes in which the human let go of the object to the robot (a grasp reached),
+    /// whatever came after, and of those the ones ended by touching the human afterwards (in
+    /// the close or the standard retreat).
+    pub released: usize,
+    pub contact_after_release: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub plan_ms: Option<PlanMs>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -170,6 +175,9 @@ pub fn report<T>(
 ) -> Report {
     let outcomes: Vec<Outcome> = results.iter().map(|r| r.result.outcome).collect();
     let m = metrics(&outcomes, cfg.physics_dt, cfg.max_frames());
+    let released: Vec<&Finished<T>> = results.iter().filter(|r| r.result.release.is_some()).collect();
+    let contact_after_release =
+        released.iter().filter(|r| r.result.outcome.status == Status::HumanContact).count();
     Report {
         n: m.n,
         benchmark: benchmark.to_string(),
@@ -184,6 +192,8 @@ pub fn report<T>(
             object_drop: m.object_drop,
             timeout: m.timeout,
         },
+        released: released.len(),
+        contact_after_release,
         plans: None,
         plan_ms: None,
         episode_wall_s_mean: results.iter().map(|r| r.wall_s).sum::<f64>() / results.len().max(1) as f64,
@@ -204,6 +214,10 @@ pub fn print_table(r: &Report) {
     println!(
         "  success {}  human contact {}  object drop {}  timeout {}",
         r.outcomes.success, r.outcomes.human_contact, r.outcomes.object_drop, r.outcomes.timeout
+    );
+    println!(
+        "  the human let go in {} episodes, {} of them ended by touching the human after",
+        r.released, r.contact_after_release
     );
     if let (Some(p), Some(n)) = (&r.plan_ms, r.plans) {
         println!("  plan {:.2} ms median, {:.2} ms p99 over {n} plans", p.p50, p.p99);
