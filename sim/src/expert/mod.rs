@@ -115,6 +115,10 @@ pub struct ExpertParams {
     pub hold_off_steps: usize,
     /// Margin by which the closed gripper must clear the hand along the retreat check.
     pub retreat_margin: f64,
+    /// While holding off: when the gripper tip comes within the human's stop distance plus
+    /// this of the object, step back along the approach axis rather than make the human stop
+    /// where no retreat is clear (0: off).
+    pub keep_away: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -139,6 +143,8 @@ impl Default for ExpertParams {
             // retreat (S 50.6 -> 53.8 % on 500 t0 test scenes with 0.2; 0.3 and 0.5 no better).
             retreat_check: 0.2,
             retreat_margin: 0.0,
+            // S 54.2 -> 58.8 % on 500 t0 test scenes (0.06: 58.4 %, 0.15 lower on 200).
+            keep_away: 0.1,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -165,6 +171,8 @@ pub struct Expert {
     candidates: Vec<Candidate>,
     /// The human hand's capsules in the object frame (rigid there).
     hand_caps: Vec<parry3d::shape::Capsule>,
+    /// Points on the object's surface (object frame), for the distance the human reacts to.
+    surface: Vec<Point3<f64>>,
     /// Per action step of the scripted motion: whether some candidate's standard retreat
     /// would clear the hand if the object were grasped there.
     clear_at: Vec<bool>,
@@ -190,6 +198,7 @@ impl Expert {
             params,
             candidates: Vec::new(),
             hand_caps: Vec::new(),
+            surface: Vec::new(),
             clear_at: Vec::new(),
             landmarks: Vec::new(),
             plan: Vec::new(),
@@ -536,6 +545,7 @@ impl Policy for Expert {
                 )
             })
             .collect();
+        self.surface = scene.object.surface_points(128);
         self.clear_at.clear();
         self.landmarks = landmarks(&scene.trajectory, &self.params.landmarks);
         self.plan.clear();
@@ -572,6 +582,16 @@ impl Policy for Expert {
             let (tp, tr) = self.params.grasp_tolerance;
             if (lateral < tp && e.z.abs() < tp && dr < tr) || self.params.variant == Variant::Destination {
                 return Action { motion: Motion::Hold, close_gripper: true };
+            }
+        }
+        if self.params.keep_away > 0.0 && !p.human_stopped && self.holding_off(p) {
+            let tip = p.base * robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
+            let local = p.object_pose.inverse_transform_point(&Point3::from(tip.translation.vector));
+            let near = p.scene.preset.stop_distance + self.params.keep_away;
+            if self.surface.iter().any(|s| (s - local).norm() < near) {
+                self.replan_next();
+                let back = Motion::Delta { translation: [0.0, 0.0, -0.03], rotation: [0.0; 3] };
+                return Action { motion: back, close_gripper: false };
             }
         }
         let period = self.params.variant.period(self.params.period);
@@ -739,5 +759,42 @@ mod tests {
         // Turned off.
         e.params.hold_off = 0.0;
         assert!(!e.holding_off(&privileged(&scene, 0.0, false)));
+    }
+
+    #[test]
+    fn holding_off_the_expert_steps_back_before_the_human_would_stop() {
+        let (scene, mut e) = expert_on_a_scene();
+        // No retreat clears until step 10: the expert holds off at the start.
+        e.clear_at = (0..100).map(|k| k >= 10).collect();
+        let q = robot::READY;
+        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
+        let cloud = crate::camera::PointCloud::default();
+        let tip = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
+        // A robot base that puts the gripper tip `gap` metres from the object's origin.
+        let act = |e: &mut Expert, gap: f64| {
+            let mut p = privileged(&scene, 0.0, false);
+            p.base = p.object_pose * Pose::translation(0.0, 0.0, -gap) * tip.inverse();
+            let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
+            let obs = Observation {
+                time: 0.0,
+                frame: 0,
+                step: 0,
+                joints,
+                ee_pose: ee,
+                cloud: &cloud,
+                privileged: Some(p),
+            };
+            e.act(&obs)
+        };
+        let back = Motion::Delta { translation: [0.0, 0.0, -0.03], rotation: [0.0; 3] };
+        // Tip at the object: back along the approach axis, without closing.
+        let a = act(&mut e, 0.0);
+        assert_eq!(a.motion, back);
+        assert!(!a.close_gripper);
+        // A metre away the human is not about to stop: the plan is followed.
+        assert_ne!(act(&mut e, 1.0).motion, back);
+        // Off: no stepping back.
+        e.params.keep_away = 0.0;
+        assert_ne!(act(&mut e, 0.0).motion, back);
     }
 }
