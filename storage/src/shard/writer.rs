@@ -82,6 +82,9 @@ impl ShardWriter {
         let options = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(opts.zstd_level)
+            // On the writer's own thread: mcap's default, a zstd worker per core, spawns threads
+            // for every shard that compete with the episode threads already using every core.
+            .compression_threads(0)
             .chunk_size(Some(opts.chunk_size))
             .profile("h2r")
             .disable_seeking(true);
