@@ -175,9 +175,9 @@ pub fn report<T>(
 ) -> Report {
     let outcomes: Vec<Outcome> = results.iter().map(|r| r.result.outcome).collect();
     let m = metrics(&outcomes, cfg.physics_dt, cfg.max_frames());
-    let released: Vec<&Finished<T>> = results.iter().filter(|r| r.result.release.is_some()).collect();
+    let released = results.iter().filter(|r| r.result.release.is_some());
     let contact_after_release =
-        released.iter().filter(|r| r.result.outcome.status == Status::HumanContact).count();
+        released.clone().filter(|r| r.result.outcome.status == Status::HumanContact).count();
     Report {
         n: m.n,
         benchmark: benchmark.to_string(),
@@ -192,7 +192,7 @@ pub fn report<T>(
             object_drop: m.object_drop,
             timeout: m.timeout,
         },
-        released: released.len(),
+        released: released.count(),
         contact_after_release,
         plans: None,
         plan_ms: None,

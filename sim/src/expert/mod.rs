@@ -21,7 +21,7 @@ use crate::hand::HandCapsule;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged};
 use crate::robot::{self, FINGER_MAX, IkOptions, Joints};
-use crate::scene::{Scene, TABLE_HEIGHT};
+use crate::scene::{Scene, SurfaceProximity, TABLE_HEIGHT};
 use crate::world::{TABLE_CENTRE, TABLE_HALF};
 
 /// The action period (HandoverSim holds each action for 0.13 s).
@@ -119,6 +119,8 @@ pub struct ExpertParams {
     /// this of the object, step back along the approach axis rather than make the human stop
     /// where no retreat is clear (0: off).
     pub keep_away: f64,
+    /// How far the gripper steps back along its approach axis when it keeps away (metres).
+    pub step_back: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -145,6 +147,7 @@ impl Default for ExpertParams {
             retreat_margin: 0.0,
             // S 54.2 -> 58.8 % on 500 t0 test scenes (0.06: 58.4 %, 0.15 lower on 200).
             keep_away: 0.1,
+            step_back: 0.03,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -171,8 +174,8 @@ pub struct Expert {
     candidates: Vec<Candidate>,
     /// The human hand's capsules in the object frame (rigid there).
     hand_caps: Vec<parry3d::shape::Capsule>,
-    /// Points on the object's surface (object frame), for the distance the human reacts to.
-    surface: Vec<Point3<f64>>,
+    /// The object's surface as the human's stop rule measures it.
+    surface: SurfaceProximity,
     /// Per action step of the scripted motion: whether some candidate's standard retreat
     /// would clear the hand if the object were grasped there.
     clear_at: Vec<bool>,
@@ -198,7 +201,7 @@ impl Expert {
             params,
             candidates: Vec::new(),
             hand_caps: Vec::new(),
-            surface: Vec::new(),
+            surface: SurfaceProximity::default(),
             clear_at: Vec::new(),
             landmarks: Vec::new(),
             plan: Vec::new(),
@@ -545,7 +548,7 @@ impl Policy for Expert {
                 )
             })
             .collect();
-        self.surface = scene.object.surface_points(128);
+        self.surface = SurfaceProximity::new(&scene.object);
         self.clear_at.clear();
         self.landmarks = landmarks(&scene.trajectory, &self.params.landmarks);
         self.plan.clear();
@@ -586,11 +589,12 @@ impl Policy for Expert {
         }
         if self.params.keep_away > 0.0 && !p.human_stopped && self.holding_off(p) {
             let tip = p.base * robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
-            let local = p.object_pose.inverse_transform_point(&Point3::from(tip.translation.vector));
+            let tip = Point3::from(tip.translation.vector);
             let near = p.scene.preset.stop_distance + self.params.keep_away;
-            if self.surface.iter().any(|s| (s - local).norm() < near) {
+            if self.surface.within(&p.object_pose, &tip, near) {
                 self.replan_next();
-                let back = Motion::Delta { translation: [0.0, 0.0, -0.03], rotation: [0.0; 3] };
+                let back = [0.0, 0.0, -self.params.step_back];
+                let back = Motion::Delta { translation: back, rotation: [0.0; 3] };
                 return Action { motion: back, close_gripper: false };
             }
         }
@@ -786,7 +790,7 @@ mod tests {
             };
             e.act(&obs)
         };
-        let back = Motion::Delta { translation: [0.0, 0.0, -0.03], rotation: [0.0; 3] };
+        let back = Motion::Delta { translation: [0.0, 0.0, -e.params.step_back], rotation: [0.0; 3] };
         // Tip at the object: back along the approach axis, without closing.
         let a = act(&mut e, 0.0);
         assert_eq!(a.motion, back);

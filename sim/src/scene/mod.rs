@@ -5,6 +5,7 @@ mod bezier;
 mod cache;
 mod playback;
 mod preset;
+mod proximity;
 #[cfg(test)]
 mod tests;
 mod trajectory;
@@ -13,6 +14,7 @@ pub use bezier::Bezier;
 pub use cache::SceneCache;
 pub use playback::Playback;
 pub use preset::{Behaviour, DEFAULT_ENDPOINTS, Preset, PresetError, TABLE_HEIGHT, TrajectoryParams};
+pub use proximity::SurfaceProximity;
 pub use trajectory::{Segment, Trajectory};
 
 use std::sync::Arc;

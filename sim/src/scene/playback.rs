@@ -2,7 +2,7 @@
 
 use nalgebra::Point3;
 
-use super::{Behaviour, Scene};
+use super::{Behaviour, Scene, SurfaceProximity};
 use crate::math::Pose;
 
 /// The human's state during an episode. Call [`Playback::update`] once per control step with
@@ -11,24 +11,18 @@ use crate::math::Pose;
 pub struct Playback {
     behaviour: Behaviour,
     stop_distance: f64,
-    /// Object surface points (object frame) that the stop rule measures against.
-    points: Vec<Point3<f64>>,
-    bounding_radius: f64,
+    surface: SurfaceProximity,
     /// The motion time at which the human stopped for good.
     stopped_at: Option<f64>,
     motion_time: f64,
 }
-
-/// How many of the object's surface points the reactive rule checks.
-const STOP_POINTS: usize = 512;
 
 impl Playback {
     pub fn new(scene: &Scene) -> Playback {
         Playback {
             behaviour: scene.preset.behaviour,
             stop_distance: scene.preset.stop_distance,
-            points: scene.object.surface_points(STOP_POINTS),
-            bounding_radius: scene.object.bounding_radius(),
+            surface: SurfaceProximity::new(&scene.object),
             stopped_at: None,
             motion_time: 0.0,
         }
@@ -46,21 +40,11 @@ impl Playback {
         if self.behaviour == Behaviour::Reactive
             && self.stopped_at.is_none()
             && let Some(tip) = tip
-            && self.within_stop_distance(&scene.object_pose(tau), tip)
+            && self.surface.within(&scene.object_pose(tau), tip, self.stop_distance)
         {
             self.stopped_at = Some(tau);
         }
         tau
-    }
-
-    fn within_stop_distance(&self, object_pose: &Pose, tip: &Point3<f64>) -> bool {
-        let local = object_pose.inverse_transform_point(tip);
-        let far = local.coords.norm() - self.bounding_radius;
-        if far > self.stop_distance {
-            return false;
-        }
-        let d2 = self.stop_distance * self.stop_distance;
-        self.points.iter().any(|p| (p - local).norm_squared() <= d2)
     }
 
     pub fn stopped_at(&self) -> Option<f64> {
