@@ -54,11 +54,24 @@ pub struct GraspParams {
     pub depth: (f64, f64),
     /// Two grasps closer than this (metres, radians) are the same grasp.
     pub distinct: (f64, f64),
+    /// With fewer grasps than `few` after `max_samples`, another round of as many samples
+    /// with the contacts at `deep_depth`, further towards the fingertips: a round object as
+    /// wide as the open gripper fits between the fingers only with the palm further back.
+    pub few: usize,
+    pub deep_depth: (f64, f64),
 }
 
 impl Default for GraspParams {
     fn default() -> Self {
-        GraspParams { target: 150, max_samples: 10000, mu: 0.5, depth: (0.085, 0.1), distinct: (0.01, 0.26) }
+        GraspParams {
+            target: 150,
+            max_samples: 10000,
+            mu: 0.5,
+            depth: (0.085, 0.1),
+            distinct: (0.01, 0.26),
+            few: 8,
+            deep_depth: (0.1, 0.108),
+        }
     }
 }
 
@@ -170,42 +183,51 @@ pub fn grasp_set_with(object: &Object, params: &GraspParams) -> GraspSet {
     let cone = params.mu.atan();
     let mut grasps: Vec<Grasp> = Vec::new();
     let mut samples = 0;
-    while samples < params.max_samples && grasps.len() < params.target {
-        samples += 1;
-        let (p1, n1) = s.surface_point(&mut r);
-        let d = -n1;
-        let Some((width, p2, n2)) = s.through(&p1, &d) else { continue };
-        if !(0.003..=MAX_WIDTH).contains(&width) {
-            continue;
+    for round in 0..2 {
+        let depth = match round {
+            0 => params.depth,
+            _ if grasps.len() < params.few => params.deep_depth,
+            _ => break,
+        };
+        let mut drawn = 0;
+        while drawn < params.max_samples && grasps.len() < params.target {
+            drawn += 1;
+            samples += 1;
+            let (p1, n1) = s.surface_point(&mut r);
+            let d = -n1;
+            let Some((width, p2, n2)) = s.through(&p1, &d) else { continue };
+            if !(0.003..=MAX_WIDTH).contains(&width) {
+                continue;
+            }
+            // Both contact normals must lie inside the friction cone of the closing line.
+            let align = n2.dot(&d).clamp(-1.0, 1.0);
+            if align.acos() > cone {
+                continue;
+            }
+            let y = d;
+            let x0 = math::any_perpendicular(&y).into_inner();
+            let roll = r.random_range(0.0..std::f64::consts::TAU);
+            let z = UnitQuaternion::from_axis_angle(&Unit::new_unchecked(y), roll) * x0;
+            let rot = math::rotation_from_zy(&z, &y);
+            let centre = nalgebra::center(&p1, &p2);
+            let depth = r.random_range(depth.0..=depth.1);
+            let pose = Pose::from_parts(Translation3::from(centre.coords - z * depth), rot);
+            // The open gripper must miss the object, with a margin in front of the palm: a palm
+            // resting on the surface pushes the object as the fingers close.
+            if s.collides(&pose) || s.collides(&(pose * Pose::translation(0.0, 0.0, PALM_CLEARANCE))) {
+                continue;
+            }
+            if grasps.iter().any(|g| same_grasp(&g.pose, &pose, params.distinct)) {
+                continue;
+            }
+            let x = rot * Vector3::x();
+            let area = s.contact_area(&p1, &d, width, &x, &z);
+            let align_score = ((align - cone.cos()) / (1.0 - cone.cos())).clamp(0.0, 1.0);
+            let com = (centre.coords - y * y.dot(&centre.coords)).norm();
+            let com_score = (1.0 - com / 0.05).clamp(0.0, 1.0);
+            let score = 0.5 * align_score + 0.3 * area + 0.2 * com_score;
+            grasps.push(Grasp { pose, width, score, contacts: [p1, p2] });
         }
-        // Both contact normals must lie inside the friction cone of the closing line.
-        let align = n2.dot(&d).clamp(-1.0, 1.0);
-        if align.acos() > cone {
-            continue;
-        }
-        let y = d;
-        let x0 = math::any_perpendicular(&y).into_inner();
-        let roll = r.random_range(0.0..std::f64::consts::TAU);
-        let z = UnitQuaternion::from_axis_angle(&Unit::new_unchecked(y), roll) * x0;
-        let rot = math::rotation_from_zy(&z, &y);
-        let centre = nalgebra::center(&p1, &p2);
-        let depth = r.random_range(params.depth.0..=params.depth.1);
-        let pose = Pose::from_parts(Translation3::from(centre.coords - z * depth), rot);
-        // The open gripper must miss the object, with a margin in front of the palm: a palm
-        // resting on the surface pushes the object as the fingers close.
-        if s.collides(&pose) || s.collides(&(pose * Pose::translation(0.0, 0.0, PALM_CLEARANCE))) {
-            continue;
-        }
-        if grasps.iter().any(|g| same_grasp(&g.pose, &pose, params.distinct)) {
-            continue;
-        }
-        let x = rot * Vector3::x();
-        let area = s.contact_area(&p1, &d, width, &x, &z);
-        let align_score = ((align - cone.cos()) / (1.0 - cone.cos())).clamp(0.0, 1.0);
-        let com = (centre.coords - y * y.dot(&centre.coords)).norm();
-        let com_score = (1.0 - com / 0.05).clamp(0.0, 1.0);
-        let score = 0.5 * align_score + 0.3 * area + 0.2 * com_score;
-        grasps.push(Grasp { pose, width, score, contacts: [p1, p2] });
     }
     grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
     GraspSet { object_index: object.index, grasps, samples }
@@ -294,6 +316,27 @@ mod tests {
         let n = 24;
         let rich = (0..n).filter(|&i| grasp_set(&procedural(i)).grasps.len() >= 100).count();
         assert!(rich * 4 >= n as usize * 3, "{rich}/{n}");
+    }
+
+    #[test]
+    fn an_object_as_wide_as_the_open_gripper_is_grasped_with_deeper_contacts() {
+        // Object 459: an ellipsoid 6.9 x 9.3 x 8.5 cm, too fat everywhere for the palm to stay
+        // clear with the contacts at the pads' middle.
+        let o = procedural(459);
+        let shallow = grasp_set_with(&o, &GraspParams { few: 0, ..Default::default() });
+        assert!(shallow.grasps.is_empty(), "{} grasps", shallow.grasps.len());
+        let set = grasp_set(&o);
+        assert!(!set.grasps.is_empty());
+        let (lo, hi) = GraspParams::default().deep_depth;
+        for g in &set.grasps {
+            let centre = nalgebra::center(&g.contacts[0], &g.contacts[1]);
+            let z = g.pose.inverse_transform_point(&centre).z;
+            assert!(z >= lo - 1e-9 && z <= hi + 1e-9, "contacts at depth {z}");
+        }
+        // An object with a full set never draws the second round.
+        let rich = procedural(5);
+        let plain = grasp_set_with(&rich, &GraspParams { few: 0, ..Default::default() });
+        assert_eq!(serde_json::to_string(&plain).unwrap(), serde_json::to_string(&grasp_set(&rich)).unwrap());
     }
 
     #[test]

@@ -244,17 +244,26 @@ impl DistanceField {
 /// free cone are rejected, and so are those that leave fewer than `needed` by the caller's
 /// `robot_clear` count (the scene counts the robot grasps left clear). If none passes every
 /// check, the passing attempt with the highest count is returned, else the best-graded one.
+///
+/// When the random directions leave too few robot grasps clear (a small object the hand
+/// covers), a second round places the palm opposite one of `offered` (approach directions of
+/// robot grasps, object frame), the way a person offers an object: held from behind, its
+/// front free. Scenes that the first round serves are drawn exactly as without the second.
 pub fn sample_grasp<R: Rng>(
     object: &Object,
     robot_clear: &dyn Fn(&HandGrasp) -> usize,
     needed: usize,
+    offered: &[Vector3<f64>],
     rng: &mut R,
 ) -> HandGrasp {
     let field = DistanceField::new(object);
     let side = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
     let mut best: Option<((i32, usize), HandGrasp)> = None;
-    for _ in 0..48 {
-        let g = attempt(object, &field, side, rng);
+    let rounds = if offered.is_empty() { 1 } else { 2 };
+    for k in 0..ATTEMPTS_PER_ROUND * rounds {
+        // The palm sits on the side an offered grasp approaches towards, facing it.
+        let direction = (k >= ATTEMPTS_PER_ROUND).then(|| offered[rng.random_range(0..offered.len())]);
+        let g = attempt(object, &field, side, direction, rng);
         let score = grade(&g);
         // Counted only for attempts that pass the rest (it costs a grasp-set sweep).
         let clear = if score >= 100 { robot_clear(&g) } else { 0 };
@@ -270,6 +279,9 @@ pub fn sample_grasp<R: Rng>(
     }
     best.expect("at least one attempt").1
 }
+
+/// Holding-grasp attempts per round of [`sample_grasp`].
+const ATTEMPTS_PER_ROUND: usize = 48;
 
 /// 100 or more when the grasp passes every check; lower grades rank the failures.
 fn grade(g: &HandGrasp) -> i32 {
@@ -290,9 +302,19 @@ fn grade(g: &HandGrasp) -> i32 {
     s
 }
 
-fn attempt<R: Rng>(object: &Object, field: &DistanceField, side: Side, rng: &mut R) -> HandGrasp {
+/// One holding grasp with the palm on the `direction` side of the object (random if none).
+fn attempt<R: Rng>(
+    object: &Object,
+    field: &DistanceField,
+    side: Side,
+    direction: Option<Vector3<f64>>,
+    rng: &mut R,
+) -> HandGrasp {
     let scale = rng.random_range(0.9..=1.1);
-    let d = math::random_unit_vector(rng).into_inner();
+    let d = match direction {
+        Some(d) => d.normalize(),
+        None => math::random_unit_vector(rng).into_inner(),
+    };
     let roll_y = math::any_perpendicular(&d).into_inner();
     let roll = rng.random_range(0.0..std::f64::consts::TAU);
     let y = Rotation3::from_axis_angle(&Unit::new_unchecked(d), roll) * roll_y;
@@ -438,17 +460,45 @@ mod tests {
             n
         };
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let g = sample_grasp(&o, &count, usize::MAX, &mut rng);
+        let g = sample_grasp(&o, &count, usize::MAX, &[], &mut rng);
         let seen = counted.borrow().clone();
         assert!(seen.len() > 1, "{} attempts passed the hand's checks", seen.len());
         assert_eq!(count(&g), *seen.iter().max().unwrap());
         // With a reachable count the first acceptable attempt is taken, as before.
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let first = sample_grasp(&o, &|_| 0, 0, &mut rng);
+        let first = sample_grasp(&o, &|_| 0, 0, &[], &mut rng);
         assert_eq!(first.object_to_hand, {
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-            sample_grasp(&o, &|_| 1, 1, &mut rng).object_to_hand
+            sample_grasp(&o, &|_| 1, 1, &[], &mut rng).object_to_hand
         });
+    }
+
+    #[test]
+    fn a_second_round_holds_the_object_from_behind_an_offered_grasp() {
+        // Counted: hands that leave the object's +x side free (free direction within 0.1 rad
+        // of +x), which random palm directions hardly ever do. Offered a grasp approaching
+        // along -x (the gripper coming from +x), the second round puts the palm on -x.
+        let u = Vector3::x();
+        let count = |g: &HandGrasp| usize::from(g.free_direction.dot(&u) > 0.1f64.cos());
+        for i in 0..3 {
+            let o = procedural(i);
+            let draw = |offered: &[Vector3<f64>]| {
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+                sample_grasp(&o, &count, 1, offered, &mut rng)
+            };
+            assert_eq!(count(&draw(&[])), 0, "{}", o.name);
+            let h = draw(&[-u]);
+            assert_eq!(count(&h), 1, "{}", o.name);
+            assert!(grade(&h) >= 100, "{}: the hand's own checks still pass", o.name);
+            // A count the first round meets: the offer changes nothing.
+            let any = |_: &HandGrasp| 1;
+            let mut a = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            let mut b = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            assert_eq!(
+                sample_grasp(&o, &any, 1, &[], &mut a).object_to_hand,
+                sample_grasp(&o, &any, 1, &[-u], &mut b).object_to_hand
+            );
+        }
     }
 
     #[test]
@@ -458,7 +508,7 @@ mod tests {
         for i in 0..n {
             let o = procedural(i);
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i);
-            let g = sample_grasp(&o, &|_| 0, 0, &mut rng);
+            let g = sample_grasp(&o, &|_| 0, 0, &[], &mut rng);
             // Recompute independently of the sampler's own bookkeeping.
             let field = DistanceField::new(&o);
             let caps = g.capsules_in_object();

@@ -127,7 +127,8 @@ pub fn synthesize_hand(preset: &Preset, index: &SceneIndex, object: &Object, gra
         rng::stream(&format!("{}/hand", preset.scene_family), &[index.object_index, index.trajectory_index]);
     let needed = MIN_CLEAR_ROBOT_GRASPS.min(grasps.grasps.len());
     let robot_clear = |h: &HandGrasp| grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len();
-    hand::sample_grasp(object, &robot_clear, needed, &mut r)
+    let offered: Vec<_> = grasps.grasps.iter().map(|g| g.pose.rotation * nalgebra::Vector3::z()).collect();
+    hand::sample_grasp(object, &robot_clear, needed, &offered, &mut r)
 }
 
 /// A whole scene, with the object taken from `objects` (callers may cache objects and their

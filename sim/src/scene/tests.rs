@@ -242,7 +242,7 @@ fn unconstrained_hand(preset: &Preset, scene: &Scene) -> HandGrasp {
         &format!("{}/hand", preset.scene_family),
         &[scene.index.object_index, scene.index.trajectory_index],
     );
-    hand::sample_grasp(&scene.object, &|_| 0, 0, &mut r)
+    hand::sample_grasp(&scene.object, &|_| 0, 0, &[], &mut r)
 }
 
 #[test]
