@@ -247,8 +247,10 @@ impl Expert {
             v if v.foresight() => {
                 let ahead = tau + self.params.period as f64 * STEP_DT;
                 let t = next_after(&self.landmarks, tau).map_or(ahead, |l| l.min(ahead));
-                // Where no grasp's retreat would clear the hand, aim at the first moment
-                // ahead where one does: meeting the object earlier stops the human there.
+                // Where the object comes to rest unclear, meet it late in a clear window.
+                // Otherwise, where no grasp's retreat would clear the hand at the target, aim
+                // at the first moment ahead where one does: meeting the object earlier stops
+                // the human there.
                 if let Some(w) = self.window_end(tau) {
                     w
                 } else {
