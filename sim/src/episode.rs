@@ -123,6 +123,26 @@ pub fn hand_ik(world: &World, target_world: &Pose) -> Option<Joints> {
     robot::hand_ik_in_world(world.base(), target_world, &world.q)
 }
 
+/// The retreat's step: the IK descent from the current joints, exact or else position first,
+/// accepted where it ends within `RETREAT_NEAR` of the target. No random restarts: a restart's
+/// solution on another branch of the arm is a swing through other hand poses (it carried
+/// objects away from the goal). Inexact, because near the elbow's limit the hand cannot keep
+/// its orientation and holding still there left the object in the gripper until the episode
+/// timed out (HandoverSim's IK answers with its nearest solution too).
+fn retreat_ik(base: &Pose, q: &Joints, target_world: &Pose) -> Option<Joints> {
+    let target = base.inverse() * target_world;
+    let (position, rotation) = RETREAT_NEAR;
+    // Exact where it can be, else position first (the goal is a position).
+    [1.0, 0.01].into_iter().find_map(|rotation_weight| {
+        let o = robot::IkOptions { restarts: 0, rotation_weight, ..Default::default() };
+        let s = robot::solve_ik(&target, q, &o);
+        (s.converged || (s.position_error <= position && s.rotation_error <= rotation)).then_some(s.q)
+    })
+}
+
+/// How near (metres, radians) the retreat's inexact IK must come to its target.
+const RETREAT_NEAR: (f64, f64) = (0.005, 0.3);
+
 /// Runs `policy` on `scene` until an outcome.
 pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOptions) -> EpisodeResult {
     let cfg = &opts.config;
@@ -176,7 +196,7 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
                     to_goal
                 };
                 let target = Pose::from_parts(Translation3::from(ee.translation.vector + d), ee.rotation);
-                match hand_ik(&world, &target) {
+                match retreat_ik(world.base(), &world.q, &target) {
                     Some(q) => Action { motion: Motion::Joints(q), close_gripper: false },
                     None => Action::hold(),
                 }
@@ -236,5 +256,33 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
         time_s: world.time(),
         policy: policy.name(),
         records,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::LOWER;
+
+    #[test]
+    fn the_retreat_steps_on_where_the_hand_cannot_keep_its_orientation() {
+        // The elbow folded to its limit; 3 cm along -x is out of reach at this orientation.
+        let base = Pose::translation(0.2, -0.1, 0.7);
+        let q = [-0.11, -1.36, -1.13, LOWER[3], 1.32, 2.07, 1.27];
+        let mut target = base * robot::fk_link(&q, Link::Hand, 0.0);
+        target.translation.vector.x -= 0.03;
+        let exact = robot::solve_ik(
+            &(base.inverse() * target),
+            &q,
+            &robot::IkOptions { restarts: 0, ..Default::default() },
+        );
+        assert!(!exact.converged);
+        let step = retreat_ik(&base, &q, &target).expect("a step");
+        let reached = base * robot::fk_link(&step, Link::Hand, 0.0);
+        assert!((reached.translation.vector - target.translation.vector).norm() <= RETREAT_NEAR.0);
+        assert!(reached.rotation.angle_to(&target.rotation) <= RETREAT_NEAR.1);
+        // Where nothing near is reachable, the arm holds.
+        let far = Pose::translation(3.0, 0.0, 0.7);
+        assert!(retreat_ik(&base, &q, &far).is_none());
     }
 }

@@ -282,7 +282,12 @@ fn the_pads_hold_what_bare_fingers_let_turn_out() {
                 dropped[k].push(object);
             }
         }
-        assert!(held[1] || !held[0], "object {object}: held by bare fingers, dropped with pads");
+        // (The pads are thicker than the bare hulls: where the human's fingers are near, they
+        // may touch them where bare fingers do not; that is not the pads' hold failing.)
+        assert!(
+            !(held[0] && dropped[1].contains(&object)),
+            "object {object}: held by bare fingers, dropped with pads"
+        );
     }
     assert!(
         dropped[1].len() < dropped[0].len(),

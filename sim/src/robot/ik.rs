@@ -20,6 +20,9 @@ pub struct IkOptions {
     pub restarts: usize,
     /// Seed of the restart stream: the same call gives the same answer.
     pub seed: u64,
+    /// Weight of the rotation error against the position error (metres per radian) in the
+    /// descent: below 1, position first.
+    pub rotation_weight: f64,
 }
 
 impl Default for IkOptions {
@@ -31,6 +34,7 @@ impl Default for IkOptions {
             max_iterations: 100,
             restarts: 50,
             seed: 0,
+            rotation_weight: 1.0,
         }
     }
 }
@@ -72,18 +76,45 @@ fn descend(target: &Pose, mut q: Joints, o: &IkOptions) -> (Joints, f64, f64, us
             checkpoint = err;
         }
         it += 1;
-        let j: super::kinematics::Jac = jacobian_from_fk(&f, o.link);
+        let mut j: super::kinematics::Jac = jacobian_from_fk(&f, o.link);
+        let mut e = e;
+        if o.rotation_weight != 1.0 {
+            for r in 3..6 {
+                e[r] *= o.rotation_weight;
+                for c in 0..NUM_JOINTS {
+                    j[(r, c)] *= o.rotation_weight;
+                }
+            }
+        }
         let energy = 0.5 * e.norm_squared();
         let lambda = energy + 1e-6;
-        let mut a: SMatrix<f64, 7, 7> = j.transpose() * j;
-        for i in 0..NUM_JOINTS {
-            a[(i, i)] += lambda;
+        // Joints at a limit that the step would push past it are left out and the step solved
+        // again without them: clamped afterwards, they would spend the step and stall the
+        // descent short of targets the other joints reach.
+        let mut dq = SVector::<f64, 7>::zeros();
+        for _ in 0..NUM_JOINTS {
+            let mut a: SMatrix<f64, 7, 7> = j.transpose() * j;
+            for i in 0..NUM_JOINTS {
+                a[(i, i)] += lambda;
+            }
+            let g = j.transpose() * e;
+            let Some(chol) = a.cholesky() else {
+                return (q, pe, re, it);
+            };
+            dq = chol.solve(&g);
+            let pinned: Vec<usize> = (0..NUM_JOINTS)
+                .filter(|&i| {
+                    j.column(i).iter().any(|v| *v != 0.0)
+                        && ((q[i] <= LOWER[i] && dq[i] < 0.0) || (q[i] >= UPPER[i] && dq[i] > 0.0))
+                })
+                .collect();
+            if pinned.is_empty() {
+                break;
+            }
+            for i in pinned {
+                j.column_mut(i).fill(0.0);
+            }
         }
-        let g = j.transpose() * e;
-        let Some(chol) = a.cholesky() else {
-            return (q, pe, re, it);
-        };
-        let dq = chol.solve(&g);
         for i in 0..NUM_JOINTS {
             q[i] += dq[i];
         }
@@ -179,6 +210,34 @@ mod tests {
         assert!(s.converged);
         // Redundancy leaves a circle of solutions; the one found stays by the seed.
         assert!(joint_distance(&s.q, &seed) <= 1.5 * joint_distance(&q, &seed), "{:?}", s.q);
+    }
+
+    #[test]
+    fn a_target_with_a_joint_at_its_limit_is_reached_from_a_seed_at_that_limit() {
+        // The elbow folded as far as it goes, in the target and in the seed: a step that
+        // pushes it further is clamped, and without leaving it out the descent stalled 6 mm
+        // short (measured before the change).
+        let target_q = [-0.27, -0.95, -0.84, LOWER[3], 1.57, 1.55, 1.05];
+        let seed = [-0.06, -1.36, -1.09, LOWER[3], 1.41, 2.12, 1.18];
+        let target = fk_link(&target_q, Link::Hand, 0.0);
+        let s = solve_ik(&target, &seed, &IkOptions { restarts: 0, ..Default::default() });
+        assert!(s.converged, "{} m, {} rad", s.position_error, s.rotation_error);
+        assert!(s.q.iter().enumerate().all(|(i, v)| *v >= LOWER[i] && *v <= UPPER[i]));
+    }
+
+    #[test]
+    fn a_low_rotation_weight_puts_the_position_first() {
+        // From the folded elbow, 3 cm along -x keeping the orientation is out of reach; with
+        // the rotation weighted down, the position is reached and the hand turns a little.
+        let q = [-0.11, -1.36, -1.13, LOWER[3], 1.32, 2.07, 1.27];
+        let mut target = fk_link(&q, Link::Hand, 0.0);
+        target.translation.vector.x -= 0.03;
+        let exact = solve_ik(&target, &q, &IkOptions { restarts: 0, ..Default::default() });
+        assert!(!exact.converged && exact.position_error > 0.003, "{}", exact.position_error);
+        let o = IkOptions { restarts: 0, rotation_weight: 0.01, ..Default::default() };
+        let first = solve_ik(&target, &q, &o);
+        assert!(first.position_error < 1e-3, "{}", first.position_error);
+        assert!(first.rotation_error > 1e-3 && first.rotation_error < 0.2, "{}", first.rotation_error);
     }
 
     #[test]
