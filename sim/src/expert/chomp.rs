@@ -24,6 +24,11 @@ pub struct ChompParams {
     pub max_update: f64,
     /// Stop early once no waypoint moves more than this in an iteration (radians).
     pub tolerance: f64,
+    /// The gripper's spheres count the object's points only within this (0: not at all):
+    /// close enough to keep the open fingers from sweeping through the object on the way
+    /// (which knocked it out of the human's hand), short enough not to push a path that ends
+    /// at the stand-off into a detour.
+    pub gripper_object_epsilon: f64,
 }
 
 impl Default for ChompParams {
@@ -37,6 +42,8 @@ impl Default for ChompParams {
             epsilon: 0.04,
             max_update: 0.01,
             tolerance: 1e-4,
+            // Drops 40 -> 34 on 500 t0 test scenes (51 -> 46 on 500 val; 0.005: 34, 0.02: 34).
+            gripper_object_epsilon: 0.01,
         }
     }
 }
@@ -114,6 +121,29 @@ impl<'a> Field<'a> {
                 consider(n - r, g);
             }
         }
+        self.boxes(x, r, &mut consider);
+        best
+    }
+
+    /// (distance, gradient) to the nearest object point within `reach`.
+    fn query_points(&self, x: &Point3<f64>, r: f64, reach: f64) -> Option<(f64, Vector3<f64>)> {
+        let b = self.pt_bound.as_ref()?;
+        if (x - b.centre).norm() - b.radius - r >= reach {
+            return None;
+        }
+        let mut best: Option<(f64, Vector3<f64>)> = None;
+        for p in &self.o.points {
+            let diff = x - p;
+            let n = diff.norm();
+            let d = n - r;
+            if d < reach && best.is_none_or(|(b, _)| d < b) {
+                best = Some((d, if n > 1e-9 { diff / n } else { Vector3::z() }));
+            }
+        }
+        best
+    }
+
+    fn boxes(&self, x: &Point3<f64>, r: f64, consider: &mut impl FnMut(f64, Vector3<f64>)) {
         for (lo, hi) in &self.o.boxes {
             // Signed distance to an axis-aligned box.
             let c = nalgebra::center(lo, hi);
@@ -131,7 +161,6 @@ impl<'a> Field<'a> {
             };
             consider(d - r, g);
         }
-        best
     }
 }
 
@@ -194,9 +223,10 @@ fn gripper(l: Link) -> bool {
 }
 
 /// Optimises a path from `start` to one of `goals`, beginning with the straight line to
-/// `goals[first]`. The object's points count for the arm's spheres, not the gripper's: the
-/// gripper has to come to the object, and its last stretch is the straight stand-off approach
-/// (repelling it pushed every path that ended near the object into a detour).
+/// `goals[first]`. The object's points count for the arm's spheres, and for the gripper's only
+/// within `gripper_object_epsilon`: the gripper has to come to the object, and its last stretch
+/// is the straight stand-off approach (repelling it from as far as the arm pushed every path
+/// that ended near the object into a detour).
 pub fn optimise(
     start: &Joints,
     goals: &[Joints],
@@ -235,27 +265,33 @@ pub fn optimise(
             }
             let (f, sph) = &all[i + 1];
             for (s, (x, r, link)) in sph.iter().enumerate() {
-                let Some((d, mut g)) = field.query(x, *r, p.epsilon, !gripper(*link)) else {
-                    continue;
+                let near =
+                    field.query(x, *r, p.epsilon, !gripper(*link)).map(|(d, g)| (cost(d, p.epsilon).1, g));
+                let eg = p.gripper_object_epsilon;
+                let touching = if gripper(*link) && eg > 0.0 {
+                    field.query_points(x, *r, eg).map(|(d, g)| (cost(d, eg).1, g))
+                } else {
+                    None
                 };
-                let (_, dc) = cost(d, p.epsilon);
-                if dc == 0.0 {
-                    continue;
-                }
-                // CHOMP's workspace gradient: only the part across the sphere's motion. Along
-                // the motion it would only slide the waypoint back or forth along the path
-                // (an obstacle ahead of the gripper pushed the whole path backwards).
-                let v = all[i + 2].1[s].0 - all[i].1[s].0;
-                let vn = v.norm();
-                if vn > 1e-9 {
-                    let u = v / vn;
-                    g -= u * u.dot(&g);
-                }
-                // The linear rows of the sphere centre's Jacobian.
-                let j = robot::point_jacobian(f, *link, &x.coords);
-                let jt = j.fixed_rows::<3>(0).transpose() * (g * (dc * p.obstacle_weight));
-                for k in 0..NUM_JOINTS {
-                    grad[(i, k)] += jt[k];
+                for (dc, mut g) in near.into_iter().chain(touching) {
+                    if dc == 0.0 {
+                        continue;
+                    }
+                    // CHOMP's workspace gradient: only the part across the sphere's motion. Along
+                    // the motion it would only slide the waypoint back or forth along the path
+                    // (an obstacle ahead of the gripper pushed the whole path backwards).
+                    let v = all[i + 2].1[s].0 - all[i].1[s].0;
+                    let vn = v.norm();
+                    if vn > 1e-9 {
+                        let u = v / vn;
+                        g -= u * u.dot(&g);
+                    }
+                    // The linear rows of the sphere centre's Jacobian.
+                    let j = robot::point_jacobian(f, *link, &x.coords);
+                    let jt = j.fixed_rows::<3>(0).transpose() * (g * (dc * p.obstacle_weight));
+                    for k in 0..NUM_JOINTS {
+                        grad[(i, k)] += jt[k];
+                    }
                 }
             }
         }
@@ -366,6 +402,40 @@ mod tests {
         assert!(opt_min > 0.0, "still colliding: {opt_min}");
         assert_eq!(r.path[0], start);
         assert_eq!(*r.path.last().unwrap(), goal);
+    }
+
+    #[test]
+    fn the_gripper_keeps_off_the_object_on_its_way() {
+        // The outstretched swing of the test above, with a ball of object points where the
+        // hand passes halfway: the arm's spheres are far from it, the gripper's go through.
+        let start: Joints = [-0.8, 0.4, 0.0, -1.6, 0.0, 2.0, 0.785];
+        let mut goal = start;
+        goal[0] = 0.8;
+        let mut m = start;
+        m[0] = 0.0;
+        let mid = Point3::from(robot::fk_link(&m, Link::Hand, 0.04).translation.vector);
+        let points = (0..200)
+            .map(|k| {
+                let (a, b) = (k as f64 * 2.399, (k as f64 + 0.5) / 200.0);
+                let z = 1.0 - 2.0 * b;
+                let r = (1.0 - z * z).sqrt();
+                mid + Vector3::new(r * a.cos(), r * a.sin(), z) * 0.03
+            })
+            .collect();
+        let obstacles = Obstacles { points, ..Default::default() };
+        let gripper_gap = |path: &[Joints]| {
+            let field = Field::new(&obstacles);
+            path.iter()
+                .flat_map(|w| spheres(w).1)
+                .filter(|(_, _, l)| gripper(*l))
+                .filter_map(|(x, r, _)| field.query_points(&x, r, f64::INFINITY).map(|(d, _)| d))
+                .fold(f64::INFINITY, f64::min)
+        };
+        let off = ChompParams { gripper_object_epsilon: 0.0, ..Default::default() };
+        let through = optimise(&start, &[goal], 0, &obstacles, &off);
+        assert!(gripper_gap(&through.path) < 0.0, "{}", gripper_gap(&through.path));
+        let kept = optimise(&start, &[goal], 0, &obstacles, &ChompParams::default());
+        assert!(gripper_gap(&kept.path) > 0.0, "{}", gripper_gap(&kept.path));
     }
 
     #[test]
