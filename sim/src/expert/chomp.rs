@@ -110,16 +110,8 @@ impl<'a> Field<'a> {
                 consider(n - cr - r, g);
             }
         }
-        if with_points
-            && let Some(b) = &self.pt_bound
-            && (x - b.centre).norm() - b.radius - r < reach
-        {
-            for p in &self.o.points {
-                let diff = x - p;
-                let n = diff.norm();
-                let g = if n > 1e-9 { diff / n } else { Vector3::z() };
-                consider(n - r, g);
-            }
+        if with_points && let Some((d, g)) = self.query_points(x, r, reach) {
+            consider(d, g);
         }
         self.boxes(x, r, &mut consider);
         best
@@ -143,6 +135,7 @@ impl<'a> Field<'a> {
         best
     }
 
+    /// Offers `consider` the signed distance and gradient to each box.
     fn boxes(&self, x: &Point3<f64>, r: f64, consider: &mut impl FnMut(f64, Vector3<f64>)) {
         for (lo, hi) in &self.o.boxes {
             // Signed distance to an axis-aligned box.
