@@ -113,7 +113,23 @@ impl<'a> Field<'a> {
         if with_points && let Some((d, g)) = self.query_points(x, r, reach) {
             consider(d, g);
         }
-        self.boxes(x, r, &mut consider);
+        for (lo, hi) in &self.o.boxes {
+            // Signed distance to an axis-aligned box.
+            let c = nalgebra::center(lo, hi);
+            let h = (hi - lo) * 0.5;
+            let q = (x - c).abs() - h;
+            let outside = q.sup(&Vector3::zeros());
+            let (d, g) = if outside.norm() > 0.0 {
+                let s = (x - c).map(|v| v.signum());
+                (outside.norm(), outside.component_mul(&s) / outside.norm())
+            } else {
+                let k = q.imax();
+                let mut g = Vector3::zeros();
+                g[k] = (x[k] - c[k]).signum();
+                (q.max(), g)
+            };
+            consider(d - r, g);
+        }
         best
     }
 
@@ -133,27 +149,6 @@ impl<'a> Field<'a> {
             }
         }
         best
-    }
-
-    /// Offers `consider` the signed distance and gradient to each box.
-    fn boxes(&self, x: &Point3<f64>, r: f64, consider: &mut impl FnMut(f64, Vector3<f64>)) {
-        for (lo, hi) in &self.o.boxes {
-            // Signed distance to an axis-aligned box.
-            let c = nalgebra::center(lo, hi);
-            let h = (hi - lo) * 0.5;
-            let q = (x - c).abs() - h;
-            let outside = q.sup(&Vector3::zeros());
-            let (d, g) = if outside.norm() > 0.0 {
-                let s = (x - c).map(|v| v.signum());
-                (outside.norm(), outside.component_mul(&s) / outside.norm())
-            } else {
-                let k = q.imax();
-                let mut g = Vector3::zeros();
-                g[k] = (x[k] - c[k]).signum();
-                (q.max(), g)
-            };
-            consider(d - r, g);
-        }
     }
 }
 

@@ -102,17 +102,16 @@ fn descend(target: &Pose, mut q: Joints, o: &IkOptions) -> (Joints, f64, f64, us
                 return (q, pe, re, it);
             };
             dq = chol.solve(&g);
-            let pinned: Vec<usize> = (0..NUM_JOINTS)
-                .filter(|&i| {
-                    j.column(i).iter().any(|v| *v != 0.0)
-                        && ((q[i] <= LOWER[i] && dq[i] < 0.0) || (q[i] >= UPPER[i] && dq[i] > 0.0))
-                })
-                .collect();
-            if pinned.is_empty() {
-                break;
+            let mut pinned = false;
+            for i in 0..NUM_JOINTS {
+                let pushed_out = (q[i] <= LOWER[i] && dq[i] < 0.0) || (q[i] >= UPPER[i] && dq[i] > 0.0);
+                if pushed_out && j.column(i).iter().any(|v| *v != 0.0) {
+                    j.column_mut(i).fill(0.0);
+                    pinned = true;
+                }
             }
-            for i in pinned {
-                j.column_mut(i).fill(0.0);
+            if !pinned {
+                break;
             }
         }
         for i in 0..NUM_JOINTS {
