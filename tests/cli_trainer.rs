@@ -79,60 +79,53 @@ fn train_resume_and_evaluate_a_policy_from_generated_shards() {
         assert!(r[k].is_number(), "{k} in {r}");
     }
 
+    // Another model beside the first: its summary, its saved configuration and its directory.
+    let side = |name: &str, flags: &[&str]| {
+        let dir = tmp.path().join(name);
+        let out = dir.to_str().unwrap().to_string();
+        let mut args = vec!["train", "--data", d, "--out", &out, "--query", "split=train"];
+        args.extend_from_slice(flags);
+        args.extend_from_slice(&["--format", "json"]);
+        let summary = json(&args);
+        let cfg: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("config.json")).unwrap()).unwrap();
+        (summary, cfg, out)
+    };
+    let eval_one = |model: &str| json(&["eval", "--model", model, "--seeds", "0..1", "--format", "json"]);
+
     // The ablation switches reach the saved configuration.
-    let ab = tmp.path().join("ablation");
-    let a = ab.to_str().unwrap();
-    json(&[
-        "train",
-        "--data",
-        d,
-        "--out",
-        a,
-        "--query",
-        "split=train",
-        "--iterations",
-        "1",
-        "--batch",
-        "2",
-        "--no-prediction",
-        "--frame-stack",
-        "--format",
-        "json",
-    ]);
-    let cfg: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(ab.join("config.json")).unwrap()).unwrap();
+    let (_, cfg, a) =
+        side("ablation", &["--iterations", "1", "--batch", "2", "--no-prediction", "--frame-stack"]);
     assert_eq!(cfg["model"]["features"], "frame_stack");
     assert_eq!(cfg["model"]["prediction_steps"], 0);
-    json(&["eval", "--model", a, "--seeds", "0..1", "--format", "json"]);
+    eval_one(&a);
+
+    // The grasp target learns from the episodes that closed the gripper, and drives in eval.
+    let (s, cfg, gp) = side("grasp", &["--iterations", "1", "--batch", "2", "--target", "grasp"]);
+    assert!((1..=4).contains(&s["episodes"].as_u64().unwrap()), "{s}");
+    assert_eq!(cfg["model"]["target"], "grasp");
+    assert_eq!(eval_one(&gp)["n"], 1);
 
     // DAgger: two rounds of one train-split scene each, the policy driving and the expert
     // labelling; the data grows by their episodes and training goes on after each.
-    let dg = tmp.path().join("dagger");
-    let g = dg.to_str().unwrap();
-    let s = json(&[
-        "train",
-        "--data",
-        d,
-        "--out",
-        g,
-        "--query",
-        "split=train",
-        "--iterations",
-        "2",
-        "--batch",
-        "2",
-        "--proprioception",
-        "--proprio-dropout",
-        "0.5",
-        "--dagger-rounds",
-        "2",
-        "--dagger-seeds",
-        "0..2",
-        "--dagger-iterations",
-        "1",
-        "--format",
-        "json",
-    ]);
+    let (s, cfg, g) = side(
+        "dagger",
+        &[
+            "--iterations",
+            "2",
+            "--batch",
+            "2",
+            "--proprioception",
+            "--proprio-dropout",
+            "0.5",
+            "--dagger-rounds",
+            "2",
+            "--dagger-seeds",
+            "0..2",
+            "--dagger-iterations",
+            "1",
+        ],
+    );
     assert_eq!(s["iterations"], 4, "{s}");
     let rounds = s["dagger"].as_array().unwrap();
     assert_eq!(rounds.len(), 2, "{s}");
@@ -144,13 +137,11 @@ fn train_resume_and_evaluate_a_policy_from_generated_shards() {
         added += usize::from(r["samples"].as_u64().unwrap() > 0);
     }
     assert_eq!(s["episodes"].as_u64().unwrap(), 4 + added as u64, "{s}");
-    let cfg: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dg.join("config.json")).unwrap()).unwrap();
     assert_eq!(cfg["model"]["proprioception"], true);
     assert_eq!(cfg["train"]["proprio_dropout"], 0.5);
     assert_eq!(cfg["train"]["lr_schedule"], "cosine");
     assert_eq!(cfg["dataset"]["episodes"], s["episodes"]);
-    json(&["eval", "--model", g, "--seeds", "0..1", "--format", "json"]);
+    eval_one(&g);
 }
 
 #[test]
@@ -198,6 +189,20 @@ fn bad_trainer_input_is_named() {
     assert!(e.contains("unknown key 'colour'"), "{e}");
     let e = fails(&["train", "--data", ".", "--out", "m", "--config", "huge"]);
     assert!(e.contains("--config 'huge'"), "{e}");
+    let e = fails(&[
+        "train",
+        "--data",
+        ".",
+        "--out",
+        "m",
+        "--target",
+        "grasp",
+        "--dagger-rounds",
+        "1",
+        "--dagger-seeds",
+        "0..2",
+    ]);
+    assert!(e.contains("--dagger-rounds") && e.contains("--target step"), "{e}");
     let e = fails(&["eval", "--seeds", "0..2"]);
     assert!(e.contains("--model"), "{e}");
     let e = fails(&["eval", "--policy", "straight", "--seeds", "2..1"]);

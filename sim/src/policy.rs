@@ -79,11 +79,17 @@ pub fn delta_pose(translation: &[f64; 3], rotation: &[f64; 3]) -> Pose {
         t *= MAX_DELTA_TRANSLATION / t.norm();
     }
     let r = rotation.map(|a| a.clamp(-MAX_DELTA_ROTATION, MAX_DELTA_ROTATION));
+    pose_from_components(&t.into(), &r)
+}
+
+/// A translation and XYZ-Euler angles as a pose, unclipped: the inverse of
+/// [`delta_components`].
+pub fn pose_from_components(translation: &[f64; 3], rotation: &[f64; 3]) -> Pose {
     // XYZ Euler (intrinsic x, then y, then z): R = Rx * Ry * Rz.
-    let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), r[0])
-        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), r[1])
-        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), r[2]);
-    Isometry3::from_parts(Translation3::from(t), q)
+    let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), rotation[0])
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), rotation[1])
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rotation[2]);
+    Isometry3::from_parts(Translation3::from(Vector3::from(*translation)), q)
 }
 
 /// The inverse of [`delta_pose`] (without clipping): the translation and the XYZ-Euler angles

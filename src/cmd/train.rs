@@ -9,7 +9,7 @@ use anyhow::Context;
 use h2r_sim::expert::ExpertParams;
 use h2r_sim::scene::{Preset, Split};
 use h2r_storage::index::{Filter, Index};
-use h2r_trainer::config::{LrSchedule, ModelConfig, TrainConfig};
+use h2r_trainer::config::{LrSchedule, ModelConfig, Target, TrainConfig};
 use h2r_trainer::dagger::{self, Collect};
 use h2r_trainer::dataset::Dataset;
 use h2r_trainer::flow::Features;
@@ -78,6 +78,11 @@ pub struct Args {
     /// The benchmark the DAgger scenes come from.
     #[arg(long, default_value = "t0")]
     benchmark: String,
+    /// What the action head learns: step (the expert's next motion, the paper's) or grasp
+    /// (where the expert's gripper closes, in the current hand frame; the policy goes there
+    /// through the expert's stand-off).
+    #[arg(long, value_enum, default_value_t = TargetArg::Step)]
+    target: TargetArg,
     /// Ablation: stack the past 3 clouds instead of flow.
     #[arg(long, conflicts_with = "no_flow")]
     frame_stack: bool,
@@ -96,6 +101,12 @@ pub struct Args {
     resume: bool,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum TargetArg {
+    Step,
+    Grasp,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -172,6 +183,16 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if a.layer_norm {
         model.layer_norm = true;
     }
+    model.target = match a.target {
+        TargetArg::Step => Target::Step,
+        TargetArg::Grasp => Target::Grasp,
+    };
+    if model.target == Target::Grasp && a.dagger_rounds > 0 {
+        // The shadowing expert labels states with its next step, not with a grasp.
+        anyhow::bail!(
+            "--dagger-rounds: DAgger relabels with the expert's next step; use it with --target step"
+        );
+    }
     if a.batch == 0 {
         anyhow::bail!("--batch must be at least 1");
     }
@@ -206,7 +227,23 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         _ => None,
     };
     let t0 = Instant::now();
-    let dataset = Arc::new(load_dataset(&a.data, &a.query, None, a.read_threads.unwrap_or_else(cores))?);
+    let mut dataset = load_dataset(&a.data, &a.query, None, a.read_threads.unwrap_or_else(cores))?;
+    if model.target == Target::Grasp {
+        // A success without a close does happen (the object wedged between the open fingers
+        // is carried to the goal by the human's own motion); it shows no grasp to learn.
+        let before = dataset.episodes.len();
+        let episodes: Vec<_> = dataset.episodes.into_iter().filter(|e| e.grasps.len() == e.len()).collect();
+        if episodes.len() < before {
+            tracing::warn!(
+                left_out = before - episodes.len(),
+                "episodes that never closed the gripper left out"
+            );
+        }
+        dataset = Dataset::from_episodes(episodes).with_context(|| {
+            format!("--query '{}' --target grasp: no episode closed the gripper", a.query)
+        })?;
+    }
+    let dataset = Arc::new(dataset);
     let load_seconds = t0.elapsed().as_secs_f64();
     tracing::info!(episodes = dataset.episodes.len(), samples = dataset.len(), load_seconds, "dataset ready");
     let bar = std::io::stderr().is_terminal().then(|| {

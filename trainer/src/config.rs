@@ -39,6 +39,25 @@ pub struct ModelConfig {
     /// configurations and in checkpoints from before the option.
     #[serde(default)]
     pub layer_norm: bool,
+    /// What the action head learns (the paper's next step, or the grasp it leads to).
+    /// Checkpoints from before the option learnt the next step.
+    #[serde(default)]
+    pub target: Target,
+}
+
+/// The action head's label.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// The expert's next 6-D egocentric motion (the paper's).
+    #[default]
+    Step,
+    /// Where the expert's gripper closes on the object: that pose relative to the object, carried
+    /// to the object's current pose, in the current end-effector frame. The policy then moves
+    /// there through a stand-off ([`crate::policy::approach`]). The next step depends on the
+    /// expert's plan, which one frame does not show; the grasp depends on the object's shape and
+    /// where the hand holds it, which the cloud does show.
+    Grasp,
 }
 
 impl ModelConfig {
@@ -55,6 +74,7 @@ impl ModelConfig {
             prediction_steps: 3,
             proprioception: false,
             layer_norm: false,
+            target: Target::Step,
         }
     }
 
@@ -72,6 +92,7 @@ impl ModelConfig {
             prediction_steps: 3,
             proprioception: false,
             layer_norm: false,
+            target: Target::Step,
         }
     }
 

@@ -48,6 +48,10 @@ pub struct EpisodeSteps {
     pub actions: Vec<[f32; 6]>,
     /// The object's motion over the next 1..=FUTURE steps, in the current end-effector frame.
     pub future: Vec<[[f32; 6]; FUTURE]>,
+    /// Where the gripper closed, relative to the object, carried to the object's pose at each
+    /// step and given in that step's end-effector frame (6-D like the actions); empty for an
+    /// episode that never closed the gripper.
+    pub grasps: Vec<[f32; 6]>,
 }
 
 impl EpisodeSteps {
@@ -119,7 +123,10 @@ pub fn samples_of(campaign: &str, seed: u64, steps: &[StepView]) -> EpisodeSteps
         motions: Vec::new(),
         actions: Vec::new(),
         future: Vec::new(),
+        grasps: Vec::new(),
     };
+    // The step that closes the gripper records the hand where it closed.
+    let grasp = steps.iter().find(|s| s.phase == Phase::Close).map(|s| s.object_pose.inverse() * s.ee_pose);
     let mut tracker = FlowTracker::default();
     let last = steps.len().saturating_sub(1);
     for (i, s) in steps.iter().enumerate() {
@@ -138,6 +145,9 @@ pub fn samples_of(campaign: &str, seed: u64, steps: &[StepView]) -> EpisodeSteps
         out.motions.push(motions);
         out.actions.push(s.action.map(|v| v as f32));
         out.future.push(future);
+        if let Some(g) = &grasp {
+            out.grasps.push(six(&(now * g)));
+        }
     }
     out
 }
@@ -314,5 +324,24 @@ mod tests {
         let want = (ee_inv * ep.steps[next].object_pose) * (ee_inv * kept[i].object_pose).inverse();
         assert!((d.translation.vector - want.translation.vector).norm() < 1e-5);
         assert!(d.rotation.angle_to(&want.rotation) < 1e-4);
+        // The grasp label: where the gripper closed, held in the object's frame, carried to
+        // where the object is at each step, seen from that step's hand.
+        let close = ep.steps.iter().find(|s| s.phase == Phase::Close).expect("the scripted grasp closes");
+        let held = close.object_pose.inverse() * close.ee_pose;
+        assert_eq!(steps.grasps.len(), steps.len());
+        for i in [0, i, steps.len() - 1] {
+            let g = steps.grasps[i].map(f64::from);
+            let g = h2r_sim::policy::pose_from_components(&[g[0], g[1], g[2]], &[g[3], g[4], g[5]]);
+            let want = kept[i].ee_pose.inverse() * kept[i].object_pose * held;
+            assert!((g.translation.vector - want.translation.vector).norm() < 1e-5, "step {i}");
+            assert!(g.rotation.angle_to(&want.rotation) < 1e-4, "step {i}");
+        }
+        // From the first step the grasp is far; on the last approach step, one step away at most.
+        assert!(g_norm(&steps.grasps[0]) > 0.2, "{:?}", steps.grasps[0]);
+        assert!(g_norm(&steps.grasps[steps.len() - 1]) < 0.06, "{:?}", steps.grasps[steps.len() - 1]);
+    }
+
+    fn g_norm(g: &[f32; 6]) -> f32 {
+        (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt()
     }
 }

@@ -13,7 +13,7 @@ use std::thread::JoinHandle;
 use rand::Rng;
 use rand::seq::SliceRandom;
 
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, Target};
 use crate::dataset::{Dataset, FUTURE};
 use crate::sample::{self, Grouped};
 
@@ -29,7 +29,8 @@ pub struct Batch {
     /// The end effector's past motions, `sample::PROPRIO` per sample (zeros, unread, when the
     /// configuration has no proprioception).
     pub proprio: Vec<f32>,
-    /// Expert actions, 6 per sample.
+    /// The action head's labels, 6 per sample: the expert's actions or its grasps
+    /// (`ModelConfig::target`).
     pub actions: Vec<f32>,
     /// Future object motions, FUTURE x 6 per sample.
     pub future: Vec<f32>,
@@ -111,7 +112,12 @@ impl BatchMaker {
             if self.proprio_dropout > 0.0 && rng.random::<f32>() < self.proprio_dropout {
                 proprio = [0.0; sample::PROPRIO];
             }
-            out.push(&self.cfg, g, &proprio, &ep.actions[step], &ep.future[step]);
+            let label = match self.cfg.target {
+                Target::Step => &ep.actions[step],
+                // `train` refuses episodes without a grasp for this target.
+                Target::Grasp => &ep.grasps[step],
+            };
+            out.push(&self.cfg, g, &proprio, label, &ep.future[step]);
         }
         out
     }
@@ -199,6 +205,7 @@ pub(crate) mod tests {
                         .map(|s| [s as f32 * 1e-3, 0.0, 0.0, 0.0, 0.0, seed as f32 * 1e-2])
                         .collect(),
                     future: vec![[[0.0; 6]; FUTURE]; steps],
+                    grasps: (0..steps).map(|s| [0.3, 0.0, s as f32 * 1e-2, 0.0, 0.0, 0.0]).collect(),
                 }
             })
             .collect();

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use candle_core::{D, DType, Device, Result, Tensor, Var};
 use rand::Rng;
 
-use crate::config::ModelConfig;
+use crate::config::{ModelConfig, Target};
 use crate::dataset::FUTURE;
 use crate::loader::Batch;
 
@@ -20,6 +20,8 @@ pub const CONTROL_POINTS: [[f32; 3]; 4] =
 /// the output's scale and the fit is several times faster than in metres and radians.
 pub const POSITION_SCALE: f32 = 10.0;
 pub const ACTION_SCALE: [f32; 6] = [0.01, 0.01, 0.01, 0.05, 0.05, 0.05];
+/// The same for grasps (`Target::Grasp`), which lie up to half a metre and a half turn away.
+pub const GRASP_SCALE: [f32; 6] = [0.1, 0.1, 0.1, 0.5, 0.5, 0.5];
 
 /// The per-column input scales of the first level: offset, then the point features (position,
 /// labels, and past positions or a one-hot time).
@@ -162,7 +164,11 @@ impl Model<'_> {
         };
         let f = self.mlp("fc", cfg.fc.len(), g)?;
         let action_scale = Tensor::from_slice(&ACTION_SCALE, (1, 6), device)?;
-        let action = self.linear("action", &f)?.broadcast_mul(&action_scale)?;
+        let head_scale = match cfg.target {
+            Target::Step => action_scale.clone(),
+            Target::Grasp => Tensor::from_slice(&GRASP_SCALE, (1, 6), device)?,
+        };
+        let action = self.linear("action", &f)?.broadcast_mul(&head_scale)?;
         let prediction = if cfg.prediction_steps > 0 {
             let p = self.linear("prediction", &f)?.reshape((b, cfg.prediction_steps, 6))?;
             Some(p.broadcast_mul(&action_scale.unsqueeze(0)?)?.reshape((b, cfg.prediction_steps * 6))?)

@@ -17,7 +17,7 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
-use crate::config::{ModelConfig, TrainConfig};
+use crate::config::{ModelConfig, Target, TrainConfig};
 use crate::dataset::Dataset;
 use crate::loader::{BatchMaker, Loader};
 use crate::model::{self, Model, Params};
@@ -255,6 +255,15 @@ pub fn train(
         };
         (ck, params, None)
     };
+    if ck.model.target == Target::Grasp
+        && let Some(ep) = dataset.episodes.iter().find(|e| e.grasps.len() != e.len())
+    {
+        return Err(TrainError::Config(format!(
+            "episode {} of campaign {} never closed the gripper; the grasp target is where the expert \
+             closed it (query status=success)",
+            ep.seed, ep.campaign
+        )));
+    }
     let vars = model::to_vars(&params)?;
     let params = model::from_vars(&vars);
     let mut adam = Adam::new(&vars, ck.train.learning_rate, ck.train.weight_decay)?;
@@ -420,6 +429,30 @@ mod tests {
             .to_string();
         assert!(e.contains("other episodes"), "{e}");
         assert_eq!(before, std::fs::read(dir.path().join("config.json")).unwrap());
+    }
+
+    #[test]
+    fn the_grasp_target_learns_the_grasps_and_refuses_an_episode_that_never_closed() {
+        let dir = tempfile::tempdir().unwrap();
+        let grasp = |out| TrainRequest {
+            model: ModelConfig { target: Target::Grasp, ..ModelConfig::small() },
+            ..request(out, 2, false)
+        };
+        let (ck, params) = train(grasp(dir.path()), Arc::new(synthetic_dataset(2, 4)), &mut |_| {}).unwrap();
+        assert_eq!(load(dir.path(), &Device::Cpu).unwrap().0.model.target, Target::Grasp);
+        // The grasp head's outputs are on the grasps' scale (decimetres), not the steps'.
+        let step = ModelConfig::small();
+        let big = |o: Vec<f32>| o.chunks(6).map(|a| a[0].abs()).sum::<f32>();
+        let ds = Arc::new(synthetic_dataset(2, 4));
+        assert!(big(outputs(&ck.model, &params, &ds)) > 5.0 * big(outputs(&step, &params, &ds)));
+        let mut eps = synthetic_dataset(2, 4).episodes;
+        eps[1].grasps.clear();
+        let other = tempfile::tempdir().unwrap();
+        let e = train(grasp(other.path()), Arc::new(Dataset::from_episodes(eps).unwrap()), &mut |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("episode 1") && e.contains("never closed"), "{e}");
+        assert!(!other.path().join("config.json").exists());
     }
 
     #[test]
