@@ -232,7 +232,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         // A success without a close does happen (the object wedged between the open fingers
         // is carried to the goal by the human's own motion); it shows no grasp to learn.
         let before = dataset.episodes.len();
-        let episodes: Vec<_> = dataset.episodes.into_iter().filter(|e| e.grasps.len() == e.len()).collect();
+        let episodes: Vec<_> = dataset.episodes.into_iter().filter(|e| e.has_grasps()).collect();
         if episodes.len() < before {
             tracing::warn!(
                 left_out = before - episodes.len(),

@@ -63,6 +63,11 @@ impl EpisodeSteps {
         self.clouds.is_empty()
     }
 
+    /// Whether every sample has a grasp label (the episode closed the gripper).
+    pub fn has_grasps(&self) -> bool {
+        self.grasps.len() == self.len()
+    }
+
     /// The observation at approach step `i`, with its past.
     pub fn view(&self, i: usize) -> ObservationView<'_> {
         let past = |k: usize| i.saturating_sub(k);

@@ -256,7 +256,7 @@ pub fn train(
         (ck, params, None)
     };
     if ck.model.target == Target::Grasp
-        && let Some(ep) = dataset.episodes.iter().find(|e| e.grasps.len() != e.len())
+        && let Some(ep) = dataset.episodes.iter().find(|e| !e.has_grasps())
     {
         return Err(TrainError::Config(format!(
             "episode {} of campaign {} never closed the gripper; the grasp target is where the expert \
