@@ -124,6 +124,9 @@ pub struct ExpertParams {
     /// Steps before the end of a clear window to aim at when the object's resting pose has
     /// no clear retreat (0: aim at the landmark target as everywhere else).
     pub window_margin: usize,
+    /// Once the human has stopped, the plan is followed to its end while the object stays
+    /// within this of the pose it was made for (metres; negative: replan every period).
+    pub keep_plan: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -153,6 +156,7 @@ impl Default for ExpertParams {
             step_back: 0.03,
             // S 62.8 -> 65.0 % on 500 t0 test scenes (1: 64.6 %; 4 lower on 200).
             window_margin: 2,
+            keep_plan: 0.01,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -189,6 +193,8 @@ pub struct Expert {
     plan: Vec<[f64; 9]>,
     cursor: usize,
     grasp: Option<usize>,
+    /// The object pose the current plan was made for.
+    planned_for: Option<Pose>,
     /// Grasps whose straight final approach could not be followed from where the arm stood
     /// (IK fails along it): the optimisation leaves them out for the rest of the episode.
     blocked: Vec<usize>,
@@ -198,6 +204,9 @@ pub struct Expert {
     pub plan_ms: Vec<f64>,
     /// Plans that found no reachable goal (diagnostics).
     pub failed_plans: usize,
+    /// At the close: how far the chosen grasp's standard retreat clears the hand, with the
+    /// object where it is (diagnostics; `retreat_check` means all the way).
+    pub closing_clearance: Option<f64>,
 }
 
 impl Expert {
@@ -212,11 +221,13 @@ impl Expert {
             plan: Vec::new(),
             cursor: 0,
             grasp: None,
+            planned_for: None,
             blocked: Vec::new(),
             last_plan_step: None,
             planned_once: false,
             plan_ms: Vec::new(),
             failed_plans: 0,
+            closing_clearance: None,
         }
     }
 
@@ -579,11 +590,13 @@ impl Policy for Expert {
         self.plan.clear();
         self.cursor = 0;
         self.grasp = None;
+        self.planned_for = None;
         self.blocked.clear();
         self.last_plan_step = None;
         self.planned_once = false;
         self.plan_ms.clear();
         self.failed_plans = 0;
+        self.closing_clearance = None;
         // Fit the robot's sphere model now (once per process) rather than inside a plan.
         robot::sphere_model();
     }
@@ -609,6 +622,8 @@ impl Policy for Expert {
             let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
             let (tp, tr) = self.params.grasp_tolerance;
             if (lateral < tp && e.z.abs() < tp && dr < tr) || self.params.variant == Variant::Destination {
+                self.closing_clearance =
+                    Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
                 return Action { motion: Motion::Hold, close_gripper: true };
             }
         }
@@ -624,8 +639,17 @@ impl Policy for Expert {
             }
         }
         let period = self.params.variant.period(self.params.period);
+        // The human stopped and the object where the plan expects it: the plan still holds,
+        // and a new one (a fresh optimisation from wherever the arm is) would take another way.
+        let holds = p.human_stopped
+            && !exhausted
+            && self.planned_for.is_some_and(|f| {
+                let moved = (f.translation.vector - p.object_pose.translation.vector).norm();
+                moved <= self.params.keep_plan && f.rotation.angle_to(&p.object_pose.rotation) <= 0.1
+            });
         let due = match self.last_plan_step {
             None => true,
+            Some(_) if holds => false,
             Some(s) => {
                 (obs.step - s) as usize >= period
                     || (exhausted && self.params.variant != Variant::Destination)
@@ -637,6 +661,7 @@ impl Policy for Expert {
             // (`clear_at` is only computed for the foresighted variants.)
             let hold_off = self.holding_off(p);
             let planned = self.plan(&q, p, &target, hold_off);
+            self.planned_for = (planned != Planned::Failed && !hold_off).then_some(target);
             if planned == Planned::Optimised {
                 self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
             }
@@ -816,6 +841,45 @@ mod tests {
         // Turned off.
         e.params.hold_off = 0.0;
         assert!(!e.holding_off(&privileged(&scene, 0.0, false)));
+    }
+
+    #[test]
+    fn once_the_human_has_stopped_the_plan_is_kept_while_the_object_stays_put() {
+        let (scene, mut e) = expert_on_a_scene();
+        e.clear_at = vec![true; 200];
+        let q = robot::READY;
+        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
+        let cloud = crate::camera::PointCloud::default();
+        // The arm does not move (its joints are given), so the plan is never used up.
+        let plans = |e: &mut Expert, stopped: bool, nudge: f64| {
+            e.reset(&scene);
+            e.clear_at = vec![true; 200];
+            for step in 0..12 {
+                let mut p = privileged(&scene, 1.0, stopped);
+                p.base = Pose::translation(-0.2, 0.0, 0.6);
+                if step >= 6 {
+                    p.object_pose.translation.vector.x += nudge;
+                }
+                let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
+                let obs = Observation {
+                    time: 0.0,
+                    frame: 0,
+                    step,
+                    joints,
+                    ee_pose: ee,
+                    cloud: &cloud,
+                    privileged: Some(p),
+                };
+                e.act(&obs);
+            }
+            e.plan_ms.len()
+        };
+        assert!(plans(&mut e, false, 0.0) >= 3, "while the human moves: every period");
+        assert_eq!(plans(&mut e, true, 0.0), 1, "stopped, object still: one plan");
+        assert_eq!(plans(&mut e, true, 0.005), 1, "moved within keep_plan");
+        assert_eq!(plans(&mut e, true, 0.02), 2, "moved beyond keep_plan: planned again");
+        e.params.keep_plan = -1.0;
+        assert!(plans(&mut e, true, 0.0) >= 3, "off: every period");
     }
 
     #[test]

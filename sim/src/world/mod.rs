@@ -410,18 +410,34 @@ impl World {
             return;
         }
         let dt = self.config.physics_dt;
-        // Joint-position controller within the Panda's speed and acceleration limits: each
-        // joint runs at the speed from which it can still stop at the target
-        // (sqrt(2 a |e|), capped at the speed limit), reached at no more than the acceleration
-        // limit. Without the acceleration limit the kinematic links would jerk the fingers and
-        // the held object with impulses at every new target.
-        for i in 0..self.q.len() {
-            let e = self.q_target[i] - self.q[i];
-            let stop_speed = (2.0 * ACCELERATION[i] * e.abs()).sqrt().min(VELOCITY[i]);
-            let wanted = e.signum() * stop_speed.min(e.abs() / dt);
-            let dv = (wanted - self.qd[i]).clamp(-ACCELERATION[i] * dt, ACCELERATION[i] * dt);
-            self.qd[i] += dv;
-            self.q[i] += self.qd[i] * dt;
+        // Joint-position controller within the Panda's speed and acceleration limits, moving
+        // all joints together along the straight line to the target (as a PD controller with
+        // equal gains does): the speed along the line is the one from which it can still stop
+        // at the target (sqrt(2 a d), a and the speed cap those of the joint that limits the
+        // line most), reached at no more than each joint's acceleration limit. Joints each
+        // running at their own pace leave the line by millimetres within a step, enough for a
+        // finger to clip the object on a grasp's last approach step; without the acceleration
+        // limit the kinematic links would jerk the fingers and the held object.
+        let e: [f64; 7] = std::array::from_fn(|i| self.q_target[i] - self.q[i]);
+        let d = e.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let mut wanted = [0.0; 7];
+        if d > 0.0 {
+            let (mut a, mut v) = (f64::INFINITY, f64::INFINITY);
+            for ((ei, ai), vi) in e.iter().zip(ACCELERATION).zip(VELOCITY) {
+                let u = ei.abs() / d;
+                if u > 0.0 {
+                    a = a.min(ai / u);
+                    v = v.min(vi / u);
+                }
+            }
+            let speed = (2.0 * a * d).sqrt().min(v).min(d / dt);
+            wanted = std::array::from_fn(|i| e[i] / d * speed);
+        }
+        let dv: [f64; 7] = std::array::from_fn(|i| wanted[i] - self.qd[i]);
+        let over = (0..7).map(|i| dv[i].abs() / (ACCELERATION[i] * dt)).fold(1.0, f64::max);
+        for ((q, qd), dv) in self.q.iter_mut().zip(&mut self.qd).zip(dv) {
+            *qd += dv / over;
+            *q += *qd * dt;
         }
         let fk = robot::fk(&self.q, 0.0).in_frame(&self.base);
         // A kinematic body given a new pose is re-bounded and re-collided; skip unmoved ones.
@@ -512,5 +528,79 @@ impl World {
     /// Whether the world has reached an outcome.
     pub fn done(&self) -> bool {
         self.outcome.is_some()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::objects::ObjectSource;
+    use crate::scene::{Preset, synthesize};
+
+    fn world() -> World {
+        let preset = Preset::by_name("t0").unwrap();
+        let scene = synthesize(&preset, 40, &ObjectSource::Procedural).unwrap();
+        World::new(Arc::new(scene), SimConfig::default())
+    }
+
+    /// Steps until the arm stands at its target, checking every frame that the joints stay on
+    /// the straight line from `from` towards the target (once `from` is where they started
+    /// from at rest) and within their speed and acceleration limits.
+    fn run_to_target(w: &mut World, line_from: Option<Joints>, v0: Joints, frames: usize) -> (usize, Joints) {
+        let dt = w.config.physics_dt;
+        let mut prev = w.q;
+        let mut v_prev = v0;
+        for f in 0..frames {
+            w.step();
+            let v: [f64; 7] = std::array::from_fn(|i| (w.q[i] - prev[i]) / dt);
+            for i in 0..7 {
+                assert!(v[i].abs() <= VELOCITY[i] + 1e-9, "frame {f}: joint {i} at {} rad/s", v[i]);
+                let a = (v[i] - v_prev[i]) / dt;
+                assert!(a.abs() <= ACCELERATION[i] * (1.0 + 1e-6), "frame {f}: joint {i} at {a} rad/s2");
+            }
+            if let Some(from) = line_from {
+                // The way gone so far is parallel to the way to go.
+                let done: [f64; 7] = std::array::from_fn(|i| w.q[i] - from[i]);
+                let all: [f64; 7] = std::array::from_fn(|i| w.q_target[i] - from[i]);
+                let n = all.iter().map(|x| x * x).sum::<f64>().sqrt();
+                let along = (0..7).map(|i| done[i] * all[i]).sum::<f64>() / n;
+                let off = (0..7).map(|i| (done[i] - all[i] * along / n).powi(2)).sum::<f64>().sqrt();
+                assert!(off < 1e-9, "frame {f}: {off} rad off the line");
+            }
+            if w.q == w.q_target {
+                return (f + 1, v);
+            }
+            prev = w.q;
+            v_prev = v;
+        }
+        panic!("the arm did not reach its target in {frames} frames: {:?} / {:?}", w.q, w.q_target);
+    }
+
+    #[test]
+    fn the_arm_moves_all_joints_together_on_a_straight_line_within_its_limits() {
+        let mut w = world();
+        let from = w.q;
+        let delta = [0.5, -0.3, 0.2, 0.4, -0.6, 0.3, 0.8];
+        w.set_joint_targets(std::array::from_fn(|i| from[i] + delta[i]));
+        let (frames, v) = run_to_target(&mut w, Some(from), [0.0; 7], 3000);
+        // Along the line (1.277 rad long) joints 2, 5 and 7 limit the acceleration to 31.9
+        // rad/s2 and joint 7 the speed to 4.17 rad/s: a trapezoid of 0.306 + 0.131 s.
+        assert!((437..470).contains(&frames), "{frames} frames");
+        // A small step lands exactly and soon.
+        let from = w.q;
+        w.set_joint_targets(std::array::from_fn(|i| from[i] + delta[i] * 0.02));
+        let (frames, _) = run_to_target(&mut w, Some(from), v, 3000);
+        assert!(frames < 130, "{frames} frames for a 0.02 rad step");
+        // A target changed in mid-motion: still within the limits, and reached.
+        let from = w.q;
+        w.set_joint_targets(std::array::from_fn(|i| from[i] + delta[i]));
+        let mut before = w.q;
+        for _ in 0..100 {
+            before = w.q;
+            w.step();
+        }
+        let v0 = std::array::from_fn(|i| (w.q[i] - before[i]) / w.config.physics_dt);
+        w.set_joint_targets(std::array::from_fn(|i| from[i] - delta[i] * 0.5));
+        run_to_target(&mut w, None, v0, 3000);
     }
 }
