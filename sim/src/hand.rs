@@ -249,6 +249,11 @@ impl DistanceField {
 /// covers), a second round places the palm opposite one of `offered` (approach directions of
 /// robot grasps, object frame), the way a person offers an object: held from behind, its
 /// front free. Scenes that the first round serves are drawn exactly as without the second.
+///
+/// When that leaves the robot no grasp at all (the curled hand wraps an object a few
+/// centimetres across), a third round holds it in a pinch: the palm a centimetre or more back, only the
+/// thumb and the index curled onto it, the other fingers straight in the palm's plane, clear of
+/// the object. Scenes the first two rounds serve are drawn exactly as without the third.
 pub fn sample_grasp<R: Rng>(
     object: &Object,
     robot_clear: &dyn Fn(&HandGrasp) -> usize,
@@ -260,10 +265,17 @@ pub fn sample_grasp<R: Rng>(
     let side = if rng.random_bool(0.5) { Side::Right } else { Side::Left };
     let mut best: Option<((i32, usize), HandGrasp)> = None;
     let rounds = if offered.is_empty() { 1 } else { 2 };
-    for k in 0..ATTEMPTS_PER_ROUND * rounds {
+    for k in 0..ATTEMPTS_PER_ROUND * (rounds + 1) {
+        let pinch = k >= ATTEMPTS_PER_ROUND * rounds;
+        // A pinch only where the curled hand leaves the robot nothing at all: scenes whose
+        // hold leaves a few grasps keep it.
+        if pinch && best.as_ref().is_some_and(|((score, clear), _)| *score >= 100 && *clear > 0) {
+            break;
+        }
         // The palm sits on the side an offered grasp approaches towards, facing it.
-        let direction = (k >= ATTEMPTS_PER_ROUND).then(|| offered[rng.random_range(0..offered.len())]);
-        let g = attempt(object, &field, side, direction, rng);
+        let direction = (k >= ATTEMPTS_PER_ROUND && !offered.is_empty())
+            .then(|| offered[rng.random_range(0..offered.len())]);
+        let g = attempt(object, &field, side, direction, pinch, rng);
         let score = grade(&g);
         // Counted only for attempts that pass the rest (it costs a grasp-set sweep).
         let clear = if score >= 100 { robot_clear(&g) } else { 0 };
@@ -302,12 +314,14 @@ fn grade(g: &HandGrasp) -> i32 {
     s
 }
 
-/// One holding grasp with the palm on the `direction` side of the object (random if none).
+/// One holding grasp with the palm on the `direction` side of the object (random if none);
+/// a `pinch` keeps the palm back and holds with the thumb and the index only.
 fn attempt<R: Rng>(
     object: &Object,
     field: &DistanceField,
     side: Side,
     direction: Option<Vector3<f64>>,
+    pinch: bool,
     rng: &mut R,
 ) -> HandGrasp {
     let scale = rng.random_range(0.9..=1.1);
@@ -319,8 +333,10 @@ fn attempt<R: Rng>(
     let roll = rng.random_range(0.0..std::f64::consts::TAU);
     let y = Rotation3::from_axis_angle(&Unit::new_unchecked(d), roll) * roll_y;
     let rot = math::rotation_from_zy(&(-d), &y);
-    let offset = Vector3::new(rng.random_range(-0.012..=0.012), rng.random_range(-0.03..=0.0), 0.0);
-    let gap = rng.random_range(0.0005..=0.004);
+    // A pinch holds the object up by the finger roots, between the thumb and the index.
+    let up = if pinch { (0.03, 0.06) } else { (-0.03, 0.0) };
+    let offset = Vector3::new(rng.random_range(-0.012..=0.012), rng.random_range(up.0..=up.1), 0.0);
+    let gap = if pinch { rng.random_range(0.01..=0.03) } else { rng.random_range(0.0005..=0.004) };
     let mut curls = [0.0; 5];
     let open = capsules(side, scale, &curls);
     let pose_at = |s: f64| Pose::from_parts(Translation3::from(d * s - rot * offset), rot);
@@ -338,7 +354,7 @@ fn attempt<R: Rng>(
     let pose = pose_at(hi);
 
     // Curl each finger until it touches (signed distance within [0, CONTACT_TOLERANCE]).
-    for f in 0..5 {
+    for f in 0..if pinch { 2 } else { 5 } {
         let fixed = curls;
         let dist = |c: f64| {
             let mut cs = fixed;

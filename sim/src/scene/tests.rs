@@ -283,3 +283,19 @@ fn a_hand_that_must_wrap_a_small_object_leaves_what_it_can() {
         assert!(clear >= free_clear, "scene {id}: {clear} clear, the unconstrained hand leaves {free_clear}");
     }
 }
+
+#[test]
+fn a_small_object_no_curled_hand_leaves_a_grasp_of_is_held_in_a_pinch() {
+    // Test scene 9780: object 489, 5 cm across. Every curled hold of the first two rounds
+    // covered all 150 robot grasps (the expert never planned); the pinch holds it with the
+    // thumb and the index, the palm back and the other fingers straight, and leaves some clear.
+    let scene = synthesize(&t0(), 9780, &ObjectSource::Procedural).unwrap();
+    let h = &scene.hand;
+    let clear = scene.grasps.clear_of_hand(&h.capsules_in_object(), 0.01).len();
+    assert!(clear >= 1, "no robot grasp clear of the pinch");
+    assert!(h.contacts[0] && h.contacts[1], "thumb and index hold it: {:?}", h.contacts);
+    assert_eq!(h.curls[2..], [0.0; 3], "the other fingers stay straight");
+    let field = hand::DistanceField::new(&scene.object);
+    let palm: Vec<_> = h.capsules_in_object().into_iter().filter(|c| c.part == hand::Part::Palm).collect();
+    assert!(field.min_over(&palm) >= 0.01, "the palm is back from the object");
+}
