@@ -268,7 +268,8 @@ pub fn sample_grasp<R: Rng>(
     for k in 0..ATTEMPTS_PER_ROUND * (rounds + 1) {
         let pinch = k >= ATTEMPTS_PER_ROUND * rounds;
         // A pinch only where the curled hand leaves the robot nothing at all: scenes whose
-        // hold leaves a few grasps keep it.
+        // hold leaves a few grasps keep it. The same test ends the pinch round at the first
+        // pinch that leaves any grasp clear.
         if pinch && best.as_ref().is_some_and(|((score, clear), _)| *score >= 100 && *clear > 0) {
             break;
         }

@@ -125,7 +125,8 @@ pub struct ExpertParams {
     /// no clear retreat (0: aim at the landmark target as everywhere else).
     pub window_margin: usize,
     /// Once the human has stopped, the plan is followed to its end while the object stays
-    /// within this of the pose it was made for (metres; negative: replan every period).
+    /// within this (metres) and 0.1 rad of the pose it was made for (negative: replan every
+    /// period).
     pub keep_plan: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
@@ -848,7 +849,6 @@ mod tests {
     #[test]
     fn once_the_human_has_stopped_the_plan_is_kept_while_the_object_stays_put() {
         let (scene, mut e) = expert_on_a_scene();
-        e.clear_at = vec![true; 200];
         let q = robot::READY;
         let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
         let cloud = crate::camera::PointCloud::default();

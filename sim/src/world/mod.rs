@@ -419,7 +419,7 @@ impl World {
         // finger to clip the object on a grasp's last approach step; without the acceleration
         // limit the kinematic links would jerk the fingers and the held object.
         let e: [f64; 7] = std::array::from_fn(|i| self.q_target[i] - self.q[i]);
-        let d = e.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let d = robot::joint_distance(&self.q_target, &self.q);
         let mut wanted = [0.0; 7];
         if d > 0.0 {
             let (mut a, mut v) = (f64::INFINITY, f64::INFINITY);
