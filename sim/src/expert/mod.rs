@@ -124,9 +124,9 @@ pub struct ExpertParams {
     /// Steps before the end of a clear window to aim at when the object's resting pose has
     /// no clear retreat (0: aim at the landmark target as everywhere else).
     pub window_margin: usize,
-    /// Once the human has stopped, the plan is followed to its end while the object stays
-    /// within this (metres) and 0.1 rad of the pose it was made for (negative: replan every
-    /// period).
+    /// Once the human is at rest (stopped, or their motion over), the plan is followed to its
+    /// end while the object stays within this (metres) and 0.1 rad of the pose it was made for
+    /// (negative: replan every period).
     pub keep_plan: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
@@ -166,6 +166,12 @@ impl Default for ExpertParams {
             landmarks: LandmarkParams::default(),
         }
     }
+}
+
+/// Whether the human has stopped for good: the reactive rule stopped them, or their scripted
+/// motion is over (a human whose motion ends before the robot comes near stands as still).
+fn at_rest(p: &Privileged) -> bool {
+    p.human_stopped || p.motion_time >= p.scene.trajectory.duration() - 1e-9
 }
 
 /// A grasp the expert may aim at: a grasp of the set, or the same grasp turned half a turn
@@ -355,9 +361,8 @@ impl Expert {
     /// robot comes near, and for the next `hold_off_steps` no grasp's retreat would clear
     /// the hand there.
     fn holding_off(&self, p: &Privileged) -> bool {
-        // Once the motion is over the object stays where it is: waiting cannot help.
-        let over = p.motion_time >= p.scene.trajectory.duration() - 1e-9;
-        if p.human_stopped || over || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
+        // Once the human is at rest the object stays where it is: waiting cannot help.
+        if at_rest(p) || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
             return false;
         }
         let k = (p.motion_time / STEP_DT).round() as usize;
@@ -642,9 +647,9 @@ impl Policy for Expert {
             }
         }
         let period = self.params.variant.period(self.params.period);
-        // The human stopped and the object where the plan expects it: the plan still holds,
+        // The human at rest and the object where the plan expects it: the plan still holds,
         // and a new one (a fresh optimisation from wherever the arm is) would take another way.
-        let holds = p.human_stopped
+        let holds = at_rest(p)
             && !exhausted
             && self.planned_for.is_some_and(|f| {
                 let moved = (f.translation.vector - p.object_pose.translation.vector).norm();
@@ -847,18 +852,20 @@ mod tests {
     }
 
     #[test]
-    fn once_the_human_has_stopped_the_plan_is_kept_while_the_object_stays_put() {
+    fn once_the_human_is_at_rest_the_plan_is_kept_while_the_object_stays_put() {
         let (scene, mut e) = expert_on_a_scene();
         let q = robot::READY;
         let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
         let cloud = crate::camera::PointCloud::default();
         // The arm does not move (its joints are given), so the plan is never used up.
-        let plans = |e: &mut Expert, stopped: bool, nudge: f64| {
+        let plans = |e: &mut Expert, tau: f64, stopped: bool, nudge: f64| {
             e.reset(&scene);
             e.clear_at = vec![true; 200];
             for step in 0..12 {
-                let mut p = privileged(&scene, 1.0, stopped);
-                p.base = Pose::translation(-0.2, 0.0, 0.6);
+                let mut p = privileged(&scene, tau, stopped);
+                // The base moves with the object, so that it is as reachable at any tau as at 1 s.
+                let shift = p.object_pose.translation.vector - scene.object_pose(1.0).translation.vector;
+                p.base = Pose::translation(-0.2 + shift.x, shift.y, 0.6 + shift.z);
                 if step >= 6 {
                     p.object_pose.translation.vector.x += nudge;
                 }
@@ -876,12 +883,17 @@ mod tests {
             }
             e.plan_ms.len()
         };
-        assert!(plans(&mut e, false, 0.0) >= 3, "while the human moves: every period");
-        assert_eq!(plans(&mut e, true, 0.0), 1, "stopped, object still: one plan");
-        assert_eq!(plans(&mut e, true, 0.005), 1, "moved within keep_plan");
-        assert_eq!(plans(&mut e, true, 0.02), 2, "moved beyond keep_plan: planned again");
+        let end = scene.trajectory.duration();
+        assert!(plans(&mut e, 1.0, false, 0.0) >= 3, "while the human moves: every period");
+        assert_eq!(plans(&mut e, 1.0, true, 0.0), 1, "stopped, object still: one plan");
+        assert_eq!(plans(&mut e, 1.0, true, 0.005), 1, "moved within keep_plan");
+        assert_eq!(plans(&mut e, 1.0, true, 0.02), 2, "moved beyond keep_plan: planned again");
+        // A human whose motion has ended before the robot came near stands as still.
+        assert_eq!(plans(&mut e, end, false, 0.0), 1, "motion over, object still: one plan");
+        assert!(plans(&mut e, end - 0.5, false, 0.0) >= 3, "half a second before its end: every period");
         e.params.keep_plan = -1.0;
-        assert!(plans(&mut e, true, 0.0) >= 3, "off: every period");
+        assert!(plans(&mut e, 1.0, true, 0.0) >= 3, "off: every period");
+        assert!(plans(&mut e, end, false, 0.0) >= 3, "off, motion over: every period");
     }
 
     #[test]
