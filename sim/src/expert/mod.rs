@@ -635,7 +635,7 @@ impl Policy for Expert {
                 return Action { motion: Motion::Hold, close_gripper: true };
             }
         }
-        if self.params.keep_away > 0.0 && !p.human_stopped && self.holding_off(p) {
+        if self.params.keep_away > 0.0 && self.holding_off(p) {
             let tip = p.base * robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
             let tip = Point3::from(tip.translation.vector);
             let near = p.scene.preset.stop_distance + self.params.keep_away;
