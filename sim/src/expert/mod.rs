@@ -190,6 +190,10 @@ pub struct Expert {
     /// Grasps clear of the human hand, each in both of its symmetric orientations; the hand
     /// is rigid in the object frame, so this holds for the whole episode.
     candidates: Vec<Candidate>,
+    /// The grasps clear of the hand that the quality and centre-of-mass filters left out (in
+    /// both orientations): drawn on once the human is at rest where no candidate's retreat
+    /// clears, since a grasp that twists a little beats a certain contact.
+    reserve: Vec<Candidate>,
     /// The human hand's capsules in the object frame (rigid there).
     hand_caps: Vec<parry3d::shape::Capsule>,
     /// The object's surface as the human's stop rule measures it.
@@ -223,6 +227,7 @@ impl Expert {
         Expert {
             params,
             candidates: Vec::new(),
+            reserve: Vec::new(),
             hand_caps: Vec::new(),
             surface: SurfaceProximity::default(),
             clear_at: Vec::new(),
@@ -370,7 +375,24 @@ impl Expert {
         k < end && !self.clear_at[k..end].iter().any(|c| *c)
     }
 
+    /// Once the human is at rest where no candidate's standard retreat clears the hand, the
+    /// reserve grasps whose retreat does join the candidates (once: the object stays put).
+    fn draw_on_reserve(&mut self, p: &Privileged, target: &Pose) {
+        if !at_rest(p) || self.reserve.is_empty() || self.any_retreat_clear(target, &p.goal) {
+            return;
+        }
+        let check = self.params.retreat_check;
+        let reserve = std::mem::take(&mut self.reserve);
+        // Pairs of orientations stay together: candidates 2k and 2k + 1 share a grasp.
+        for pair in reserve.chunks(2) {
+            if self.retreat_clearance(&pair[0], target, &p.goal) >= check {
+                self.candidates.extend_from_slice(pair);
+            }
+        }
+    }
+
     fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose, hold_off: bool) -> Planned {
+        self.draw_on_reserve(p, target);
         let base_inv = p.base.inverse();
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         if !hold_off && let Some(g) = self.on_approach(&ee, target) {
@@ -551,6 +573,7 @@ impl Policy for Expert {
         if clear.is_empty() {
             clear = grasps.clear_of_hand(&hand, 0.0);
         }
+        let all_clear = clear.clone();
         let keep = clear.len().div_ceil(2).max(clear.len().min(10));
         clear.truncate(keep);
         // A long object held far from its centre of mass twists out of the pads: keep the
@@ -569,17 +592,13 @@ impl Policy for Expert {
             Translation3::identity(),
             UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI),
         );
-        self.candidates = chosen
-            .iter()
-            .flat_map(|&i| {
-                let g = &grasps.grasps[i];
-                let closed = Arc::new(robot::gripper_compound((g.width / 2.0).min(FINGER_MAX)));
-                [
-                    Candidate { pose: g.pose, closed: closed.clone() },
-                    Candidate { pose: g.pose * flip, closed },
-                ]
-            })
-            .collect();
+        let both_ways = |i: &usize| {
+            let g = &grasps.grasps[*i];
+            let closed = Arc::new(robot::gripper_compound((g.width / 2.0).min(FINGER_MAX)));
+            [Candidate { pose: g.pose, closed: closed.clone() }, Candidate { pose: g.pose * flip, closed }]
+        };
+        self.candidates = chosen.iter().flat_map(both_ways).collect();
+        self.reserve = all_clear.iter().filter(|i| !chosen.contains(i)).flat_map(both_ways).collect();
         self.hand_caps = scene
             .hand
             .capsules_in_object()
@@ -780,6 +799,46 @@ mod tests {
             base: Pose::identity(),
             goal: Point3::new(0.61, -0.2, 1.25),
         }
+    }
+
+    #[test]
+    fn at_rest_with_no_clear_retreat_the_reserve_grasps_whose_retreat_clears_join() {
+        let (scene, mut e) = expert_on_a_scene();
+        let closed = Arc::new(robot::gripper_compound(0.01));
+        let at = |pose: Pose| Candidate { pose, closed: closed.clone() };
+        // Grasp A at the object's origin; a finger 5 cm along its retreat, across it.
+        let p = privileged(&scene, 1.0, true);
+        let target = p.object_pose;
+        let dir = target.rotation.inverse() * (p.goal.coords - target.translation.vector).normalize();
+        let across = dir.cross(&Vector3::x()).normalize();
+        let aside = dir.cross(&across).normalize();
+        let (a, b) = (Point3::from(dir * 0.05 - across * 0.1), Point3::from(dir * 0.05 + across * 0.1));
+        let finger =
+            parry3d::shape::Capsule::new(crate::geometry::point(&a), crate::geometry::point(&b), 0.005);
+        // In reserve: B, 30 cm aside (its retreat misses the finger), and A again.
+        let b_pose = Pose::translation(aside.x * 0.3, aside.y * 0.3, aside.z * 0.3);
+        let setup = |e: &mut Expert| {
+            e.candidates = vec![at(Pose::identity()), at(Pose::identity())];
+            e.reserve = vec![at(b_pose), at(b_pose), at(Pose::identity()), at(Pose::identity())];
+            e.hand_caps = vec![finger];
+        };
+        setup(&mut e);
+        let check = e.params.retreat_check;
+        assert!(e.retreat_clearance(&e.candidates[0], &target, &p.goal) < check);
+        assert!(e.retreat_clearance(&e.reserve[0], &target, &p.goal) >= check);
+        // While the human still moves the object may yet come to a clear pose: nothing joins.
+        e.draw_on_reserve(&privileged(&scene, 1.0, false), &target);
+        assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
+        // At rest: B joins in both orientations, A's second copy does not; the reserve is spent.
+        e.draw_on_reserve(&p, &target);
+        assert_eq!(e.candidates.len(), 4);
+        assert!(e.candidates[2..].iter().all(|c| c.pose == b_pose));
+        assert!(e.reserve.is_empty());
+        // Where a candidate's retreat already clears, the reserve stays out.
+        setup(&mut e);
+        e.hand_caps.clear();
+        e.draw_on_reserve(&p, &target);
+        assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
     }
 
     #[test]
