@@ -374,7 +374,11 @@ impl World {
     /// The Panda's fingers are coupled (one motor, a symmetric rack): both track one common
     /// position target, each pushing with at most the finger force. Closing moves the target
     /// in at the finger speed but never more than a few millimetres inside where the fingers
-    /// are, so the grip force saturates at the finger force and the grasp stays centred.
+    /// are, so the grasp stays centred. The motor keeps rapier's default, acceleration-based
+    /// model (its stiffness is per unit of the finger's effective mass), so against the soft
+    /// contacts the grip stays under 10 N, below the finger force: a force-based motor of
+    /// 5000 N/m held no better on 500 t0 test scenes, and stiffer ones squeezed objects out
+    /// (README, known limitations).
     fn drive_fingers(&mut self) {
         const SQUEEZE: f64 = 0.004;
         const STIFFNESS: f32 = 8000.0;
