@@ -192,7 +192,7 @@ pub struct Expert {
     candidates: Vec<Candidate>,
     /// The grasps clear of the hand that the quality and centre-of-mass filters left out (in
     /// both orientations): drawn on once the human is at rest where no candidate's retreat
-    /// clears, since a grasp that twists a little beats a certain contact.
+    /// clears: a grasp that may twist out beats one whose retreat runs into the hand.
     reserve: Vec<Candidate>,
     /// The human hand's capsules in the object frame (rigid there).
     hand_caps: Vec<parry3d::shape::Capsule>,
