@@ -128,6 +128,13 @@ pub struct ExpertParams {
     /// end while the object stays within this (metres) and 0.1 rad of the pose it was made for
     /// (negative: replan every period).
     pub keep_plan: f64,
+    /// While the human moves, a new plan is simulated step by step to find where it would
+    /// make the human stop; when that is more than a step from the moment aimed at, the plan
+    /// is remade towards the stopping pose, at most this many times (0: off).
+    pub stop_refinements: usize,
+    /// While the human moves: no periodic replan while following the plan would still make
+    /// the human stop within this (metres) and 0.1 rad of the pose it was made for (0: off).
+    pub keep_meeting: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -160,6 +167,10 @@ impl Default for ExpertParams {
             // those scenes and 321 -> 329 on 500 val scenes (4: 353 on test).
             window_margin: 3,
             keep_plan: 0.01,
+            // Session 19, on 500 t0 test / val scenes: T 7.74 -> 7.29 s / 7.92 -> 7.42 s (mean
+            // action steps x 0.13 s), successes 375 -> 377 / 354 -> 357.
+            stop_refinements: 2,
+            keep_meeting: 0.04,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -261,10 +272,11 @@ impl Expert {
         self.grasp.map(|g| self.candidates[g].pose)
     }
 
-    /// The object pose the plan aims at, given where the human is in its motion.
-    fn target_pose(&self, p: &Privileged) -> Pose {
+    /// The object pose the plan aims at, given where the human is in its motion, and for a pose
+    /// ahead on the script its motion time.
+    fn target(&self, p: &Privileged) -> (Pose, Option<f64>) {
         if p.human_stopped {
-            return p.object_pose;
+            return (p.object_pose, None);
         }
         let tau = p.motion_time;
         let future = match self.params.variant {
@@ -286,14 +298,64 @@ impl Expert {
                     }
                 }
             }
-            _ => return p.object_pose,
+            _ => return (p.object_pose, None),
         };
-        // The scripted motion ahead, corrected by how far the simulated object sits from its
-        // script now (the human's hold is a spring).
+        (self.scripted_ahead(p, future), Some(future))
+    }
+
+    /// The scripted pose at motion time `future`, corrected by how far the simulated object
+    /// sits from its script now (the human's hold is a spring).
+    fn scripted_ahead(&self, p: &Privileged, future: f64) -> Pose {
+        let tau = p.motion_time;
         let offset = p.object_pose.translation.vector - p.scene.object_pose(tau).translation.vector;
         let mut f = p.scene.object_pose(future);
         f.translation.vector += offset;
         f
+    }
+
+    /// Following the current plan from its cursor, one waypoint per action step: the motion
+    /// time at which the gripper tip would come within the human's stop distance of the
+    /// object moving on its script (the human stops there for good).
+    fn predicted_stop(&self, p: &Privileged) -> Option<f64> {
+        let end = p.scene.trajectory.duration();
+        let stop = p.scene.preset.stop_distance;
+        self.plan.iter().skip(self.cursor + 1).enumerate().find_map(|(k, w)| {
+            let tau = (p.motion_time + (k + 1) as f64 * STEP_DT).min(end);
+            let q: Joints = w[..7].try_into().expect("9-D waypoint");
+            let tip = p.base * robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
+            let tip = Point3::from(tip.translation.vector);
+            self.surface.within(&self.scripted_ahead(p, tau), &tip, stop).then_some(tau)
+        })
+    }
+
+    /// The human stops for good where the arm comes near, so a plan aimed at the pose `aimed`
+    /// seconds into the motion meets the object wherever following it stops the human: remakes
+    /// the plan towards that stopping pose (up to `stop_refinements` times) while it is more
+    /// than a step from the aim, unless no grasp's retreat would clear the hand there (the aim
+    /// then came from the clear windows). Returns the last successful plan and its target.
+    fn refine_towards_stop(
+        &mut self,
+        q: &Joints,
+        p: &Privileged,
+        (mut planned, mut target): (Planned, Pose),
+        mut aimed: f64,
+    ) -> (Planned, Pose) {
+        for _ in 0..self.params.stop_refinements {
+            let Some(ts) = self.predicted_stop(p) else { break };
+            let unclear = self.clear_at.get((ts / STEP_DT).round() as usize).is_some_and(|c| !c);
+            if (ts - aimed).abs() <= STEP_DT || unclear {
+                break;
+            }
+            let again = self.scripted_ahead(p, ts);
+            match self.plan(q, p, &again, false) {
+                Planned::Failed => break,
+                done => (planned, target, aimed) = (done, again, ts),
+            }
+            if planned != Planned::Optimised {
+                break;
+            }
+        }
+        (planned, target)
     }
 
     /// Where the object comes to rest leaves no grasp a clear retreat: the motion time to meet
@@ -674,20 +736,47 @@ impl Policy for Expert {
                 let moved = (f.translation.vector - p.object_pose.translation.vector).norm();
                 moved <= self.params.keep_plan && f.rotation.angle_to(&p.object_pose.rotation) <= 0.1
             });
+        // The human moving and the plan still meeting the object where it was made for: a
+        // periodic replan would only take another way to the same place.
+        // (Evaluated only when a periodic replan is due: it follows the whole plan.)
+        let meets = || {
+            self.params.keep_meeting > 0.0
+                && self.params.variant.foresight()
+                && !at_rest(p)
+                && !exhausted
+                && !self.holding_off(p)
+                && self.planned_for.is_some_and(|f| {
+                    self.predicted_stop(p).is_some_and(|ts| {
+                        let at = self.scripted_ahead(p, ts);
+                        (f.translation.vector - at.translation.vector).norm() <= self.params.keep_meeting
+                            && f.rotation.angle_to(&at.rotation) <= 0.1
+                    })
+                })
+        };
         let due = match self.last_plan_step {
             None => true,
             Some(_) if holds => false,
             Some(s) => {
-                (obs.step - s) as usize >= period
-                    || (exhausted && self.params.variant != Variant::Destination)
+                (exhausted && self.params.variant != Variant::Destination)
+                    || ((obs.step - s) as usize >= period && !meets())
             }
         };
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            let target = self.target_pose(p);
+            let (target, aimed) = self.target(p);
             let t = Instant::now();
             // (`clear_at` is only computed for the foresighted variants.)
             let hold_off = self.holding_off(p);
-            let planned = self.plan(&q, p, &target, hold_off);
+            let mut planned = self.plan(&q, p, &target, hold_off);
+            let mut target = target;
+            let foresight = self.params.variant.foresight();
+            if foresight
+                && planned == Planned::Optimised
+                && !hold_off
+                && !at_rest(p)
+                && let Some(aimed) = aimed
+            {
+                (planned, target) = self.refine_towards_stop(&q, p, (planned, target), aimed);
+            }
             self.planned_for = (planned != Planned::Failed && !hold_off).then_some(target);
             if planned == Planned::Optimised {
                 self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -842,6 +931,34 @@ mod tests {
     }
 
     #[test]
+    fn the_stop_is_predicted_where_the_plan_brings_the_tip_to_the_moving_object() {
+        let (scene, mut e) = expert_on_a_scene();
+        let mut p = privileged(&scene, 0.0, false);
+        p.base = robot::base_pose();
+        let nine = |q: Joints| std::array::from_fn(|i| if i < 7 { q[i] } else { FINGER_MAX });
+        // The arm standing at its start: the object never comes near the tip.
+        let k = 8;
+        e.plan = vec![nine(robot::READY); k + 4];
+        e.cursor = 0;
+        assert_eq!(e.predicted_stop(&p), None);
+        // Waypoint k puts the tip on the object's centre as the script has it k steps ahead.
+        let object = scene.object_pose(k as f64 * STEP_DT).translation.vector;
+        let ready = robot::fk_link(&robot::READY, robot::Link::Hand, FINGER_MAX);
+        let hand = p.base.rotation * ready.rotation;
+        let hand = Pose::from_parts(
+            Translation3::from(object - hand * Vector3::new(0.0, 0.0, robot::TIP_OFFSET)),
+            hand,
+        );
+        let s = robot::solve_ik(&(p.base.inverse() * hand), &robot::READY, &IkOptions::default());
+        assert!(s.converged);
+        e.plan[k] = nine(s.q);
+        assert_eq!(e.predicted_stop(&p), Some(k as f64 * STEP_DT));
+        // Counted from the cursor: two waypoints further on, two steps sooner.
+        e.cursor = 2;
+        assert_eq!(e.predicted_stop(&p), Some((k - 2) as f64 * STEP_DT));
+    }
+
+    #[test]
     fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
         let (scene, mut e) = expert_on_a_scene();
         let at =
@@ -850,13 +967,16 @@ mod tests {
         let first = e.landmarks[0].min(ahead);
         // Every moment clear: the landmark planner's own target.
         e.clear_at = vec![true; 100];
-        assert!(at(e.target_pose(&privileged(&scene, 0.0, false)), first) < 1e-9);
+        assert!(at(e.target(&privileged(&scene, 0.0, false)).0, first) < 1e-9);
+        assert_eq!(e.target(&privileged(&scene, 0.0, false)).1, Some(first));
+        // A stopped human: the pose where the object is, at no moment ahead.
+        assert_eq!(e.target(&privileged(&scene, 1.0, true)).1, None);
         // Nothing clear before step 12: the first clear moment instead.
         e.clear_at = (0..100).map(|k| k >= 12).collect();
-        assert!(at(e.target_pose(&privileged(&scene, 0.0, false)), 12.0 * STEP_DT) < 1e-9);
+        assert!(at(e.target(&privileged(&scene, 0.0, false)).0, 12.0 * STEP_DT) < 1e-9);
         // Nothing clear at all: the landmark planner's target again.
         e.clear_at = vec![false; 100];
-        assert!(at(e.target_pose(&privileged(&scene, 0.0, false)), first) < 1e-9);
+        assert!(at(e.target(&privileged(&scene, 0.0, false)).0, first) < 1e-9);
     }
 
     #[test]
@@ -864,8 +984,7 @@ mod tests {
         let (scene, mut e) = expert_on_a_scene();
         let at =
             |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
-        let target =
-            |e: &Expert, step: usize| e.target_pose(&privileged(&scene, step as f64 * STEP_DT, false));
+        let target = |e: &Expert, step: usize| e.target(&privileged(&scene, step as f64 * STEP_DT, false)).0;
         let m = e.params.window_margin;
         assert!(m > 0);
         // Clear in steps 10..=30 only, so not where the motion ends.
@@ -911,7 +1030,7 @@ mod tests {
     }
 
     #[test]
-    fn once_the_human_is_at_rest_the_plan_is_kept_while_the_object_stays_put() {
+    fn the_plan_is_kept_while_the_object_stays_where_it_was_made_for() {
         let (scene, mut e) = expert_on_a_scene();
         let q = robot::READY;
         let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
@@ -949,6 +1068,11 @@ mod tests {
         assert_eq!(plans(&mut e, 1.0, true, 0.02), 2, "moved beyond keep_plan: planned again");
         // A human whose motion has ended before the robot came near stands as still.
         assert_eq!(plans(&mut e, end, false, 0.0), 1, "motion over, object still: one plan");
+        // While the human moves, a plan that still meets the object where it was made for is
+        // kept (here: the object stays on its script) and one that no longer does is not.
+        assert_eq!(plans(&mut e, end - 0.5, false, 0.0), 1, "moving, the plan still meets it");
+        assert!(plans(&mut e, end - 0.5, false, 0.1) >= 2, "moving, the object off its script");
+        e.params.keep_meeting = 0.0;
         assert!(plans(&mut e, end - 0.5, false, 0.0) >= 3, "half a second before its end: every period");
         e.params.keep_plan = -1.0;
         assert!(plans(&mut e, 1.0, true, 0.0) >= 3, "off: every period");
