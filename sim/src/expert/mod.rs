@@ -224,7 +224,8 @@ pub struct Expert {
     blocked: Vec<usize>,
     last_plan_step: Option<u32>,
     planned_once: bool,
-    /// Wall time of every optimised plan (goal-set CHOMP), milliseconds.
+    /// Wall time of every optimised plan (goal-set CHOMP, with its refinements towards the
+    /// predicted stop), milliseconds.
     pub plan_ms: Vec<f64>,
     /// Plans that found no reachable goal (diagnostics).
     pub failed_plans: usize,
@@ -762,14 +763,12 @@ impl Policy for Expert {
             }
         };
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            let (target, aimed) = self.target(p);
+            let (mut target, aimed) = self.target(p);
             let t = Instant::now();
             // (`clear_at` is only computed for the foresighted variants.)
             let hold_off = self.holding_off(p);
             let mut planned = self.plan(&q, p, &target, hold_off);
-            let mut target = target;
-            let foresight = self.params.variant.foresight();
-            if foresight
+            if self.params.variant.foresight()
                 && planned == Planned::Optimised
                 && !hold_off
                 && !at_rest(p)
