@@ -185,6 +185,21 @@ fn at_rest(p: &Privileged) -> bool {
     p.human_stopped || p.motion_time >= p.scene.trajectory.duration() - 1e-9
 }
 
+/// How far the simulated object sits from its script now (the human's hold is a spring).
+fn script_offset(p: &Privileged) -> nalgebra::Vector3<f64> {
+    p.object_pose.translation.vector - p.scene.object_pose(p.motion_time).translation.vector
+}
+
+/// The gripper tip (the reactive human's measure) in the world at configuration `q`.
+fn tip_in_world(q: &Joints, p: &Privileged) -> Point3<f64> {
+    Point3::from((p.base * robot::fk_link(q, robot::Link::Tip, FINGER_MAX)).translation.vector)
+}
+
+/// Whether pose `b` is within `metres` and 0.1 rad of pose `a`.
+fn near_pose(a: &Pose, b: &Pose, metres: f64) -> bool {
+    (a.translation.vector - b.translation.vector).norm() <= metres && a.rotation.angle_to(&b.rotation) <= 0.1
+}
+
 /// A grasp the expert may aim at: a grasp of the set, or the same grasp turned half a turn
 /// about the approach axis (the parallel jaw is symmetric, the set keeps one of the two).
 #[derive(Clone)]
@@ -304,13 +319,11 @@ impl Expert {
         (self.scripted_ahead(p, future), Some(future))
     }
 
-    /// The scripted pose at motion time `future`, corrected by how far the simulated object
-    /// sits from its script now (the human's hold is a spring).
+    /// The scripted pose at motion time `future`, corrected by the object's offset from its
+    /// script now.
     fn scripted_ahead(&self, p: &Privileged, future: f64) -> Pose {
-        let tau = p.motion_time;
-        let offset = p.object_pose.translation.vector - p.scene.object_pose(tau).translation.vector;
         let mut f = p.scene.object_pose(future);
-        f.translation.vector += offset;
+        f.translation.vector += script_offset(p);
         f
     }
 
@@ -320,12 +333,13 @@ impl Expert {
     fn predicted_stop(&self, p: &Privileged) -> Option<f64> {
         let end = p.scene.trajectory.duration();
         let stop = p.scene.preset.stop_distance;
+        let offset = script_offset(p);
         self.plan.iter().skip(self.cursor + 1).enumerate().find_map(|(k, w)| {
             let tau = (p.motion_time + (k + 1) as f64 * STEP_DT).min(end);
             let q: Joints = w[..7].try_into().expect("9-D waypoint");
-            let tip = p.base * robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
-            let tip = Point3::from(tip.translation.vector);
-            self.surface.within(&self.scripted_ahead(p, tau), &tip, stop).then_some(tau)
+            let mut object = p.scene.object_pose(tau);
+            object.translation.vector += offset;
+            self.surface.within(&object, &tip_in_world(&q, p), stop).then_some(tau)
         })
     }
 
@@ -718,8 +732,7 @@ impl Policy for Expert {
             }
         }
         if self.params.keep_away > 0.0 && self.holding_off(p) {
-            let tip = p.base * robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
-            let tip = Point3::from(tip.translation.vector);
+            let tip = tip_in_world(&q, p);
             let near = p.scene.preset.stop_distance + self.params.keep_away;
             if self.surface.within(&p.object_pose, &tip, near) {
                 self.replan_next();
@@ -733,10 +746,7 @@ impl Policy for Expert {
         // and a new one (a fresh optimisation from wherever the arm is) would take another way.
         let holds = at_rest(p)
             && !exhausted
-            && self.planned_for.is_some_and(|f| {
-                let moved = (f.translation.vector - p.object_pose.translation.vector).norm();
-                moved <= self.params.keep_plan && f.rotation.angle_to(&p.object_pose.rotation) <= 0.1
-            });
+            && self.planned_for.is_some_and(|f| near_pose(&f, &p.object_pose, self.params.keep_plan));
         // The human moving and the plan still meeting the object where it was made for: a
         // periodic replan would only take another way to the same place.
         // (Evaluated only when a periodic replan is due: it follows the whole plan.)
@@ -748,9 +758,7 @@ impl Policy for Expert {
                 && !self.holding_off(p)
                 && self.planned_for.is_some_and(|f| {
                     self.predicted_stop(p).is_some_and(|ts| {
-                        let at = self.scripted_ahead(p, ts);
-                        (f.translation.vector - at.translation.vector).norm() <= self.params.keep_meeting
-                            && f.rotation.angle_to(&at.rotation) <= 0.1
+                        near_pose(&f, &self.scripted_ahead(p, ts), self.params.keep_meeting)
                     })
                 })
         };
