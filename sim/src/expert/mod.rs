@@ -135,6 +135,9 @@ pub struct ExpertParams {
     /// While the human moves: no periodic replan while following the plan would still make
     /// the human stop within this (metres) and 0.1 rad of the pose it was made for (0: off).
     pub keep_meeting: f64,
+    /// The foresighted variants aim at least P steps ahead, and further by this share of the
+    /// action steps left on the current plan (0: P steps, as the paper states).
+    pub reach_ahead: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -171,6 +174,10 @@ impl Default for ExpertParams {
             // action steps x 0.13 s), successes 375 -> 377 / 354 -> 357.
             stop_refinements: 2,
             keep_meeting: 0.04,
+            // Session 20, on 500 t0 test / val scenes: successes 377 -> 382 / 357 -> 360, T
+            // 7.29 -> 7.10 s / 7.42 -> 7.29 s (mean action steps x 0.13 s); 0.3: 383 / 352, 0.7
+            // and 1: 375 and 364 on test.
+            reach_ahead: 0.5,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -298,7 +305,11 @@ impl Expert {
         let future = match self.params.variant {
             Variant::Destination => p.scene.trajectory.duration(),
             v if v.foresight() => {
-                let ahead = tau + self.params.period as f64 * STEP_DT;
+                // A freshly made plan still has its whole way to go: aiming only P steps
+                // ahead chases a pose the arm cannot reach by then.
+                let left = self.plan.len().saturating_sub(self.cursor + 1) as f64;
+                let steps = (self.params.period as f64).max(self.params.reach_ahead * left);
+                let ahead = tau + steps * STEP_DT;
                 let t = next_after(&self.landmarks, tau).map_or(ahead, |l| l.min(ahead));
                 // Where the object comes to rest unclear, meet it late in a clear window.
                 // Otherwise, where no grasp's retreat would clear the hand at the target, aim
@@ -966,6 +977,35 @@ mod tests {
     }
 
     #[test]
+    fn a_plan_with_far_to_go_aims_further_ahead_up_to_the_landmark() {
+        let (scene, mut e) = expert_on_a_scene();
+        e.clear_at = vec![true; 200];
+        let aim = |e: &Expert, tau: f64| e.target(&privileged(&scene, tau, false)).1.expect("ahead");
+        let p = e.params.period as f64 * STEP_DT;
+        // A moment whose next landmark lies more than 20 steps ahead.
+        let tau = (0..100)
+            .map(|k| k as f64 * STEP_DT)
+            .find(|t| next_after(&e.landmarks, *t).is_none_or(|l| l > t + 21.0 * STEP_DT))
+            .expect("a long segment");
+        let landmark = next_after(&e.landmarks, tau).unwrap_or(f64::INFINITY);
+        // No plan: P steps ahead, as the paper states.
+        assert!((aim(&e, tau) - (tau + p)).abs() < 1e-9);
+        // 40 steps left on the plan: half of them ahead (more than P).
+        e.plan = vec![[0.0; 9]; 41];
+        assert!((aim(&e, tau) - (tau + 20.0 * STEP_DT)).abs() < 1e-9);
+        // Four steps left: P again.
+        e.cursor = 36;
+        assert!((aim(&e, tau) - (tau + p)).abs() < 1e-9);
+        // Never beyond the next landmark.
+        e.cursor = 0;
+        e.plan = vec![[0.0; 9]; 400];
+        assert!((aim(&e, tau) - landmark.min(scene.trajectory.duration())).abs() < 1e-9);
+        // Turned off.
+        e.params.reach_ahead = 0.0;
+        assert!((aim(&e, tau) - (tau + p)).abs() < 1e-9);
+    }
+
+    #[test]
     fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
         let (scene, mut e) = expert_on_a_scene();
         let at =
@@ -1069,7 +1109,10 @@ mod tests {
             e.plan_ms.len()
         };
         let end = scene.trajectory.duration();
+        // (Aiming P steps ahead: the plan made at 1 s no longer meets the object a period on.)
+        e.params.reach_ahead = 0.0;
         assert!(plans(&mut e, 1.0, false, 0.0) >= 3, "while the human moves: every period");
+        e.params.reach_ahead = ExpertParams::default().reach_ahead;
         assert_eq!(plans(&mut e, 1.0, true, 0.0), 1, "stopped, object still: one plan");
         assert_eq!(plans(&mut e, 1.0, true, 0.005), 1, "moved within keep_plan");
         assert_eq!(plans(&mut e, 1.0, true, 0.02), 2, "moved beyond keep_plan: planned again");
