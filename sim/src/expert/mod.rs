@@ -314,10 +314,9 @@ impl Expert {
             v if v.foresight() => {
                 // A freshly made plan still has its whole way to go: aiming only P steps
                 // ahead chases a pose the arm cannot reach by then.
-                let left = self.plan.len().saturating_sub(self.cursor + 1) as f64;
+                let left = self.steps_left() as f64;
                 let steps = (self.params.period as f64).max(self.params.reach_ahead * left);
-                let ahead = tau + steps * STEP_DT;
-                let t = next_after(&self.landmarks, tau).map_or(ahead, |l| l.min(ahead));
+                let t = self.capped_by_landmark(tau, tau + steps * STEP_DT);
                 // Where the object comes to rest unclear, meet it late in a clear window.
                 // Otherwise, where no grasp's retreat would clear the hand at the target, aim
                 // at the first moment ahead where one does: meeting the object earlier stops
@@ -361,11 +360,21 @@ impl Expert {
         })
     }
 
-    /// The motion time at which following the current plan from its start ends, capped by the
+    /// Action steps left on the current plan after its cursor.
+    fn steps_left(&self) -> usize {
+        self.plan.len().saturating_sub(self.cursor + 1)
+    }
+
+    /// Motion time `t`, but no later than the first landmark after motion time `tau`.
+    fn capped_by_landmark(&self, tau: f64, t: f64) -> f64 {
+        next_after(&self.landmarks, tau).map_or(t, |l| l.min(t))
+    }
+
+    /// The motion time at which following the current plan from its cursor ends, capped by the
     /// next landmark.
     fn plan_end(&self, p: &Privileged) -> f64 {
-        let t = p.motion_time + self.plan.len().saturating_sub(1) as f64 * STEP_DT;
-        next_after(&self.landmarks, p.motion_time).map_or(t, |l| l.min(t))
+        let tau = p.motion_time;
+        self.capped_by_landmark(tau, tau + self.steps_left() as f64 * STEP_DT)
     }
 
     /// The human stops for good where the arm comes near, so a plan aimed at the pose `aimed`
