@@ -234,6 +234,9 @@ pub struct Expert {
     /// both orientations): drawn on once the human is at rest where no candidate's retreat
     /// clears: a grasp that may twist out beats one whose retreat runs into the hand.
     reserve: Vec<Candidate>,
+    /// The reserve grasps whose retreat did not clear the hand either, once the human came to
+    /// rest: drawn on only where no candidate can be reached at all.
+    leftover: Vec<Candidate>,
     /// The human hand's capsules in the object frame (rigid there).
     hand_caps: Vec<parry3d::shape::Capsule>,
     /// The object's surface as the human's stop rule measures it.
@@ -269,6 +272,7 @@ impl Expert {
             params,
             candidates: Vec::new(),
             reserve: Vec::new(),
+            leftover: Vec::new(),
             hand_caps: Vec::new(),
             surface: SurfaceProximity::default(),
             clear_at: Vec::new(),
@@ -497,7 +501,8 @@ impl Expert {
     }
 
     /// Once the human is at rest where no candidate's standard retreat clears the hand, the
-    /// reserve grasps whose retreat does join the candidates (once: the object stays put).
+    /// reserve grasps whose retreat does join the candidates (once: the object stays put); the
+    /// others are kept aside for `draw_on_leftover`.
     fn draw_on_reserve(&mut self, p: &Privileged, target: &Pose) {
         if !at_rest(p) || self.reserve.is_empty() || self.any_retreat_clear(target, &p.goal) {
             return;
@@ -508,8 +513,23 @@ impl Expert {
         for pair in reserve.chunks(2) {
             if self.retreat_clearance(&pair[0], target, &p.goal) >= check {
                 self.candidates.extend_from_slice(pair);
+            } else {
+                self.leftover.extend_from_slice(pair);
             }
         }
+    }
+
+    /// Once the human is at rest where no candidate can be reached, every grasp still held
+    /// back joins the candidates: the arm would otherwise stand until the episode times out,
+    /// and a grasp that may twist out, or whose retreat may touch the hand, is still a chance.
+    /// Returns whether any joined.
+    fn draw_on_leftover(&mut self, p: &Privileged) -> bool {
+        if !at_rest(p) || (self.reserve.is_empty() && self.leftover.is_empty()) {
+            return false;
+        }
+        let (reserve, leftover) = (std::mem::take(&mut self.reserve), std::mem::take(&mut self.leftover));
+        self.candidates.extend(reserve.into_iter().chain(leftover));
+        true
     }
 
     fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose, hold_off: bool) -> Planned {
@@ -586,7 +606,12 @@ impl Expert {
             }
         }
         if goals.is_empty() {
-            return Planned::Failed;
+            // (Once at most: the reserve and the leftovers are then spent.)
+            return if self.draw_on_leftover(p) {
+                self.plan(q, p, target, hold_off)
+            } else {
+                Planned::Failed
+            };
         }
         // Start from the goal nearest in joint space: the arm's travel is what takes time, and
         // the task-space order above does not see it (a wrist turned the other way is close
@@ -720,6 +745,7 @@ impl Policy for Expert {
         };
         self.candidates = chosen.iter().flat_map(both_ways).collect();
         self.reserve = all_clear.iter().filter(|i| !chosen.contains(i)).flat_map(both_ways).collect();
+        self.leftover.clear();
         self.hand_caps = scene
             .hand
             .capsules_in_object()
@@ -969,16 +995,53 @@ mod tests {
         // While the human still moves the object may yet come to a clear pose: nothing joins.
         e.draw_on_reserve(&privileged(&scene, 1.0, false), &target);
         assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
-        // At rest: B joins in both orientations, A's second copy does not; the reserve is spent.
+        // At rest: B joins in both orientations, A's second copy does not (it is kept aside);
+        // the reserve is spent.
         e.draw_on_reserve(&p, &target);
         assert_eq!(e.candidates.len(), 4);
         assert!(e.candidates[2..].iter().all(|c| c.pose == b_pose));
         assert!(e.reserve.is_empty());
+        assert!(e.leftover.len() == 2 && e.leftover.iter().all(|c| c.pose == Pose::identity()));
         // Where a candidate's retreat already clears, the reserve stays out.
         setup(&mut e);
         e.hand_caps.clear();
         e.draw_on_reserve(&p, &target);
         assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
+    }
+
+    #[test]
+    fn at_rest_with_no_candidate_in_reach_the_grasps_held_back_join() {
+        let (scene, mut e) = expert_on_a_scene();
+        let mut p = privileged(&scene, 1.0, true);
+        p.base = robot::base_pose();
+        let target = p.object_pose;
+        let q = robot::READY;
+        // The scene's candidates reach the object from the arm's start.
+        assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
+        // Now held back, with the only candidate a grasp 10 m off the object, out of reach.
+        let held = std::mem::take(&mut e.candidates);
+        let (n, closed) = (held.len(), held[0].closed.clone());
+        let far = Candidate { pose: Pose::translation(10.0, 0.0, 0.0), closed };
+        let setup = |e: &mut Expert| {
+            e.candidates = vec![far.clone(), far.clone()];
+            (e.reserve, e.leftover) = (held[..n / 2].to_vec(), held[n / 2..].to_vec());
+            (e.grasp, e.blocked) = (None, Vec::new());
+        };
+        // While the human moves, the object may yet come within reach: nothing joins.
+        setup(&mut e);
+        let mut moving = privileged(&scene, 1.0, false);
+        moving.base = p.base;
+        assert_eq!(e.plan(&q, &moving, &target, false), Planned::Failed);
+        assert_eq!((e.candidates.len(), e.reserve.len() + e.leftover.len()), (2, n));
+        // At rest: the reserve and the leftovers join, and the plan ends on one of them.
+        assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
+        assert_eq!(e.candidates.len(), 2 + n);
+        assert!(e.reserve.is_empty() && e.leftover.is_empty());
+        assert!(e.grasp.is_some_and(|g| g >= 2), "{:?}", e.grasp);
+        // With nothing held back, a plan with no goal in reach still fails.
+        e.candidates.truncate(2);
+        e.grasp = None;
+        assert_eq!(e.plan(&q, &p, &target, false), Planned::Failed);
     }
 
     #[test]
