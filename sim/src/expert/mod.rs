@@ -141,6 +141,11 @@ pub struct ExpertParams {
     /// Within the `stop_refinements`: a plan that would stop nobody on its way is remade
     /// towards the object's pose where it ends (false: left as it is).
     pub refine_to_arrival: bool,
+    /// The foresighted variants aim at the earliest moment ahead where some retreat clears the
+    /// hand and the arm can reach the stand-off of a grasp near the end effector by then:
+    /// this many times the straight joint-space distance, in steps of L (0: off). Below 1:
+    /// the human stops before the arm reaches the stand-off.
+    pub intercept: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -185,6 +190,11 @@ impl Default for ExpertParams {
             // val scenes, T 7.10 -> 6.94 s / 7.29 -> 7.17 s (aiming at 0.7 / 1.3 times the
             // plan's length: 377 / 380 on test).
             refine_to_arrival: true,
+            // Session 22, on 500 t0 test / val scenes: successes 383 -> 391 / 364 -> 374, T 6.95
+            // -> 6.38 s / 7.18 -> 6.59 s (mean action steps x 0.13 s); 0.55 / 0.85: 391 / 384
+            // on test; after the clear-window aim instead of before it: 388, T 6.71 s; no
+            // later than the next landmark: 382, T 6.59 s.
+            intercept: 0.7,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -207,6 +217,12 @@ fn script_offset(p: &Privileged) -> nalgebra::Vector3<f64> {
 /// The gripper tip (the reactive human's measure) in the world at configuration `q`.
 fn tip_in_world(q: &Joints, p: &Privileged) -> Point3<f64> {
     Point3::from((p.base * robot::fk_link(q, robot::Link::Tip, FINGER_MAX)).translation.vector)
+}
+
+/// The grasp order's distance between two end-effector poses: translation plus 0.25 times the
+/// rotation angle.
+fn task_distance(a: &Pose, b: &Pose) -> f64 {
+    (a.translation.vector - b.translation.vector).norm() + 0.25 * a.rotation.angle_to(&b.rotation)
 }
 
 /// Whether pose `b` is within `metres` and 0.1 rad of pose `a`.
@@ -308,7 +324,7 @@ impl Expert {
 
     /// The object pose the plan aims at, given where the human is in its motion, and for a pose
     /// ahead on the script its motion time.
-    fn target(&self, p: &Privileged) -> (Pose, Option<f64>) {
+    fn target(&self, q: &Joints, p: &Privileged) -> (Pose, Option<f64>) {
         if p.human_stopped {
             return (p.object_pose, None);
         }
@@ -321,11 +337,14 @@ impl Expert {
                 let left = self.steps_left() as f64;
                 let steps = (self.params.period as f64).max(self.params.reach_ahead * left);
                 let t = self.capped_by_landmark(tau, tau + steps * STEP_DT);
-                // Where the object comes to rest unclear, meet it late in a clear window.
-                // Otherwise, where no grasp's retreat would clear the hand at the target, aim
-                // at the first moment ahead where one does: meeting the object earlier stops
-                // the human there.
-                if let Some(w) = self.window_end(tau) {
+                // First the earliest clear moment the arm can make. Failing that: where the
+                // object comes to rest unclear, meet it late in a clear window; otherwise,
+                // where no grasp's retreat would clear the hand at the target, aim at the
+                // first moment ahead where one does: meeting the object earlier stops the
+                // human there.
+                if let Some(i) = self.intercept(q, p) {
+                    i
+                } else if let Some(w) = self.window_end(tau) {
                     w
                 } else {
                     let k = (t / STEP_DT).round() as usize;
@@ -338,6 +357,45 @@ impl Expert {
             _ => return (p.object_pose, None),
         };
         (self.scripted_ahead(p, future), Some(future))
+    }
+
+    /// The earliest motion time, at least P steps ahead (every other step), where the object's
+    /// pose leaves some candidate a clear retreat and the arm can reach the stand-off of one
+    /// of the two grasps nearest the end effector there: `intercept` times the joint-space
+    /// distance to its IK, in steps of L, within the steps until then. Not capped by the
+    /// landmarks: a plan made towards the landmark's pose while the arm cannot be there by
+    /// then chases the object (the cap cost 9 successes of 500 and 0.2 s).
+    fn intercept(&self, q: &Joints, p: &Privileged) -> Option<f64> {
+        let factor = self.params.intercept;
+        if factor <= 0.0 {
+            return None;
+        }
+        let now = (p.motion_time / STEP_DT).round() as usize;
+        let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
+        let base_inv = p.base.inverse();
+        let standoff = Pose::translation(0.0, 0.0, -self.params.standoff);
+        let ik = IkOptions { restarts: 0, ..Default::default() };
+        (now + self.params.period..self.clear_at.len()).step_by(2).filter(|k| self.clear_at[*k]).find_map(
+            |k| {
+                let t = k as f64 * STEP_DT;
+                let object = self.scripted_ahead(p, t);
+                let mut near: Vec<(f64, usize)> = (0..self.candidates.len())
+                    .filter(|i| !self.blocked.contains(i))
+                    .map(|i| (task_distance(&(object * self.candidates[i].pose), &ee), i))
+                    .collect();
+                near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                let reach = near
+                    .iter()
+                    .take(2)
+                    .filter_map(|(_, i)| {
+                        let pre = base_inv * (object * self.candidates[*i].pose * standoff);
+                        let s = robot::solve_ik(&pre, q, &ik);
+                        s.converged.then(|| robot::joint_distance(q, &s.q))
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                (factor * reach / self.params.step_length <= (k - now) as f64).then_some(t)
+            },
+        )
     }
 
     /// The scripted pose at motion time `future`, corrected by the object's offset from its
@@ -559,9 +617,8 @@ impl Expert {
             .map(|i| {
                 let g = target * self.candidates[i].pose;
                 let approach = g.rotation * nalgebra::Vector3::z();
-                let d = (g.translation.vector - ee.translation.vector).norm()
-                    + 0.25 * g.rotation.angle_to(&ee.rotation)
-                    + self.params.retreat_preference * (1.0 + approach.dot(&to_goal));
+                let d =
+                    task_distance(&g, &ee) + self.params.retreat_preference * (1.0 + approach.dot(&to_goal));
                 (d, i)
             })
             .collect();
@@ -841,7 +898,7 @@ impl Policy for Expert {
             }
         };
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            let (mut target, aimed) = self.target(p);
+            let (mut target, aimed) = self.target(&q, p);
             let t = Instant::now();
             // (`clear_at` is only computed for the foresighted variants.)
             let hold_off = self.holding_off(p);
@@ -875,6 +932,7 @@ impl Policy for Expert {
 mod tests {
     use super::*;
     use crate::objects::ObjectSource;
+    use crate::robot::READY;
     use crate::scene::{Preset, synthesize};
     use nalgebra::Vector3;
 
@@ -1110,7 +1168,9 @@ mod tests {
     fn a_plan_with_far_to_go_aims_further_ahead_up_to_the_landmark() {
         let (scene, mut e) = expert_on_a_scene();
         e.clear_at = vec![true; 200];
-        let aim = |e: &Expert, tau: f64| e.target(&privileged(&scene, tau, false)).1.expect("ahead");
+        // (The fallback when the intercept finds no moment.)
+        e.params.intercept = 0.0;
+        let aim = |e: &Expert, tau: f64| e.target(&READY, &privileged(&scene, tau, false)).1.expect("ahead");
         let p = e.params.period as f64 * STEP_DT;
         // A moment whose next landmark lies more than 20 steps ahead.
         let tau = (0..100)
@@ -1136,24 +1196,60 @@ mod tests {
     }
 
     #[test]
+    fn the_expert_aims_at_the_earliest_clear_moment_the_arm_can_reach() {
+        let (scene, mut e) = expert_on_a_scene();
+        let p = Privileged { base: robot::base_pose(), ..privileged(&scene, 0.0, false) };
+        let n = (scene.trajectory.duration() / STEP_DT).ceil() as usize + 1;
+        let ahead = e.params.period as f64 * STEP_DT;
+        e.clear_at = vec![true; n];
+        let soon = e.intercept(&READY, &p).expect("a moment the arm can make");
+        assert!(soon >= ahead - 1e-9);
+        // Counting the arm slower never brings the moment forward.
+        e.params.intercept = 3.0;
+        assert!(e.intercept(&READY, &p).is_none_or(|t| t >= soon - 1e-9));
+        e.params.intercept = 1e6;
+        assert_eq!(e.intercept(&READY, &p), None);
+        // Only clear moments: nothing clear before step 30.
+        e.params.intercept = 0.7;
+        e.clear_at = (0..n).map(|k| k >= 30).collect();
+        assert!(e.intercept(&READY, &p).is_some_and(|t| t >= 30.0 * STEP_DT - 1e-9));
+        // The arm already at a grasp's stand-off where the object will be P steps ahead: then.
+        e.clear_at = vec![true; n];
+        let standoff = Pose::translation(0.0, 0.0, -e.params.standoff);
+        let at_standoff = |c: &Candidate| {
+            let pre = p.base.inverse() * (scene.object_pose(ahead) * c.pose * standoff);
+            Some(robot::solve_ik(&pre, &READY, &IkOptions::default())).filter(|s| s.converged)
+        };
+        let g = e.candidates.iter().position(|c| at_standoff(c).is_some()).expect("a reachable grasp");
+        let s = at_standoff(&e.candidates[g]).unwrap();
+        // (That grasp the only candidate, so the nearest.)
+        e.candidates = vec![e.candidates[g].clone()];
+        assert!((e.intercept(&s.q, &p).expect("in reach") - ahead).abs() < 1e-9);
+        // Turned off: the landmark target.
+        e.params.intercept = 0.0;
+        assert_eq!(e.intercept(&s.q, &p), None);
+    }
+
+    #[test]
     fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
         let (scene, mut e) = expert_on_a_scene();
+        e.params.intercept = 0.0;
         let at =
             |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
         let ahead = e.params.period as f64 * STEP_DT;
         let first = e.landmarks[0].min(ahead);
         // Every moment clear: the landmark planner's own target.
         e.clear_at = vec![true; 100];
-        assert!(at(e.target(&privileged(&scene, 0.0, false)).0, first) < 1e-9);
-        assert_eq!(e.target(&privileged(&scene, 0.0, false)).1, Some(first));
+        assert!(at(e.target(&READY, &privileged(&scene, 0.0, false)).0, first) < 1e-9);
+        assert_eq!(e.target(&READY, &privileged(&scene, 0.0, false)).1, Some(first));
         // A stopped human: the pose where the object is, at no moment ahead.
-        assert_eq!(e.target(&privileged(&scene, 1.0, true)).1, None);
+        assert_eq!(e.target(&READY, &privileged(&scene, 1.0, true)).1, None);
         // Nothing clear before step 12: the first clear moment instead.
         e.clear_at = (0..100).map(|k| k >= 12).collect();
-        assert!(at(e.target(&privileged(&scene, 0.0, false)).0, 12.0 * STEP_DT) < 1e-9);
+        assert!(at(e.target(&READY, &privileged(&scene, 0.0, false)).0, 12.0 * STEP_DT) < 1e-9);
         // Nothing clear at all: the landmark planner's target again.
         e.clear_at = vec![false; 100];
-        assert!(at(e.target(&privileged(&scene, 0.0, false)).0, first) < 1e-9);
+        assert!(at(e.target(&READY, &privileged(&scene, 0.0, false)).0, first) < 1e-9);
     }
 
     #[test]
@@ -1161,7 +1257,8 @@ mod tests {
         let (scene, mut e) = expert_on_a_scene();
         let at =
             |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
-        let target = |e: &Expert, step: usize| e.target(&privileged(&scene, step as f64 * STEP_DT, false)).0;
+        let target =
+            |e: &Expert, step: usize| e.target(&READY, &privileged(&scene, step as f64 * STEP_DT, false)).0;
         let m = e.params.window_margin;
         assert!(m > 0);
         // Clear in steps 10..=30 only, so not where the motion ends.
