@@ -280,8 +280,8 @@ pub struct Expert {
     blocked: Vec<usize>,
     last_plan_step: Option<u32>,
     planned_once: bool,
-    /// Wall time of every optimised plan (goal-set CHOMP, with its refinements towards the
-    /// predicted stop), milliseconds.
+    /// Wall time of every optimised plan (the target's intercept search, goal-set CHOMP and
+    /// its refinements towards the predicted stop), milliseconds.
     pub plan_ms: Vec<f64>,
     /// Plans that found no reachable goal (diagnostics).
     pub failed_plans: usize,
@@ -921,8 +921,9 @@ impl Policy for Expert {
             }
         };
         if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            let (mut target, aimed) = self.target(&q, p);
+            // (The target's intercept search is part of the plan's time.)
             let t = Instant::now();
+            let (mut target, aimed) = self.target(&q, p);
             // (`clear_at` is only computed for the foresighted variants.)
             let hold_off = self.holding_off(p);
             let mut planned = self.plan(&q, p, &target, hold_off);
