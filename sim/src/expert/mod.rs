@@ -275,6 +275,8 @@ pub struct Expert {
     grasp: Option<usize>,
     /// The object pose the current plan was made for.
     planned_for: Option<Pose>,
+    /// The configuration the last optimised plan was made towards (its grasp's stand-off).
+    goal_q: Option<Joints>,
     /// Grasps whose straight final approach could not be followed from where the arm stood
     /// (IK fails along it): the optimisation leaves them out for the rest of the episode.
     blocked: Vec<usize>,
@@ -305,6 +307,7 @@ impl Expert {
             cursor: 0,
             grasp: None,
             planned_for: None,
+            goal_q: None,
             blocked: Vec::new(),
             last_plan_step: None,
             planned_once: false,
@@ -615,7 +618,6 @@ impl Expert {
 
     fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose, hold_off: bool) -> Planned {
         self.draw_on_reserve(p, target);
-        let base_inv = p.base.inverse();
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         if !hold_off && let Some(g) = self.on_approach(&ee, target) {
             let grasp = target * self.candidates[g].pose;
@@ -630,7 +632,6 @@ impl Expert {
             self.blocked.push(g);
         }
         let back = self.params.standoff + if hold_off { self.params.hold_off } else { 0.0 };
-        let standoff = Pose::from_parts(Translation3::new(0.0, 0.0, -back), UnitQuaternion::identity());
         // Grasps nearest the end effector first (translation + 0.25 x rotation angle), with a
         // small preference for approaching from the goal's side, so that the standard retreat
         // pulls the object out along the approach rather than across the human hand.
@@ -657,8 +658,9 @@ impl Expert {
             *clearance[i / 2]
                 .get_or_insert_with(|| self.retreat_clearance(&self.candidates[i], target, &p.goal))
         };
-        let mut ik: Vec<Option<Option<Joints>>> = vec![None; order.len()];
-        let mut goals: Vec<(Joints, usize)> = Vec::new();
+        let mut ik: Vec<Option<Option<(Joints, f64)>>> = vec![None; order.len()];
+        // (Each goal with the stand-off it was solved for.)
+        let mut goals: Vec<(Joints, usize, f64)> = Vec::new();
         for pass in 0..3 {
             let threshold = match pass {
                 0 => self.params.retreat_check,
@@ -672,13 +674,10 @@ impl Expert {
                 if clear_of(*i) < threshold {
                     continue;
                 }
-                let solved = *ik[j].get_or_insert_with(|| {
-                    let pre = base_inv * (target * self.candidates[*i].pose * standoff);
-                    let s = robot::solve_ik(&pre, q, &IkOptions { restarts: 2, ..Default::default() });
-                    (s.converged && self.table_clear(&s.q, p)).then_some(s.q)
-                });
-                if let Some(g) = solved {
-                    goals.push((g, *i));
+                let solved =
+                    *ik[j].get_or_insert_with(|| self.stand_off_ik(q, p, target, *i, back, hold_off));
+                if let Some((g, b)) = solved {
+                    goals.push((g, *i, b));
                 }
             }
             if !goals.is_empty() {
@@ -701,15 +700,46 @@ impl Expert {
         let configs: Vec<Joints> = goals.iter().map(|g| g.0).collect();
         let r = optimise(q, &configs, 0, &obstacles, &self.params.chomp);
         let grasp = goals[r.goal].1;
+        self.goal_q = Some(goals[r.goal].0);
         // The stand-off approach: straight along the approach axis onto the grasp (not while
         // holding off: the path ends further back).
         let mut path = r.path;
         if !hold_off {
             let end = *path.last().expect("path");
-            path.extend(self.approach_path(&end, p, target, grasp, self.params.standoff).into_iter().skip(1));
+            path.extend(self.approach_path(&end, p, target, grasp, goals[r.goal].2).into_iter().skip(1));
         }
         self.set_plan(&path, grasp);
         Planned::Optimised
+    }
+
+    /// A goal for candidate `i` with the object at `target`: the IK of its stand-off `back`
+    /// metres behind the grasp, seeded from `q` (two restarts), above the table; and the
+    /// stand-off it was solved for. The grasp the current plan ends on is first solved from
+    /// that plan's goal and, where its stand-off has moved out of reach, at half the distance
+    /// (not while holding off): the object has moved a little since that plan was made, and
+    /// a solve from the arm's configuration alone lands on another branch of the arm or
+    /// fails, and the arm turns to another grasp (test scene 45, after the human stopped:
+    /// 13 action steps lost).
+    fn stand_off_ik(
+        &self,
+        q: &Joints,
+        p: &Privileged,
+        target: &Pose,
+        i: usize,
+        back: f64,
+        hold_off: bool,
+    ) -> Option<(Joints, f64)> {
+        let current = self.grasp == Some(i);
+        let solve = |back: f64, seed: &Joints, restarts: usize| {
+            let pre =
+                p.base.inverse() * (target * self.candidates[i].pose * Pose::translation(0.0, 0.0, -back));
+            let s = robot::solve_ik(&pre, seed, &IkOptions { restarts, ..Default::default() });
+            (s.converged && self.table_clear(&s.q, p)).then_some((s.q, back))
+        };
+        let previous = self.goal_q.filter(|_| current);
+        previous.and_then(|g| solve(back, &g, 0)).or_else(|| solve(back, q, 2)).or_else(|| {
+            (current && !hold_off).then(|| solve(back / 2.0, &previous.unwrap_or(*q), 0)).flatten()
+        })
     }
 
     /// How far the gripper, closed on candidate `c` with the object at `object` (world) and
@@ -845,6 +875,7 @@ impl Policy for Expert {
         self.cursor = 0;
         self.grasp = None;
         self.planned_for = None;
+        self.goal_q = None;
         self.blocked.clear();
         self.last_plan_step = None;
         self.planned_once = false;
@@ -1124,6 +1155,101 @@ mod tests {
         e.candidates.truncate(2);
         e.grasp = None;
         assert_eq!(e.plan(&q, &p, &target, false), Planned::Failed);
+    }
+
+    /// A hand pose `d` metres straight out from the base (and 30 cm up), approaching towards
+    /// the base: its stand-off lies further out than the grasp.
+    fn towards_the_base(base: &Pose, d: f64) -> Pose {
+        let out = base.rotation * Vector3::x();
+        let c = base.translation.vector + out * d + Vector3::new(0.0, 0.0, 0.3);
+        Pose::from_parts(Translation3::from(c), crate::math::rotation_from_zy(&-out, &Vector3::z()))
+    }
+
+    /// The expert with one grasp (the object frame itself, in both orientations), nothing held
+    /// back and no hand in the way.
+    fn with_one_grasp(e: &mut Expert) {
+        let c = Candidate { pose: Pose::identity(), closed: Arc::new(robot::gripper_compound(0.01)) };
+        (e.candidates, e.reserve, e.leftover) = (vec![c.clone(), c], Vec::new(), Vec::new());
+        e.hand_caps.clear();
+        e.blocked.clear();
+    }
+
+    #[test]
+    fn the_grasp_being_approached_is_kept_where_only_its_stand_off_has_moved_out_of_reach() {
+        let (scene, mut e) = expert_on_a_scene();
+        let mut p = privileged(&scene, 1.0, true);
+        p.base = robot::base_pose();
+        let base = p.base;
+        let grasp_at = |d: f64| towards_the_base(&base, d);
+        let reaches = |pose: &Pose| robot::solve_ik(&(base.inverse() * pose), &READY, &IkOptions::default());
+        // The reach along that line (bisection to a millimetre).
+        let (mut lo, mut hi) = (0.3, 1.5);
+        assert!(reaches(&grasp_at(lo)).converged && !reaches(&grasp_at(hi)).converged);
+        while hi - lo > 1e-3 {
+            let mid = 0.5 * (lo + hi);
+            if reaches(&grasp_at(mid)).converged { lo = mid } else { hi = mid }
+        }
+        let standoff = e.params.standoff;
+        // The last plan was made with the object 5 cm nearer, its stand-off then in reach; the
+        // object has since moved out, and the stand-off with it, beyond the reach.
+        let before = grasp_at(lo - 0.06 - 0.05) * Pose::translation(0.0, 0.0, -standoff);
+        let goal = reaches(&before);
+        assert!(goal.converged);
+        let target = grasp_at(lo - 0.06);
+        assert!(!reaches(&(target * Pose::translation(0.0, 0.0, -standoff))).converged);
+        let setup = |e: &mut Expert, current: bool| {
+            with_one_grasp(e);
+            e.grasp = current.then_some(0);
+            e.goal_q = Some(goal.q);
+        };
+        // Not the grasp being approached: no goal in reach, no plan.
+        setup(&mut e, false);
+        assert_eq!(e.plan(&READY, &p, &target, false), Planned::Failed);
+        // The grasp being approached: kept, with a stand-off of half the distance, from which
+        // the straight approach ends on the grasp.
+        setup(&mut e, true);
+        assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
+        assert_eq!(e.grasp, Some(0));
+        let at = |q: &Joints| base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
+        let aimed = at(&e.goal_q.unwrap());
+        let half = target * Pose::translation(0.0, 0.0, -standoff / 2.0);
+        assert!((aimed.translation.vector - half.translation.vector).norm() < 1e-4, "{aimed:?}");
+        let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
+        let end = at(&last);
+        assert!((end.translation.vector - target.translation.vector).norm() < 1e-3, "{end:?}");
+        assert!(end.rotation.angle_to(&target.rotation) < 1e-3);
+    }
+
+    #[test]
+    fn the_grasp_being_approached_is_solved_from_the_goal_its_plan_was_made_towards() {
+        let (scene, mut e) = expert_on_a_scene();
+        let mut p = privileged(&scene, 1.0, true);
+        p.base = robot::base_pose();
+        let base = p.base;
+        let standoff = Pose::translation(0.0, 0.0, -e.params.standoff);
+        // A grasp in easy reach, its stand-off solved on another branch of the redundant arm
+        // than the one a solve from the ready configuration finds.
+        let target = towards_the_base(&base, 0.5);
+        let pre = base.inverse() * (target * standoff);
+        let mut seed = READY;
+        (seed[0], seed[2]) = (seed[0] + 0.8, seed[2] - 0.8);
+        let other = robot::solve_ik(&pre, &seed, &IkOptions { restarts: 0, ..Default::default() });
+        let usual = robot::solve_ik(&pre, &READY, &IkOptions { restarts: 0, ..Default::default() });
+        assert!(other.converged && usual.converged);
+        assert!(robot::joint_distance(&other.q, &usual.q) > 1.0);
+        with_one_grasp(&mut e);
+        // The last plan went towards the other branch; the object has moved a centimetre since.
+        let (g, back) = (0, e.params.standoff);
+        e.goal_q = Some(other.q);
+        let moved = Pose::translation(0.0, 0.01, 0.0) * target;
+        e.grasp = Some(g);
+        let (kept, b) = e.stand_off_ik(&READY, &p, &moved, g, back, false).unwrap();
+        assert_eq!(b, back);
+        assert!(robot::joint_distance(&kept, &other.q) < 0.3, "{kept:?}");
+        // Another grasp is solved from the arm's configuration.
+        e.grasp = None;
+        let (fresh, _) = e.stand_off_ik(&READY, &p, &moved, g, back, false).unwrap();
+        assert!(robot::joint_distance(&fresh, &other.q) > 1.0, "{fresh:?}");
     }
 
     #[test]
