@@ -390,8 +390,6 @@ impl Expert {
         }
         let now = (p.motion_time / STEP_DT).round() as usize;
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
-        let base_inv = p.base.inverse();
-        let standoff = Pose::translation(0.0, 0.0, -self.params.standoff);
         let ik = IkOptions { restarts: 0, ..Default::default() };
         let mut closest: Option<(f64, f64)> = None;
         let found = (now + self.params.period..self.clear_at.len())
@@ -409,7 +407,7 @@ impl Expert {
                     .iter()
                     .take(2)
                     .filter_map(|(_, i)| {
-                        let pre = base_inv * (object * self.candidates[*i].pose * standoff);
+                        let pre = self.behind_grasp(p, &object, *i, self.params.standoff);
                         let s = robot::solve_ik(&pre, q, &ik);
                         s.converged.then(|| robot::joint_distance(q, &s.q))
                     })
@@ -530,6 +528,12 @@ impl Expert {
         (aligned && lateral < 0.02 && local.z > -(self.params.standoff + 0.02) && local.z < 0.01).then_some(g)
     }
 
+    /// `panda_hand` in the robot base frame `back` metres behind candidate `i` along its
+    /// approach axis, with the object at `object` (0: the grasp itself).
+    fn behind_grasp(&self, p: &Privileged, object: &Pose, i: usize, back: f64) -> Pose {
+        p.base.inverse() * (object * self.candidates[i].pose * Pose::translation(0.0, 0.0, -back))
+    }
+
     /// The straight approach from the current configuration onto grasp `g`.
     fn approach_path(
         &self,
@@ -539,14 +543,12 @@ impl Expert {
         g: usize,
         from_back: f64,
     ) -> Vec<Joints> {
-        let base_inv = p.base.inverse();
-        let grasp = target * self.candidates[g].pose;
         let mut path = vec![*q];
         let mut seed = *q;
         let n = self.params.approach_steps.max(1);
         for k in 1..=n {
             let back = from_back * (1.0 - k as f64 / n as f64);
-            let pose = base_inv * (grasp * Pose::translation(0.0, 0.0, -back));
+            let pose = self.behind_grasp(p, target, g, back);
             let s = robot::solve_ik(&pose, &seed, &IkOptions { restarts: 0, ..Default::default() });
             if !s.converged {
                 break;
@@ -731,8 +733,7 @@ impl Expert {
     ) -> Option<(Joints, f64)> {
         let current = self.grasp == Some(i);
         let solve = |back: f64, seed: &Joints, restarts: usize| {
-            let pre =
-                p.base.inverse() * (target * self.candidates[i].pose * Pose::translation(0.0, 0.0, -back));
+            let pre = self.behind_grasp(p, target, i, back);
             let s = robot::solve_ik(&pre, seed, &IkOptions { restarts, ..Default::default() });
             (s.converged && self.table_clear(&s.q, p)).then_some((s.q, back))
         };
@@ -1080,6 +1081,11 @@ mod tests {
         }
     }
 
+    /// As `privileged`, with the robot's real base.
+    fn on_the_base(scene: &Scene, tau: f64, stopped: bool) -> Privileged<'_> {
+        Privileged { base: robot::base_pose(), ..privileged(scene, tau, stopped) }
+    }
+
     #[test]
     fn at_rest_with_no_clear_retreat_the_reserve_grasps_whose_retreat_clears_join() {
         let (scene, mut e) = expert_on_a_scene();
@@ -1125,8 +1131,7 @@ mod tests {
     #[test]
     fn at_rest_with_no_candidate_in_reach_the_grasps_held_back_join() {
         let (scene, mut e) = expert_on_a_scene();
-        let mut p = privileged(&scene, 1.0, true);
-        p.base = robot::base_pose();
+        let p = on_the_base(&scene, 1.0, true);
         let target = p.object_pose;
         let q = robot::READY;
         // The scene's candidates reach the object from the arm's start.
@@ -1142,8 +1147,7 @@ mod tests {
         };
         // While the human moves, the object may yet come within reach: nothing joins.
         setup(&mut e);
-        let mut moving = privileged(&scene, 1.0, false);
-        moving.base = p.base;
+        let moving = on_the_base(&scene, 1.0, false);
         assert_eq!(e.plan(&q, &moving, &target, false), Planned::Failed);
         assert_eq!((e.candidates.len(), e.reserve.len() + e.leftover.len()), (2, n));
         // At rest: the reserve and the leftovers join, and the plan ends on one of them.
@@ -1177,8 +1181,7 @@ mod tests {
     #[test]
     fn the_grasp_being_approached_is_kept_where_only_its_stand_off_has_moved_out_of_reach() {
         let (scene, mut e) = expert_on_a_scene();
-        let mut p = privileged(&scene, 1.0, true);
-        p.base = robot::base_pose();
+        let p = on_the_base(&scene, 1.0, true);
         let base = p.base;
         let grasp_at = |d: f64| towards_the_base(&base, d);
         let reaches = |pose: &Pose| robot::solve_ik(&(base.inverse() * pose), &READY, &IkOptions::default());
@@ -1223,8 +1226,7 @@ mod tests {
     #[test]
     fn the_grasp_being_approached_is_solved_from_the_goal_its_plan_was_made_towards() {
         let (scene, mut e) = expert_on_a_scene();
-        let mut p = privileged(&scene, 1.0, true);
-        p.base = robot::base_pose();
+        let p = on_the_base(&scene, 1.0, true);
         let base = p.base;
         let standoff = Pose::translation(0.0, 0.0, -e.params.standoff);
         // A grasp in easy reach, its stand-off solved on another branch of the redundant arm
@@ -1255,8 +1257,7 @@ mod tests {
     #[test]
     fn the_stop_is_predicted_where_the_plan_brings_the_tip_to_the_moving_object() {
         let (scene, mut e) = expert_on_a_scene();
-        let mut p = privileged(&scene, 0.0, false);
-        p.base = robot::base_pose();
+        let p = on_the_base(&scene, 0.0, false);
         let nine = |q: Joints| std::array::from_fn(|i| if i < 7 { q[i] } else { FINGER_MAX });
         // The arm standing at its start: the object never comes near the tip.
         let k = 8;
@@ -1285,8 +1286,7 @@ mod tests {
         let (scene, mut e) = expert_on_a_scene();
         e.clear_at = vec![true; 200];
         e.params.stop_refinements = 1;
-        let mut p = privileged(&scene, 0.0, false);
-        p.base = robot::base_pose();
+        let p = on_the_base(&scene, 0.0, false);
         let q = robot::READY;
         let aimed = e.params.period as f64 * STEP_DT;
         let target = e.scripted_ahead(&p, aimed);
