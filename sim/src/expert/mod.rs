@@ -26,6 +26,10 @@ use crate::world::{TABLE_CENTRE, TABLE_HALF};
 
 /// The action period (HandoverSim holds each action for 0.13 s).
 const STEP_DT: f64 = 0.13;
+/// A lunge aims the gripper tip this share of the human's stop distance from the object.
+const LUNGE_AIM: f64 = 0.7;
+/// How far the open gripper must stay from the human hand at the end of a lunge's step.
+const LUNGE_HAND_MARGIN: f64 = 0.01;
 
 /// Which planner drives the expert.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -150,6 +154,14 @@ pub struct ExpertParams {
     /// more than this: the object running away from an arm nearly on it is chased there, not
     /// given up for a later window (negative: never).
     pub near_miss: f64,
+    /// While the human moves with the object where some grasp's standard retreat clears the
+    /// hand, in a clear window that ends within this many action steps, and the plan would
+    /// stop nobody inside it: the gripper steps straight towards the object (at most 0.06 m a
+    /// step) to stop the human there, rather than let the object move on to where no retreat
+    /// may clear or the arm must chase it (0: off).
+    pub lunge_steps: usize,
+    /// How far beyond the human's stop distance the gripper tip may be for a lunge (metres).
+    pub lunge_reach: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -203,6 +215,8 @@ impl Default for ExpertParams {
             // test / val scenes, T 6.38 -> 6.39 s / 6.59 -> 6.62 s (10 and unbounded: 393 and
             // 392 on test).
             near_miss: 3.0,
+            lunge_steps: 30,
+            lunge_reach: 0.4,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -586,6 +600,59 @@ impl Expert {
         k < end && !self.clear_at[k..end].iter().any(|c| *c)
     }
 
+    /// The step straight towards the object that stops the human inside the clear window the
+    /// object is in (see `lunge_steps`), if one is due and keeps the open gripper off the hand
+    /// and the table.
+    fn lunge(&self, q: &Joints, obs: &Observation, p: &Privileged) -> Option<Motion> {
+        let steps = self.params.lunge_steps;
+        if steps == 0 || !self.params.variant.foresight() || at_rest(p) {
+            return None;
+        }
+        let k = (p.motion_time / STEP_DT).round() as usize;
+        let w = self.clear_at.get(k..)?.iter().take_while(|c| **c).count();
+        if w == 0 || w > steps {
+            return None;
+        }
+        let window_end = (k + w - 1) as f64 * STEP_DT;
+        if self.predicted_stop(p).is_some_and(|ts| ts <= window_end) {
+            return None;
+        }
+        let tip = tip_in_world(q, p);
+        let object = self.scripted_ahead(p, p.motion_time + STEP_DT);
+        let (nearest, d) = self.surface.nearest(&object, &tip)?;
+        let stop = p.scene.preset.stop_distance;
+        if d > stop + self.params.lunge_reach || d < 1e-6 {
+            return None;
+        }
+        // Aim well inside the stop distance: the arm lags its targets.
+        let go = d - LUNGE_AIM * stop;
+        let max = crate::policy::MAX_DELTA_TRANSLATION;
+        // The human stops partway through a step: the window must hold the step after it.
+        let needed = (go / max).ceil().max(1.0) as usize;
+        if w < needed + 1 {
+            return None;
+        }
+        let step = (nearest - tip) * (go.clamp(0.0, max) / d);
+        if (tip + step).z < TABLE_HEIGHT + 0.02 {
+            return None;
+        }
+        let mut hand = obs.ee_pose;
+        hand.translation.vector += step;
+        let open = robot::gripper_compound(FINGER_MAX);
+        let in_object = crate::geometry::pose(&(object.inverse() * hand));
+        let id = parry3d::math::Pose::IDENTITY;
+        let touches = self.hand_caps.iter().any(|cap| {
+            parry3d::query::distance(&in_object, &open, &id, cap)
+                .map(|x| (x.distance as f64) < LUNGE_HAND_MARGIN)
+                .unwrap_or(true)
+        });
+        if touches {
+            return None;
+        }
+        let local = obs.ee_pose.rotation.inverse() * step;
+        Some(Motion::Delta { translation: [local.x, local.y, local.z], rotation: [0.0; 3] })
+    }
+
     /// Once the human is at rest where no candidate's standard retreat clears the hand, the
     /// reserve grasps whose retreat does join the candidates (once: the object stays put); the
     /// others are kept aside for `draw_on_leftover`.
@@ -912,6 +979,10 @@ impl Policy for Expert {
                     Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
                 return Action { motion: Motion::Hold, close_gripper: true };
             }
+        }
+        if let Some(m) = self.lunge(&q, obs, p) {
+            self.replan_next();
+            return Action { motion: m, close_gripper: false };
         }
         if self.params.keep_away > 0.0 && self.holding_off(p) {
             let tip = tip_in_world(&q, p);
@@ -1432,6 +1503,85 @@ mod tests {
         e.params.window_margin = 0;
         e.clear_at = (0..100).map(|k| (10..=30).contains(&k)).collect();
         assert!(at(target(&e, 0), 10.0 * STEP_DT) < 1e-9);
+    }
+
+    /// The expert's lunge (its step in the world, and the tip's distance from the object's
+    /// centre before and after it) with the arm at READY on a base placed so that the
+    /// gripper tip sits at `tip` (world, from the object's centre) at motion time `tau`, the
+    /// object clear for the first `clear` action steps only.
+    fn lunge_from(
+        e: &mut Expert,
+        scene: &Scene,
+        (tau, stopped): (f64, bool),
+        tip: Vector3<f64>,
+        clear: usize,
+    ) -> Option<(Vector3<f64>, f64, f64)> {
+        e.clear_at = (0..200).map(|k| k < clear).collect();
+        let mut p = privileged(scene, tau, stopped);
+        let centre = e.scripted_ahead(&p, tau + STEP_DT).translation.vector;
+        let q = robot::READY;
+        let at_ready = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX).translation.vector;
+        p.base = Pose::from_parts((centre + tip - at_ready).into(), UnitQuaternion::identity());
+        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
+        let cloud = crate::camera::PointCloud::default();
+        let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
+        let obs = Observation {
+            time: tau,
+            frame: 0,
+            step: 0,
+            joints,
+            ee_pose: ee,
+            cloud: &cloud,
+            privileged: None,
+        };
+        let Motion::Delta { translation, rotation } = e.lunge(&q, &obs, &p)? else {
+            panic!("a lunge is a delta")
+        };
+        assert_eq!(rotation, [0.0; 3], "a lunge only translates");
+        let step = ee.rotation * Vector3::from(translation);
+        Some((step, tip.norm(), (tip + step).norm()))
+    }
+
+    #[test]
+    fn a_lunge_stops_the_human_inside_a_closing_clear_window() {
+        let (scene, mut e) = expert_on_a_scene();
+        let moving = (1.0, false);
+        let k = (1.0 / STEP_DT).round() as usize;
+        let (stop, radius) = (scene.preset.stop_distance, scene.object.bounding_radius());
+        // Level with the object (below it may be the table), opposite the human hand.
+        let object = scene.object_pose(1.0 + STEP_DT);
+        let hand = scene.hand.capsules_in_object();
+        let mut to_hand =
+            object.rotation * hand.iter().map(|c| c.a.coords + c.b.coords).sum::<Vector3<f64>>();
+        to_hand.z = 0.0;
+        let away = -to_hand.normalize();
+        // The tip 0.15 m beyond the stop distance from the object's bounding sphere, the window
+        // ending 8 steps on: one step of 0.06 m, straight towards the object.
+        let tip = away * (radius + stop + 0.15);
+        let (step, before, after) = lunge_from(&mut e, &scene, moving, tip, k + 8).expect("a lunge");
+        let max = crate::policy::MAX_DELTA_TRANSLATION;
+        assert!((step.norm() - max).abs() < 1e-9, "{}", step.norm());
+        assert!(after < before - 0.05, "towards the object: {before} -> {after}");
+        // A window longer than lunge_steps: the arm's plan has the time to meet the object there.
+        let steps = e.params.lunge_steps;
+        assert!(lunge_from(&mut e, &scene, moving, tip, k + steps + 1).is_none());
+        // A window too short for the lunge to stop the human inside it (three steps needed at
+        // least, and the one after them).
+        assert!(lunge_from(&mut e, &scene, moving, tip, k + 3).is_none());
+        // Beyond lunge_reach; with the object not in a clear window; with the human at rest.
+        let far = away * (radius + stop + e.params.lunge_reach + 0.05);
+        assert!(lunge_from(&mut e, &scene, moving, far, k + 8).is_none());
+        assert!(lunge_from(&mut e, &scene, moving, tip, k).is_none());
+        assert!(lunge_from(&mut e, &scene, (1.0, true), tip, k + 8).is_none());
+        // Near the object, the last step ends inside the stop distance; with the tip on a
+        // finger of the hand the open gripper would stay on it.
+        let (step, _, _) =
+            lunge_from(&mut e, &scene, moving, away * (radius + 0.05), k + 8).expect("a lunge");
+        assert!(step.norm() < max);
+        let finger = object.rotation * ((hand[0].a.coords + hand[0].b.coords) / 2.0);
+        assert!(lunge_from(&mut e, &scene, moving, finger, k + 8).is_none());
+        e.params.lunge_steps = 0;
+        assert!(lunge_from(&mut e, &scene, moving, tip, k + 8).is_none(), "off");
     }
 
     #[test]

@@ -34,6 +34,15 @@ impl SurfaceProximity {
         let d2 = distance * distance;
         self.points.iter().any(|p| (p - local).norm_squared() <= d2)
     }
+
+    /// The surface point of the object at `object_pose` nearest to `point` (both world), and
+    /// its distance; `None` for an object without surface points.
+    pub fn nearest(&self, object_pose: &Pose, point: &Point3<f64>) -> Option<(Point3<f64>, f64)> {
+        let local = object_pose.inverse_transform_point(point);
+        let (p, d2) =
+            self.points.iter().map(|p| (p, (p - local).norm_squared())).min_by(|a, b| a.1.total_cmp(&b.1))?;
+        Some((object_pose * p, d2.sqrt()))
+    }
 }
 
 #[cfg(test)]
@@ -54,5 +63,20 @@ mod tests {
         assert!(!near.within(&pose, &world, 0.02));
         // Far beyond the bounding sphere: never near.
         assert!(!near.within(&pose, &Point3::new(3.0, 0.0, 0.0), 0.1));
+    }
+
+    #[test]
+    fn the_nearest_surface_point_is_where_within_turns_true() {
+        let object = ObjectSource::Procedural.object(0);
+        let near = SurfaceProximity::new(&object);
+        let pose = Pose::translation(0.3, -0.2, 1.1);
+        let world = Point3::new(0.55, -0.1, 1.2);
+        let (p, d) = near.nearest(&pose, &world).expect("surface points");
+        assert!((d - (p - world).norm()).abs() < 1e-12);
+        assert!(near.within(&pose, &world, d + 1e-9));
+        assert!(!near.within(&pose, &world, d - 1e-6));
+        // The point it names lies on the object (a surface point moved into the world).
+        let local = pose.inverse_transform_point(&p);
+        assert!(object.surface_points(SURFACE_POINTS).iter().any(|s| (s - local).norm() < 1e-9));
     }
 }
