@@ -183,8 +183,10 @@ mod tests {
         let r = run_episode(scene, &mut shadowed, &opts);
         assert_eq!(shadowed.scene_id, 5, "the samples are named after their scene");
         let got = shadowed.labels()[&0];
+        // (A step the expert gives as a delta, such as a lunge, is recorded through the episode's
+        // IK: the two agree to its precision, not to the bit.)
         for i in 0..6 {
-            assert!((got[i] - want[i]).abs() < 1e-9, "label {got:?}, expert's own step {want:?}");
+            assert!((got[i] - want[i]).abs() < 1e-7, "label {got:?}, expert's own step {want:?}");
         }
         assert!(want[..3].iter().any(|v| v.abs() > 1e-3), "the expert did not move: no test");
         // The learner's own path differs from the expert's, and every sample carries the
