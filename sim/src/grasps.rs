@@ -248,22 +248,27 @@ impl GraspSet {
     /// capsules (given in the object frame).
     pub fn clear_of_hand(&self, hand: &[HandCapsule], margin: f64) -> Vec<usize> {
         let gripper = robot::gripper_compound(FINGER_MAX);
-        let caps: Vec<Capsule> = hand
-            .iter()
-            .map(|c| Capsule::new(geometry::point(&c.a), geometry::point(&c.b), (c.radius + margin) as f32))
-            .collect();
-        let id = parry3d::math::Pose::IDENTITY;
-        (0..self.grasps.len())
-            .filter(|&i| {
-                let p = geometry::pose(&self.grasps[i].pose);
-                caps.iter().all(|c| {
-                    !parry3d::query::intersection_test(&p, &gripper, &id, c)
-                        .map(|x| x.intersecting)
-                        .unwrap_or(true)
-                })
-            })
-            .collect()
+        let caps = inflated(hand, margin);
+        (0..self.grasps.len()).filter(|&i| !touches(&gripper, &self.grasps[i].pose, &caps)).collect()
     }
+}
+
+/// The hand's capsules as parry shapes, each `margin` fatter: a shape that misses them stays
+/// `margin` off the hand.
+pub fn inflated(hand: &[HandCapsule], margin: f64) -> Vec<Capsule> {
+    hand.iter()
+        .map(|c| Capsule::new(geometry::point(&c.a), geometry::point(&c.b), (c.radius + margin) as f32))
+        .collect()
+}
+
+/// Whether `gripper` at `pose` touches any of `caps`, all in one frame (a failed query counts
+/// as a touch).
+pub fn touches(gripper: &Compound, pose: &Pose, caps: &[Capsule]) -> bool {
+    let p = geometry::pose(pose);
+    let id = parry3d::math::Pose::IDENTITY;
+    caps.iter().any(|c| {
+        parry3d::query::intersection_test(&p, gripper, &id, c).map(|x| x.intersecting).unwrap_or(true)
+    })
 }
 
 #[cfg(test)]

@@ -17,6 +17,7 @@ use std::time::Instant;
 use nalgebra::{Point3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
+use crate::grasps;
 use crate::hand::HandCapsule;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged};
@@ -275,8 +276,12 @@ pub struct Expert {
     /// The reserve grasps whose retreat did not clear the hand either, once the human came to
     /// rest: drawn on only where no candidate can be reached at all.
     leftover: Vec<Candidate>,
-    /// The human hand's capsules in the object frame (rigid there).
+    /// The human hand's capsules in the object frame (rigid there), `retreat_margin` fatter.
     hand_caps: Vec<parry3d::shape::Capsule>,
+    /// The same, `LUNGE_HAND_MARGIN` fatter again: what the open gripper keeps off in a lunge.
+    lunge_caps: Vec<parry3d::shape::Capsule>,
+    /// The open gripper (the lunge moves it).
+    open: parry3d::shape::Compound,
     /// The object's surface as the human's stop rule measures it.
     surface: SurfaceProximity,
     /// Per action step of the scripted motion: whether some candidate's standard retreat
@@ -314,6 +319,8 @@ impl Expert {
             reserve: Vec::new(),
             leftover: Vec::new(),
             hand_caps: Vec::new(),
+            lunge_caps: Vec::new(),
+            open: robot::gripper_compound(FINGER_MAX),
             surface: SurfaceProximity::default(),
             clear_at: Vec::new(),
             landmarks: Vec::new(),
@@ -527,8 +534,14 @@ impl Expert {
         }
         let now = (tau / STEP_DT).round() as usize;
         let a = now + self.clear_at.get(now..)?.iter().position(|c| *c)?;
-        let b = a + self.clear_at[a..].iter().take_while(|c| **c).count() - 1;
+        let b = a + self.clear_run(a) - 1;
         Some(b.saturating_sub(self.params.window_margin).max(a).max(now) as f64 * STEP_DT)
+    }
+
+    /// How many action steps of the scripted motion, from step `k` on, are clear (some
+    /// candidate's standard retreat clears the hand there).
+    fn clear_run(&self, k: usize) -> usize {
+        self.clear_at.get(k..).map_or(0, |c| c.iter().take_while(|c| **c).count())
     }
 
     /// Already on the approach of the current grasp (between the stand-off and the grasp,
@@ -609,7 +622,7 @@ impl Expert {
             return None;
         }
         let k = (p.motion_time / STEP_DT).round() as usize;
-        let w = self.clear_at.get(k..)?.iter().take_while(|c| **c).count();
+        let w = self.clear_run(k);
         if w == 0 || w > steps {
             return None;
         }
@@ -638,15 +651,7 @@ impl Expert {
         }
         let mut hand = obs.ee_pose;
         hand.translation.vector += step;
-        let open = robot::gripper_compound(FINGER_MAX);
-        let in_object = crate::geometry::pose(&(object.inverse() * hand));
-        let id = parry3d::math::Pose::IDENTITY;
-        let touches = self.hand_caps.iter().any(|cap| {
-            parry3d::query::distance(&in_object, &open, &id, cap)
-                .map(|x| (x.distance as f64) < LUNGE_HAND_MARGIN)
-                .unwrap_or(true)
-        });
-        if touches {
+        if grasps::touches(&self.open, &(object.inverse() * hand), &self.lunge_caps) {
             return None;
         }
         let local = obs.ee_pose.rotation.inverse() * step;
@@ -821,20 +826,13 @@ impl Expert {
             return check;
         }
         let dir = object.rotation.inverse() * to_goal.normalize();
-        let id = parry3d::math::Pose::IDENTITY;
         // Samples a centimetre apart: a finger's capsule is about two across.
         let n = (check / 0.01).ceil().max(1.0) as usize;
         for k in 0..=n {
             let along = check * k as f64 / n as f64;
             let mut pose = c.pose;
             pose.translation.vector += dir * along;
-            let pp = crate::geometry::pose(&pose);
-            let touches = self.hand_caps.iter().any(|cap| {
-                parry3d::query::intersection_test(&pp, c.closed.as_ref(), &id, cap)
-                    .map(|x| x.intersecting)
-                    .unwrap_or(true)
-            });
-            if touches {
+            if grasps::touches(&c.closed, &pose, &self.hand_caps) {
                 return along;
             }
         }
@@ -924,18 +922,8 @@ impl Policy for Expert {
         self.candidates = chosen.iter().flat_map(both_ways).collect();
         self.reserve = all_clear.iter().filter(|i| !chosen.contains(i)).flat_map(both_ways).collect();
         self.leftover.clear();
-        self.hand_caps = scene
-            .hand
-            .capsules_in_object()
-            .iter()
-            .map(|c| {
-                parry3d::shape::Capsule::new(
-                    crate::geometry::point(&c.a),
-                    crate::geometry::point(&c.b),
-                    (c.radius + self.params.retreat_margin) as f32,
-                )
-            })
-            .collect();
+        self.hand_caps = grasps::inflated(&hand, self.params.retreat_margin);
+        self.lunge_caps = grasps::inflated(&hand, self.params.retreat_margin + LUNGE_HAND_MARGIN);
         self.surface = SurfaceProximity::new(&scene.object);
         self.clear_at.clear();
         self.landmarks = landmarks(&scene.trajectory, &self.params.landmarks);
@@ -1246,6 +1234,7 @@ mod tests {
         let c = Candidate { pose: Pose::identity(), closed: Arc::new(robot::gripper_compound(0.01)) };
         (e.candidates, e.reserve, e.leftover) = (vec![c.clone(), c], Vec::new(), Vec::new());
         e.hand_caps.clear();
+        e.lunge_caps.clear();
         e.blocked.clear();
     }
 
