@@ -163,6 +163,9 @@ pub struct ExpertParams {
     pub lunge_steps: usize,
     /// How far beyond the human's stop distance the gripper tip may be for a lunge (metres).
     pub lunge_reach: f64,
+    /// Grasps whose standard retreat clears the hand by this much more than `retreat_margin`
+    /// come first among those whose retreat clears (0: off).
+    pub robust_margin: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -218,6 +221,10 @@ impl Default for ExpertParams {
             near_miss: 3.0,
             lunge_steps: 30,
             lunge_reach: 0.4,
+            // Session 25, on 500 t0 test / val scenes: successes 417 -> 429 / 410 -> 416
+            // (contacts 44 -> 33 / 48 -> 41), T 6.03 -> 6.19 s / 6.29 -> 6.44 s; 3 / 7.5 / 10 mm:
+            // 425 / 430 / 422 on test, 412 / 413 / 420 on val, T rising with the margin.
+            robust_margin: 0.005,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -280,6 +287,8 @@ pub struct Expert {
     hand_caps: Vec<parry3d::shape::Capsule>,
     /// The same, `LUNGE_HAND_MARGIN` fatter again: what the open gripper keeps off in a lunge.
     lunge_caps: Vec<parry3d::shape::Capsule>,
+    /// The same, `robust_margin` fatter than `hand_caps`: the retreats preferred.
+    robust_caps: Vec<parry3d::shape::Capsule>,
     /// The open gripper (the lunge moves it).
     open: parry3d::shape::Compound,
     /// The object's surface as the human's stop rule measures it.
@@ -320,6 +329,7 @@ impl Expert {
             leftover: Vec::new(),
             hand_caps: Vec::new(),
             lunge_caps: Vec::new(),
+            robust_caps: Vec::new(),
             open: robot::gripper_compound(FINGER_MAX),
             surface: SurfaceProximity::default(),
             clear_at: Vec::new(),
@@ -724,7 +734,9 @@ impl Expert {
         order.truncate(self.params.max_grasps);
         // Goals: IK of each stand-off pose, seeded from the current configuration, for grasps
         // whose standard retreat (straight towards the goal) keeps the gripper off the hand
-        // for the whole check; if none does, those that stay off it longest.
+        // for the whole check, by `robust_margin` first (retreats that cleared by less still
+        // touched the hand: the gripper closes up to the grasp tolerance off the grasp, and the
+        // object turns in the fingers); if none does, those that stay off it longest.
         // Clearances and IK are computed on demand and kept across the passes; the two
         // orientations of a grasp (candidates 2k and 2k + 1) share their clearance.
         let mut clearance: Vec<Option<f64>> = vec![None; self.candidates.len() / 2];
@@ -732,20 +744,28 @@ impl Expert {
             *clearance[i / 2]
                 .get_or_insert_with(|| self.retreat_clearance(&self.candidates[i], target, &p.goal))
         };
+        let mut robust: Vec<Option<bool>> = vec![None; self.candidates.len() / 2];
+        let check = self.params.retreat_check;
+        let mut robust_of = |i: usize| {
+            *robust[i / 2].get_or_insert_with(|| {
+                self.retreat_clearance_of(&self.candidates[i], target, &p.goal, &self.robust_caps) >= check
+            })
+        };
         let mut ik: Vec<Option<Option<(Joints, f64)>>> = vec![None; order.len()];
         // (Each goal with the stand-off it was solved for.)
         let mut goals: Vec<(Joints, usize, f64)> = Vec::new();
-        for pass in 0..3 {
+        let first = if self.params.robust_margin > 0.0 { 0 } else { 1 };
+        for pass in first..4 {
             let threshold = match pass {
-                0 => self.params.retreat_check,
-                1 => order.iter().map(|(_, i)| clear_of(*i)).fold(0.0, f64::max) - 0.01,
+                0 | 1 => check,
+                2 => order.iter().map(|(_, i)| clear_of(*i)).fold(0.0, f64::max) - 0.01,
                 _ => f64::NEG_INFINITY,
             };
             for (j, (_, i)) in order.iter().enumerate() {
                 if goals.len() >= self.params.max_goals {
                     break;
                 }
-                if clear_of(*i) < threshold {
+                if clear_of(*i) < threshold || (pass == 0 && !robust_of(*i)) {
                     continue;
                 }
                 let solved =
@@ -819,6 +839,17 @@ impl Expert {
     /// carried towards the goal, goes before it touches the hand (`retreat_check` if it does
     /// not within that). Tested in the object frame, where the hand is rigid.
     fn retreat_clearance(&self, c: &Candidate, object: &Pose, goal: &Point3<f64>) -> f64 {
+        self.retreat_clearance_of(c, object, goal, &self.hand_caps)
+    }
+
+    /// `retreat_clearance` against the hand's capsules `caps`.
+    fn retreat_clearance_of(
+        &self,
+        c: &Candidate,
+        object: &Pose,
+        goal: &Point3<f64>,
+        caps: &[parry3d::shape::Capsule],
+    ) -> f64 {
         let check = self.params.retreat_check;
         let grasp = object * c.pose;
         let to_goal = goal.coords - grasp.translation.vector;
@@ -832,7 +863,7 @@ impl Expert {
             let along = check * k as f64 / n as f64;
             let mut pose = c.pose;
             pose.translation.vector += dir * along;
-            if grasps::touches(&c.closed, &pose, &self.hand_caps) {
+            if grasps::touches(&c.closed, &pose, caps) {
                 return along;
             }
         }
@@ -924,6 +955,7 @@ impl Policy for Expert {
         self.leftover.clear();
         self.hand_caps = grasps::inflated(&hand, self.params.retreat_margin);
         self.lunge_caps = grasps::inflated(&hand, self.params.retreat_margin + LUNGE_HAND_MARGIN);
+        self.robust_caps = grasps::inflated(&hand, self.params.retreat_margin + self.params.robust_margin);
         self.surface = SurfaceProximity::new(&scene.object);
         self.clear_at.clear();
         self.landmarks = landmarks(&scene.trajectory, &self.params.landmarks);
@@ -1281,6 +1313,66 @@ mod tests {
         let end = at(&last);
         assert!((end.translation.vector - target.translation.vector).norm() < 1e-3, "{end:?}");
         assert!(end.rotation.angle_to(&target.rotation) < 1e-3);
+    }
+
+    #[test]
+    fn grasps_whose_retreat_clears_the_hand_by_the_robust_margin_come_first() {
+        let (scene, mut e) = expert_on_a_scene();
+        let p = on_the_base(&scene, 1.0, true);
+        let target = towards_the_base(&p.base, 0.45);
+        // Grasps A on the object frame and B 6 cm to its side; a finger (not in the optimiser's
+        // obstacles) beside the start of one's retreat, on the side away from the other.
+        let closed = Arc::new(robot::gripper_compound(0.01));
+        let at = |pose: Pose| Candidate { pose, closed: closed.clone() };
+        let xs = [0.0, -0.06];
+        let dir = target.rotation.inverse() * (p.goal.coords - target.translation.vector).normalize();
+        let finger_at = |x: f64| {
+            let a = Point3::new(x, 0.0, 0.0) - dir * 0.05;
+            let b = a + dir * 0.15;
+            parry3d::shape::Capsule::new(crate::geometry::point(&a), crate::geometry::point(&b), 0.005)
+        };
+        // The finger `s` beside grasp `g`, outwards; the robust capsules `margin` fatter.
+        let beside = |g: usize, s: f64| if g == 0 { xs[0] + s } else { xs[1] - s };
+        let check = e.params.retreat_check;
+        let setup = |e: &mut Expert, g: usize, s: f64, margin: f64| {
+            with_one_grasp(e);
+            let pair = |x: &f64| [at(Pose::translation(*x, 0.0, 0.0)), at(Pose::translation(*x, 0.0, 0.0))];
+            e.candidates = xs.iter().flat_map(pair).collect();
+            e.params.robust_margin = margin;
+            let (f, mut fat) = (finger_at(beside(g, s)), finger_at(beside(g, s)));
+            fat.radius += margin as f32;
+            (e.hand_caps, e.robust_caps) = (vec![f], vec![fat]);
+        };
+        // As near as the finger may be for A's retreat to clear it: bisected to a tenth of a
+        // millimetre, then 2 mm further out.
+        let clears = |e: &mut Expert, s: f64| {
+            setup(e, 0, s, 0.0);
+            e.retreat_clearance(&e.candidates[0], &target, &p.goal) >= check
+        };
+        let (mut lo, mut hi) = (0.0, 0.2);
+        assert!(!clears(&mut e, lo) && clears(&mut e, hi));
+        while hi - lo > 1e-4 {
+            let mid = 0.5 * (lo + hi);
+            if clears(&mut e, mid) { hi = mid } else { lo = mid }
+        }
+        let s = hi + 0.002;
+        let chosen = |e: &mut Expert, g: usize, margin: f64| {
+            setup(e, g, s, margin);
+            for c in [0, 2] {
+                assert!(e.retreat_clearance(&e.candidates[c], &target, &p.goal) >= check, "{g} {c}");
+            }
+            assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
+            e.grasp.map(|c| c / 2).expect("a grasp")
+        };
+        // Without the margin the finger changes nothing (both retreats clear); with 5 mm the
+        // grasp away from it is taken, whichever side it is on; with 1 mm (both clear by 2) the
+        // choice is again the one without the margin.
+        let free = chosen(&mut e, 0, 0.0);
+        assert_eq!(chosen(&mut e, 1, 0.0), free);
+        assert_eq!(chosen(&mut e, 0, 0.005), 1);
+        assert_eq!(chosen(&mut e, 1, 0.005), 0);
+        assert_eq!(chosen(&mut e, 1 - free, 0.001), free);
+        assert_eq!(chosen(&mut e, free, 0.001), free);
     }
 
     #[test]
