@@ -163,8 +163,8 @@ pub struct ExpertParams {
     pub lunge_steps: usize,
     /// How far beyond the human's stop distance the gripper tip may be for a lunge (metres).
     pub lunge_reach: f64,
-    /// Grasps whose standard retreat clears the hand by this much more than `retreat_margin`
-    /// come first among those whose retreat clears (0: off).
+    /// While the human moves, grasps whose standard retreat clears the hand by this much more
+    /// than `retreat_margin` come first among those whose retreat clears (0: off).
     pub robust_margin: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
@@ -221,9 +221,10 @@ impl Default for ExpertParams {
             near_miss: 3.0,
             lunge_steps: 30,
             lunge_reach: 0.4,
-            // Session 25, on 500 t0 test / val scenes: successes 417 -> 429 / 410 -> 416
-            // (contacts 44 -> 33 / 48 -> 41), T 6.03 -> 6.19 s / 6.29 -> 6.44 s; 3 / 7.5 / 10 mm:
-            // 425 / 430 / 422 on test, 412 / 413 / 420 on val, T rising with the margin.
+            // Session 25, on 500 t0 test / val scenes: successes 417 -> 427 / 410 -> 414
+            // (contacts 44 -> 35 / 48 -> 44), T 6.03 -> 6.10 s / 6.29 -> 6.38 s; also at rest:
+            // 429 / 416, T 6.19 / 6.44 s; 3 / 7.5 / 10 mm (also at rest): 425 / 430 / 422 on
+            // test, 412 / 413 / 420 on val, T rising with the margin.
             robust_margin: 0.005,
             hold_off: 0.12,
             hold_off_steps: 3,
@@ -754,7 +755,9 @@ impl Expert {
         let mut ik: Vec<Option<Option<(Joints, f64)>>> = vec![None; order.len()];
         // (Each goal with the stand-off it was solved for.)
         let mut goals: Vec<(Joints, usize, f64)> = Vec::new();
-        let first = if self.params.robust_margin > 0.0 { 0 } else { 1 };
+        // (Not once the human is at rest: the arm is then near the object, and a grasp that
+        // clears by more elsewhere costs a detour around it.)
+        let first = if self.params.robust_margin > 0.0 && !at_rest(p) { 0 } else { 1 };
         for pass in first..4 {
             let threshold = match pass {
                 0 | 1 => check,
@@ -1318,7 +1321,7 @@ mod tests {
     #[test]
     fn grasps_whose_retreat_clears_the_hand_by_the_robust_margin_come_first() {
         let (scene, mut e) = expert_on_a_scene();
-        let p = on_the_base(&scene, 1.0, true);
+        let mut p = on_the_base(&scene, 1.0, false);
         let target = towards_the_base(&p.base, 0.45);
         // Grasps A on the object frame and B 6 cm to its side; a finger (not in the optimiser's
         // obstacles) beside the start of one's retreat, on the side away from the other.
@@ -1356,23 +1359,26 @@ mod tests {
             if clears(&mut e, mid) { hi = mid } else { lo = mid }
         }
         let s = hi + 0.002;
-        let chosen = |e: &mut Expert, g: usize, margin: f64| {
+        let chosen = |e: &mut Expert, p: &Privileged, g: usize, margin: f64| {
             setup(e, g, s, margin);
             for c in [0, 2] {
                 assert!(e.retreat_clearance(&e.candidates[c], &target, &p.goal) >= check, "{g} {c}");
             }
-            assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
+            assert_eq!(e.plan(&READY, p, &target, false), Planned::Optimised);
             e.grasp.map(|c| c / 2).expect("a grasp")
         };
-        // Without the margin the finger changes nothing (both retreats clear); with 5 mm the
-        // grasp away from it is taken, whichever side it is on; with 1 mm (both clear by 2) the
-        // choice is again the one without the margin.
-        let free = chosen(&mut e, 0, 0.0);
-        assert_eq!(chosen(&mut e, 1, 0.0), free);
-        assert_eq!(chosen(&mut e, 0, 0.005), 1);
-        assert_eq!(chosen(&mut e, 1, 0.005), 0);
-        assert_eq!(chosen(&mut e, 1 - free, 0.001), free);
-        assert_eq!(chosen(&mut e, free, 0.001), free);
+        // While the human moves: without the margin the finger changes nothing (both retreats
+        // clear); with 5 mm the grasp away from it is taken, whichever side it is on; with 1 mm
+        // (both clear by 2) the choice is again the one without the margin.
+        let free = chosen(&mut e, &p, 0, 0.0);
+        assert_eq!(chosen(&mut e, &p, 1, 0.0), free);
+        assert_eq!(chosen(&mut e, &p, 0, 0.005), 1);
+        assert_eq!(chosen(&mut e, &p, 1, 0.005), 0);
+        assert_eq!(chosen(&mut e, &p, 1 - free, 0.001), free);
+        assert_eq!(chosen(&mut e, &p, free, 0.001), free);
+        // With the human at rest the margin is not asked for.
+        p.human_stopped = true;
+        assert_eq!(chosen(&mut e, &p, free, 0.005), free);
     }
 
     #[test]
