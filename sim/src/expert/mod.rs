@@ -291,7 +291,8 @@ pub struct Expert {
     hand_caps: Vec<parry3d::shape::Capsule>,
     /// The same, `LUNGE_HAND_MARGIN` fatter again: what the open gripper keeps off in a lunge.
     lunge_caps: Vec<parry3d::shape::Capsule>,
-    /// The same, `robust_margin` fatter than `hand_caps`: the retreats preferred.
+    /// The hand's capsules `robust_margin` fatter than `hand_caps`: what the preferred
+    /// retreats clear.
     robust_caps: Vec<parry3d::shape::Capsule>,
     /// The open gripper (the lunge moves it).
     open: parry3d::shape::Compound,
@@ -1273,6 +1274,7 @@ mod tests {
         (e.candidates, e.reserve, e.leftover) = (vec![c.clone(), c], Vec::new(), Vec::new());
         e.hand_caps.clear();
         e.lunge_caps.clear();
+        e.robust_caps.clear();
         e.blocked.clear();
     }
 
