@@ -237,6 +237,11 @@ impl Default for ExpertParams {
     }
 }
 
+/// The action step of the scripted motion at motion time `tau`.
+fn step_at(tau: f64) -> usize {
+    (tau / STEP_DT).round() as usize
+}
+
 /// Whether the human has stopped for good: the reactive rule stopped them, or their scripted
 /// motion is over (a human whose motion ends before the robot comes near stands as still).
 fn at_rest(p: &Privileged) -> bool {
@@ -400,7 +405,7 @@ impl Expert {
                 } else if let Some(w) = self.window_end(tau) {
                     w
                 } else {
-                    let k = (t / STEP_DT).round() as usize;
+                    let k = step_at(t);
                     match self.clear_at.get(k..).and_then(|rest| rest.iter().position(|c| *c)) {
                         Some(0) | None => t,
                         Some(d) => (k + d) as f64 * STEP_DT,
@@ -424,7 +429,7 @@ impl Expert {
         if factor <= 0.0 {
             return None;
         }
-        let now = (p.motion_time / STEP_DT).round() as usize;
+        let now = step_at(p.motion_time);
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         let ik = IkOptions { restarts: 0, ..Default::default() };
         let mut closest: Option<(f64, f64)> = None;
@@ -523,7 +528,7 @@ impl Expert {
                 },
                 None => break,
             };
-            let unclear = self.clear_at.get((ts / STEP_DT).round() as usize).is_some_and(|c| !c);
+            let unclear = self.clear_at.get(step_at(ts)).is_some_and(|c| !c);
             if (ts - aimed).abs() <= STEP_DT || unclear {
                 break;
             }
@@ -547,7 +552,7 @@ impl Expert {
         if self.params.window_margin == 0 || self.clear_at.last().is_none_or(|c| *c) {
             return None;
         }
-        let now = (tau / STEP_DT).round() as usize;
+        let now = step_at(tau);
         let a = now + self.clear_at.get(now..)?.iter().position(|c| *c)?;
         let b = a + self.clear_run(a) - 1;
         Some(b.saturating_sub(self.params.window_margin).max(a).max(now) as f64 * STEP_DT)
@@ -623,7 +628,7 @@ impl Expert {
         if at_rest(p) || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
             return false;
         }
-        let k = (p.motion_time / STEP_DT).round() as usize;
+        let k = step_at(p.motion_time);
         let end = (k + self.params.hold_off_steps + 1).min(self.clear_at.len());
         k < end && !self.clear_at[k..end].iter().any(|c| *c)
     }
@@ -636,13 +641,9 @@ impl Expert {
         if steps == 0 || !self.params.variant.foresight() || at_rest(p) {
             return None;
         }
-        let k = (p.motion_time / STEP_DT).round() as usize;
+        let k = step_at(p.motion_time);
         let w = self.clear_run(k);
         if w == 0 || w > steps {
-            return None;
-        }
-        let window_end = (k + w - 1) as f64 * STEP_DT;
-        if self.predicted_stop(p).is_some_and(|ts| ts <= window_end) {
             return None;
         }
         let tip = tip_in_world(q, p);
@@ -667,6 +668,12 @@ impl Expert {
         let mut hand = obs.ee_pose;
         hand.translation.vector += step;
         if grasps::touches(&self.open, &(object.inverse() * hand), &self.lunge_caps) {
+            return None;
+        }
+        // Last, as the dearest test (it follows the whole plan): no lunge where the plan
+        // already stops the human inside the window.
+        let window_end = (k + w - 1) as f64 * STEP_DT;
+        if self.predicted_stop(p).is_some_and(|ts| ts <= window_end) {
             return None;
         }
         let local = obs.ee_pose.rotation.inverse() * step;
@@ -1638,7 +1645,7 @@ mod tests {
     fn a_lunge_stops_the_human_inside_a_closing_clear_window() {
         let (scene, mut e) = expert_on_a_scene();
         let moving = (1.0, false);
-        let k = (1.0 / STEP_DT).round() as usize;
+        let k = step_at(1.0);
         let (stop, radius) = (scene.preset.stop_distance, scene.object.bounding_radius());
         // Level with the object (below it may be the table), opposite the human hand.
         let object = scene.object_pose(1.0 + STEP_DT);
