@@ -166,6 +166,10 @@ pub struct ExpertParams {
     /// While the human moves, grasps whose standard retreat clears the hand by this much more
     /// than `retreat_margin` come first among those whose retreat clears (0: off).
     pub robust_margin: f64,
+    /// At the end of a final approach that brought the gripper no nearer the grasp than the
+    /// last one (it pushes the object ahead of it), close where the gripper is within this
+    /// (metres) behind the grasp and otherwise within the tolerance (0: never).
+    pub stall_close: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -229,6 +233,10 @@ impl Default for ExpertParams {
             // 429 / 416, T 6.19 / 6.44 s; 3 / 7.5 / 10 mm (also at rest): 425 / 430 / 422 on
             // test, 412 / 413 / 420 on val, T rising with the margin.
             robust_margin: 0.005,
+            // Session 26, on 500 t0 test / val scenes: one scene changes (test 73, where each
+            // approach pushed the object 1 cm ahead and a new 33-step plan followed: 100 -> 65
+            // action steps), T 6.131 -> 6.120 s on test; val unchanged.
+            stall_close: 0.015,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -323,6 +331,9 @@ pub struct Expert {
     /// Wall time of every optimised plan (the target's intercept search, goal-set CHOMP and
     /// its refinements towards the predicted stop), milliseconds.
     pub plan_ms: Vec<f64>,
+    /// Where the gripper stood behind the grasp along its approach axis when the last plan
+    /// ran out short of it (the grasp, metres).
+    short_of: Option<(usize, f64)>,
     /// Plans that found no reachable goal (diagnostics).
     pub failed_plans: usize,
     /// At the close: how far the chosen grasp's standard retreat clears the hand, with the
@@ -352,6 +363,7 @@ impl Expert {
             blocked: Vec::new(),
             last_plan_step: None,
             planned_once: false,
+            short_of: None,
             plan_ms: Vec::new(),
             failed_plans: 0,
             closing_clearance: None,
@@ -981,6 +993,7 @@ impl Policy for Expert {
         self.blocked.clear();
         self.last_plan_step = None;
         self.planned_once = false;
+        self.short_of = None;
         self.plan_ms.clear();
         self.failed_plans = 0;
         self.closing_clearance = None;
@@ -1008,7 +1021,18 @@ impl Policy for Expert {
             let lateral = (e.x * e.x + e.y * e.y).sqrt();
             let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
             let (tp, tr) = self.params.grasp_tolerance;
-            if (lateral < tp && e.z.abs() < tp && dr < tr) || self.params.variant == Variant::Destination {
+            // A gripper that ends short of the grasp again, no nearer (by 2 mm) than at the last
+            // plan's end, is pushing the object ahead of it: closing there holds it nearer the
+            // fingertips (the pads are 5.5 cm long), where another plan would go round (test
+            // scene 73: a new 33-step plan from 1 cm short).
+            let stalled = self.params.stall_close > 0.0
+                && e.z < 0.0
+                && e.z > -self.params.stall_close
+                && self.short_of.is_some_and(|(s, z)| s == g && e.z < z + 0.002);
+            self.short_of = Some((g, e.z));
+            if (lateral < tp && dr < tr && (e.z.abs() < tp || stalled))
+                || self.params.variant == Variant::Destination
+            {
                 self.closing_clearance =
                     Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
                 return Action { motion: Motion::Hold, close_gripper: true };
@@ -1757,6 +1781,46 @@ mod tests {
         e.params.keep_plan = -1.0;
         assert!(plans(&mut e, 1.0, true, 0.0) >= 3, "off: every period");
         assert!(plans(&mut e, end, false, 0.0) >= 3, "off, motion over: every period");
+    }
+
+    #[test]
+    fn a_gripper_that_stops_short_of_the_grasp_twice_closes_where_it_is() {
+        let (scene, mut e) = expert_on_a_scene();
+        let q = robot::READY;
+        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
+        let cloud = crate::camera::PointCloud::default();
+        // The human at rest, the grasp at the object's origin and the arm's plan used up, the
+        // hand `behind` metres back along the approach axis: the first plan's end, then the
+        // next's. Returns whether the second closes.
+        let closes = |e: &mut Expert, first: f64, second: f64| {
+            e.reset(&scene);
+            with_one_grasp(e);
+            let mut close = false;
+            for (step, behind) in [(0, first), (1, second)] {
+                (e.grasp, e.plan) = (Some(0), Vec::new());
+                let p = on_the_base(&scene, 1.0, true);
+                let ee = p.object_pose * Pose::translation(0.0, 0.0, -behind);
+                let obs = Observation {
+                    time: 0.0,
+                    frame: 0,
+                    step,
+                    joints,
+                    ee_pose: ee,
+                    cloud: &cloud,
+                    privileged: Some(p),
+                };
+                close = e.act(&obs).close_gripper;
+                assert!(step == 1 || !close, "the first end short of the grasp is no close");
+            }
+            close
+        };
+        assert!(closes(&mut e, 0.009, 0.009), "no nearer: the object is pushed ahead, close");
+        assert!(closes(&mut e, 0.012, 0.011), "less than 2 mm nearer");
+        assert!(!closes(&mut e, 0.014, 0.009), "still closing in: approach again");
+        assert!(!closes(&mut e, 0.02, 0.02), "further back than stall_close");
+        assert!(closes(&mut e, 0.02, 0.005), "within the tolerance: close as ever");
+        e.params.stall_close = 0.0;
+        assert!(!closes(&mut e, 0.009, 0.009), "off");
     }
 
     #[test]
