@@ -692,6 +692,31 @@ impl Expert {
         Some(Motion::Delta { translation: [local.x, local.y, local.z], rotation: [0.0; 3] })
     }
 
+    /// `clear_at` over the whole scripted motion. Where no candidate's retreat clears at any
+    /// step and some reserve grasp's does, the reserve joins the candidates from the start, as
+    /// it would once the human came to rest (`draw_on_reserve`): the foresight then has its
+    /// clear windows to aim at, rather than none. (Session 26, on 500 t0 test / val scenes:
+    /// successes 431 -> 433 / 415 -> 417, contacts 31 -> 29 / 44 -> 43, T 6.12 -> 6.14 s /
+    /// 6.33 -> 6.34 s; every scene that changes is one where no candidate ever clears.)
+    fn foresee_clear_windows(&mut self, p: &Privileged) {
+        let tr = &p.scene.trajectory;
+        let n = (tr.duration() / STEP_DT).ceil() as usize + 1;
+        let clear = |e: &Expert| -> Vec<bool> {
+            (0..n).map(|k| e.any_retreat_clear(&tr.object_pose(k as f64 * STEP_DT), &p.goal)).collect()
+        };
+        self.clear_at = clear(self);
+        if !self.clear_at.iter().any(|c| *c) && !self.reserve.is_empty() {
+            let own = self.candidates.len();
+            let reserve = std::mem::take(&mut self.reserve);
+            self.candidates.extend(reserve);
+            self.clear_at = clear(self);
+            // (A reserve that clears nowhere either waits for the human to come to rest.)
+            if !self.clear_at.iter().any(|c| *c) {
+                self.reserve = self.candidates.split_off(own);
+            }
+        }
+    }
+
     /// Once the human is at rest where no candidate's standard retreat clears the hand, the
     /// reserve grasps whose retreat does join the candidates (once: the object stays put); the
     /// others are kept aside for `draw_on_leftover`.
@@ -1004,11 +1029,7 @@ impl Policy for Expert {
     fn act(&mut self, obs: &Observation) -> Action {
         let Some(p) = &obs.privileged else { return Action::hold() };
         if self.clear_at.is_empty() && self.params.variant.foresight() {
-            let tr = &p.scene.trajectory;
-            let n = (tr.duration() / STEP_DT).ceil() as usize + 1;
-            self.clear_at = (0..n)
-                .map(|k| self.any_retreat_clear(&tr.object_pose(k as f64 * STEP_DT), &p.goal))
-                .collect();
+            self.foresee_clear_windows(p);
         }
         let q: Joints = obs.joints[..7].try_into().expect("7 arm joints");
         let exhausted = self.cursor + 1 >= self.plan.len();
@@ -1255,6 +1276,42 @@ mod tests {
         e.hand_caps.clear();
         e.draw_on_reserve(&p, &target);
         assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
+    }
+
+    #[test]
+    fn where_no_candidate_ever_clears_the_reserve_joins_from_the_start() {
+        let (scene, mut e) = expert_on_a_scene();
+        let closed = Arc::new(robot::gripper_compound(0.01));
+        let at = |pose: Pose| Candidate { pose, closed: closed.clone() };
+        // Grasp A at the object's origin inside a fat capsule of the hand (no retreat from it
+        // clears, whatever the object's pose); B a metre off, beyond the retreat check's reach.
+        let (lo, hi) = (Point3::new(0.0, 0.0, -0.05), Point3::new(0.0, 0.0, 0.05));
+        let fist =
+            parry3d::shape::Capsule::new(crate::geometry::point(&lo), crate::geometry::point(&hi), 0.2);
+        let b_pose = Pose::translation(1.0, 0.0, 0.0);
+        let setup = |e: &mut Expert, reserve: Vec<Candidate>| {
+            e.candidates = vec![at(Pose::identity()), at(Pose::identity())];
+            e.reserve = reserve;
+            e.hand_caps = vec![fist];
+            e.clear_at.clear();
+        };
+        let p = privileged(&scene, 0.0, false);
+        setup(&mut e, vec![at(b_pose), at(b_pose)]);
+        e.foresee_clear_windows(&p);
+        assert_eq!(e.candidates.len(), 4, "B joins");
+        assert!(e.reserve.is_empty());
+        assert!(!e.clear_at.is_empty() && e.clear_at.iter().all(|c| *c), "B clears all along");
+        // A reserve that clears nowhere either stays in reserve, and nothing is clear.
+        setup(&mut e, vec![at(Pose::identity()), at(Pose::identity())]);
+        e.foresee_clear_windows(&p);
+        assert_eq!((e.candidates.len(), e.reserve.len()), (2, 2));
+        assert!(e.clear_at.iter().all(|c| !*c));
+        // Where a candidate clears somewhere, the reserve stays out.
+        setup(&mut e, vec![at(b_pose), at(b_pose)]);
+        e.hand_caps.clear();
+        e.foresee_clear_windows(&p);
+        assert_eq!((e.candidates.len(), e.reserve.len()), (2, 2));
+        assert!(e.clear_at.iter().all(|c| *c));
     }
 
     #[test]
