@@ -1685,6 +1685,19 @@ mod tests {
         assert!(at(target(&e, 0), 10.0 * STEP_DT) < 1e-9);
     }
 
+    /// What the expert observes at action step `step` with the arm at `READY`, fingers open,
+    /// and `panda_hand` at `ee` (the tests place the base or the object around it).
+    fn observed<'a>(
+        step: u32,
+        ee: Pose,
+        cloud: &'a crate::camera::PointCloud,
+        privileged: Option<Privileged<'a>>,
+    ) -> Observation<'a> {
+        let q = robot::READY;
+        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
+        Observation { time: 0.0, frame: 0, step, joints, ee_pose: ee, cloud, privileged }
+    }
+
     /// The expert's lunge (its step in the world, and the tip's distance from the object's
     /// centre before and after it) with the arm at READY on a base placed so that the
     /// gripper tip sits at `tip` (world, from the object's centre) at motion time `tau`, the
@@ -1702,18 +1715,9 @@ mod tests {
         let q = robot::READY;
         let at_ready = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX).translation.vector;
         p.base = Pose::from_parts((centre + tip - at_ready).into(), UnitQuaternion::identity());
-        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
         let cloud = crate::camera::PointCloud::default();
         let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
-        let obs = Observation {
-            time: tau,
-            frame: 0,
-            step: 0,
-            joints,
-            ee_pose: ee,
-            cloud: &cloud,
-            privileged: None,
-        };
+        let obs = observed(0, ee, &cloud, None);
         let Motion::Delta { translation, rotation } = e.lunge(&q, &obs, &p)? else {
             panic!("a lunge is a delta")
         };
@@ -1791,7 +1795,6 @@ mod tests {
     fn the_plan_is_kept_while_the_object_stays_where_it_was_made_for() {
         let (scene, mut e) = expert_on_a_scene();
         let q = robot::READY;
-        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
         let cloud = crate::camera::PointCloud::default();
         // The arm does not move (its joints are given), so the plan is never used up.
         let plans = |e: &mut Expert, tau: f64, stopped: bool, nudge: f64| {
@@ -1806,16 +1809,7 @@ mod tests {
                     p.object_pose.translation.vector.x += nudge;
                 }
                 let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
-                let obs = Observation {
-                    time: 0.0,
-                    frame: 0,
-                    step,
-                    joints,
-                    ee_pose: ee,
-                    cloud: &cloud,
-                    privileged: Some(p),
-                };
-                e.act(&obs);
+                e.act(&observed(step, ee, &cloud, Some(p)));
             }
             e.plan_ms.len()
         };
@@ -1843,8 +1837,6 @@ mod tests {
     #[test]
     fn a_gripper_that_stops_short_of_the_grasp_twice_closes_where_it_is() {
         let (scene, mut e) = expert_on_a_scene();
-        let q = robot::READY;
-        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
         let cloud = crate::camera::PointCloud::default();
         // The human at rest, the grasp at the object's origin and the arm's plan used up, the
         // hand `behind` metres back along the approach axis: the first plan's end, then the
@@ -1857,16 +1849,7 @@ mod tests {
                 (e.grasp, e.plan) = (Some(0), Vec::new());
                 let p = on_the_base(&scene, 1.0, true);
                 let ee = p.object_pose * Pose::translation(0.0, 0.0, -behind);
-                let obs = Observation {
-                    time: 0.0,
-                    frame: 0,
-                    step,
-                    joints,
-                    ee_pose: ee,
-                    cloud: &cloud,
-                    privileged: Some(p),
-                };
-                close = e.act(&obs).close_gripper;
+                close = e.act(&observed(step, ee, &cloud, Some(p))).close_gripper;
                 assert!(step == 1 || !close, "the first end short of the grasp is no close");
             }
             close
@@ -1886,7 +1869,6 @@ mod tests {
         // No retreat clears until step 10: the expert holds off at the start.
         e.clear_at = (0..100).map(|k| k >= 10).collect();
         let q = robot::READY;
-        let joints = [q[0], q[1], q[2], q[3], q[4], q[5], q[6], FINGER_MAX, FINGER_MAX];
         let cloud = crate::camera::PointCloud::default();
         let tip = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
         // A robot base that puts the gripper tip `gap` metres from the object's origin.
@@ -1894,16 +1876,7 @@ mod tests {
             let mut p = privileged(&scene, 0.0, false);
             p.base = p.object_pose * Pose::translation(0.0, 0.0, -gap) * tip.inverse();
             let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
-            let obs = Observation {
-                time: 0.0,
-                frame: 0,
-                step: 0,
-                joints,
-                ee_pose: ee,
-                cloud: &cloud,
-                privileged: Some(p),
-            };
-            e.act(&obs)
+            e.act(&observed(0, ee, &cloud, Some(p)))
         };
         let back = Motion::Delta { translation: [0.0, 0.0, -e.params.step_back], rotation: [0.0; 3] };
         // Tip at the object: back along the approach axis, without closing.
