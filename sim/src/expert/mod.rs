@@ -295,7 +295,9 @@ pub struct Expert {
     candidates: Vec<Candidate>,
     /// The grasps clear of the hand that the quality and centre-of-mass filters left out (in
     /// both orientations): drawn on once the human is at rest where no candidate's retreat
-    /// clears: a grasp that may twist out beats one whose retreat runs into the hand.
+    /// clears, or from the start where none clears anywhere along the motion
+    /// (`foresee_clear_windows`): a grasp that may twist out beats one whose retreat runs into
+    /// the hand.
     reserve: Vec<Candidate>,
     /// The reserve grasps whose retreat did not clear the hand either, once the human came to
     /// rest: drawn on only where no candidate can be reached at all.
