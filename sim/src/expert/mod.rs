@@ -170,6 +170,9 @@ pub struct ExpertParams {
     /// last one (it pushes the object ahead of it), close where the gripper is within this
     /// (metres) behind the grasp and otherwise within the tolerance (0: never).
     pub stall_close: f64,
+    /// Before the plan's end, close where the gripper is within this share of the grasp
+    /// tolerance (0: only at the plan's end).
+    pub early_close: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -237,6 +240,11 @@ impl Default for ExpertParams {
             // approach pushed the object 1 cm ahead and a new 33-step plan followed: 100 -> 65
             // action steps), T 6.131 -> 6.120 s on test; val unchanged.
             stall_close: 0.015,
+            // Session 26, on 500 t0 test / val scenes: 80 test successes one action step
+            // shorter and none longer, T 6.142 -> 6.111 s / 6.335 -> 6.317 s; successes 433 ->
+            // 432 / 417 -> 417 (one drop more on test; on val one each way); the whole
+            // tolerance: 428 on test, 6 drops more (the arm still moving as the fingers close).
+            early_close: 0.5,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -1036,25 +1044,33 @@ impl Policy for Expert {
         let q: Joints = obs.joints[..7].try_into().expect("7 arm joints");
         let exhausted = self.cursor + 1 >= self.plan.len();
         // At the end of the path: close if the gripper is on the grasp of the object as it is now.
-        if exhausted && let Some(g) = self.grasp {
+        // (Before the plan's end too: the last waypoints of a final approach that is already on
+        // the grasp only wait for the arm to settle.)
+        if let Some(g) = self.grasp.filter(|_| exhausted || self.params.early_close > 0.0) {
             // The hand in the frame of the grasp on the object as it is now: close only with
             // the contacts between the pads (tight along the approach axis).
             let grasp = p.object_pose * self.candidates[g].pose;
             let e = grasp.inverse() * nalgebra::Point3::from(obs.ee_pose.translation.vector);
             let lateral = (e.x * e.x + e.y * e.y).sqrt();
             let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
-            let (tp, tr) = self.params.grasp_tolerance;
+            let (mut tp, tr) = self.params.grasp_tolerance;
+            if !exhausted {
+                tp *= self.params.early_close;
+            }
             // A gripper that ends short of the grasp again, no nearer (by 2 mm) than at the last
             // plan's end, is pushing the object ahead of it: closing there holds it nearer the
             // fingertips (the pads are 5.5 cm long), where another plan would go round (test
             // scene 73: a new 33-step plan from 1 cm short).
             let stalled = self.params.stall_close > 0.0
+                && exhausted
                 && e.z < 0.0
                 && e.z > -self.params.stall_close
                 && self.short_of.is_some_and(|(s, z)| s == g && e.z < z + 0.002);
-            self.short_of = Some((g, e.z));
+            if exhausted {
+                self.short_of = Some((g, e.z));
+            }
             if (lateral < tp && dr < tr && (e.z.abs() < tp || stalled))
-                || self.params.variant == Variant::Destination
+                || (exhausted && self.params.variant == Variant::Destination)
             {
                 self.closing_clearance =
                     Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
@@ -1863,6 +1879,31 @@ mod tests {
         assert!(closes(&mut e, 0.02, 0.005), "within the tolerance: close as ever");
         e.params.stall_close = 0.0;
         assert!(!closes(&mut e, 0.009, 0.009), "off");
+    }
+
+    #[test]
+    fn a_gripper_already_on_the_grasp_closes_before_its_plan_ends() {
+        let (scene, mut e) = expert_on_a_scene();
+        let cloud = crate::camera::PointCloud::default();
+        // The human at rest, the grasp at the object's origin, the hand `behind` metres back
+        // along the approach axis with `left` waypoints of the plan still to go.
+        let closes = |e: &mut Expert, behind: f64, left: usize| {
+            e.reset(&scene);
+            with_one_grasp(e);
+            let mut w = [FINGER_MAX; 9];
+            w[..7].copy_from_slice(&robot::READY);
+            (e.grasp, e.plan, e.cursor) = (Some(0), vec![w; left + 1], 0);
+            let p = on_the_base(&scene, 1.0, true);
+            let ee = p.object_pose * Pose::translation(0.0, 0.0, -behind);
+            e.act(&observed(0, ee, &cloud, Some(p))).close_gripper
+        };
+        let tp = e.params.grasp_tolerance.0;
+        assert!(closes(&mut e, 0.4 * tp, 2), "on the grasp: close now");
+        assert!(!closes(&mut e, 0.8 * tp, 2), "within the tolerance, not its half: go on");
+        assert!(closes(&mut e, 0.8 * tp, 0), "at the plan's end the whole tolerance holds");
+        e.params.early_close = 0.0;
+        assert!(!closes(&mut e, 0.4 * tp, 2), "off");
+        assert!(closes(&mut e, 0.4 * tp, 0));
     }
 
     #[test]
