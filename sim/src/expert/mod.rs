@@ -711,19 +711,22 @@ impl Expert {
     fn foresee_clear_windows(&mut self, p: &Privileged) {
         let tr = &p.scene.trajectory;
         let n = (tr.duration() / STEP_DT).ceil() as usize + 1;
-        let clear = |e: &Expert| -> Vec<bool> {
-            (0..n).map(|k| e.any_retreat_clear(&tr.object_pose(k as f64 * STEP_DT), &p.goal)).collect()
+        let clear = |set: &[Candidate]| -> Vec<bool> {
+            (0..n).map(|k| self.any_clear_in(set, &tr.object_pose(k as f64 * STEP_DT), &p.goal)).collect()
         };
-        self.clear_at = clear(self);
-        if !self.clear_at.iter().any(|c| *c) && !self.reserve.is_empty() {
-            let own = self.candidates.len();
-            let reserve = std::mem::take(&mut self.reserve);
-            self.candidates.extend(reserve);
-            self.clear_at = clear(self);
-            // (A reserve that clears nowhere either waits for the human to come to rest.)
-            if !self.clear_at.iter().any(|c| *c) {
-                self.reserve = self.candidates.split_off(own);
+        let clear_at = clear(&self.candidates);
+        // (The candidates clear nowhere, so the reserve's steps are the union's. A reserve that
+        // clears nowhere either waits for the human to come to rest.)
+        let reserve_clear = (!clear_at.iter().any(|c| *c) && !self.reserve.is_empty())
+            .then(|| clear(&self.reserve))
+            .filter(|r| r.iter().any(|c| *c));
+        match reserve_clear {
+            Some(r) => {
+                self.clear_at = r;
+                let reserve = std::mem::take(&mut self.reserve);
+                self.candidates.extend(reserve);
             }
+            None => self.clear_at = clear_at,
         }
     }
 
@@ -933,9 +936,14 @@ impl Expert {
 
     /// Whether any candidate's retreat clears the hand with the object at `object`.
     fn any_retreat_clear(&self, object: &Pose, goal: &Point3<f64>) -> bool {
+        self.any_clear_in(&self.candidates, object, goal)
+    }
+
+    /// `any_retreat_clear` over the grasps `set` (pairs of orientations, as the candidates).
+    fn any_clear_in(&self, set: &[Candidate], object: &Pose, goal: &Point3<f64>) -> bool {
         // The two orientations of a grasp share their geometry: test one of each pair.
         let check = self.params.retreat_check;
-        self.candidates.iter().step_by(2).any(|c| self.retreat_clearance(c, object, goal) >= check)
+        set.iter().step_by(2).any(|c| self.retreat_clearance(c, object, goal) >= check)
     }
 
     /// The gripper at a configuration stays above the table.
