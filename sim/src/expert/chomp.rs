@@ -222,11 +222,25 @@ pub fn optimise(
     obstacles: &Obstacles,
     p: &ChompParams,
 ) -> ChompResult {
+    optimise_among(start, goals, first, std::slice::from_ref(obstacles), p)
+}
+
+/// [`optimise`] with obstacles that move: `obstacles[i]` holds at waypoint `i` (the last for
+/// the waypoints beyond the slice).
+pub fn optimise_among(
+    start: &Joints,
+    goals: &[Joints],
+    first: usize,
+    obstacles: &[Obstacles],
+    p: &ChompParams,
+) -> ChompResult {
     assert!(!goals.is_empty(), "at least one goal");
+    assert!(!obstacles.is_empty(), "obstacles for at least one waypoint");
     let t = p.waypoints.max(3);
     let n = t - 2;
     let inv = metric_inverse(n);
-    let field = Field::new(obstacles);
+    let fields: Vec<Field> = obstacles.iter().map(Field::new).collect();
+    let field_at = |i: usize| &fields[i.min(fields.len() - 1)];
     let mut goal = first;
     let mut xi: Vec<Joints> = (1..=n)
         .map(|i| {
@@ -252,6 +266,7 @@ pub fn optimise(
                 grad[(i, k)] = p.smoothness_weight * (2.0 * xi[i][k] - prev[k] - next[k]);
             }
             let (f, sph) = &all[i + 1];
+            let field = field_at(i + 1);
             for (s, (x, r, link)) in sph.iter().enumerate() {
                 let near =
                     field.query(x, *r, p.epsilon, !gripper(*link)).map(|(d, g)| (cost(d, p.epsilon).1, g));
@@ -314,7 +329,7 @@ pub fn optimise(
             sc += 0.5 * dist(&path[i - 1], w).powi(2);
         }
         for (x, r, link) in spheres(w).1 {
-            if let Some((d, _)) = field.query(&x, r, f64::INFINITY, !gripper(link)) {
+            if let Some((d, _)) = field_at(i).query(&x, r, f64::INFINITY, !gripper(link)) {
                 oc += cost(d, p.epsilon).0;
                 min_d = min_d.min(d);
             }
@@ -357,27 +372,35 @@ mod tests {
         assert!((a * inv - DMatrix::identity(5, 5)).amax() < 1e-12);
     }
 
-    #[test]
-    fn clears_an_obstacle_on_the_straight_line_path() {
-        // An outstretched arm swings q1 by 1.6 rad: the hand sweeps an arc of radius ~0.6 m.
-        // A ball (a human hand's capsule of zero length) in the middle of that arc blocks the
-        // straight-line path.
+    /// An outstretched arm swinging q1 by 1.6 rad (the hand sweeps an arc of radius ~0.6 m):
+    /// its start, its goal, and where the hand passes halfway.
+    fn swing() -> (Joints, Joints, Point3<f64>) {
         let start: Joints = [-0.8, 0.4, 0.0, -1.6, 0.0, 2.0, 0.785];
         let mut goal = start;
         goal[0] = 0.8;
-        let mid = {
-            let mut m = start;
-            m[0] = 0.0;
-            Point3::from(robot::fk_link(&m, Link::Hand, 0.04).translation.vector)
-        };
-        let obstacles = Obstacles { capsules: vec![(mid, mid, 0.05)], ..Default::default() };
-        let p = ChompParams::default();
-        let line: Vec<Joints> = (0..p.waypoints)
+        let mut m = start;
+        m[0] = 0.0;
+        (start, goal, Point3::from(robot::fk_link(&m, Link::Hand, 0.04).translation.vector))
+    }
+
+    /// The straight line from `start` to `goal` over `t` waypoints.
+    fn straight(start: &Joints, goal: &Joints, t: usize) -> Vec<Joints> {
+        (0..t)
             .map(|i| {
-                let s = i as f64 / (p.waypoints - 1) as f64;
+                let s = i as f64 / (t - 1) as f64;
                 std::array::from_fn(|k| start[k] + (goal[k] - start[k]) * s)
             })
-            .collect();
+            .collect()
+    }
+
+    #[test]
+    fn clears_an_obstacle_on_the_straight_line_path() {
+        // A ball (a human hand's capsule of zero length) in the middle of the swing's arc
+        // blocks the straight-line path.
+        let (start, goal, mid) = swing();
+        let obstacles = Obstacles { capsules: vec![(mid, mid, 0.05)], ..Default::default() };
+        let p = ChompParams::default();
+        let line = straight(&start, &goal, p.waypoints);
         let (line_cost, line_min) = path_cost(&line, &obstacles, &p);
         assert!(
             path_cost(&line[..1], &obstacles, &p).1 > 0.0
@@ -394,14 +417,9 @@ mod tests {
 
     #[test]
     fn the_gripper_keeps_off_the_object_on_its_way() {
-        // The outstretched swing of the test above, with a ball of object points where the
-        // hand passes halfway: the arm's spheres are far from it, the gripper's go through.
-        let start: Joints = [-0.8, 0.4, 0.0, -1.6, 0.0, 2.0, 0.785];
-        let mut goal = start;
-        goal[0] = 0.8;
-        let mut m = start;
-        m[0] = 0.0;
-        let mid = Point3::from(robot::fk_link(&m, Link::Hand, 0.04).translation.vector);
+        // The swing, with a ball of object points where the hand passes halfway: the arm's
+        // spheres are far from it, the gripper's go through.
+        let (start, goal, mid) = swing();
         let points = (0..200)
             .map(|k| {
                 let (a, b) = (k as f64 * 2.399, (k as f64 + 0.5) / 200.0);
@@ -424,6 +442,37 @@ mod tests {
         assert!(gripper_gap(&through.path) < 0.0, "{}", gripper_gap(&through.path));
         let kept = optimise(&start, &[goal], 0, &obstacles, &ChompParams::default());
         assert!(gripper_gap(&kept.path) > 0.0, "{}", gripper_gap(&kept.path));
+    }
+
+    #[test]
+    fn an_obstacle_counts_where_it_is_when_the_arm_passes() {
+        // The swing, and the ball halfway along it: there only while the arm passes (the
+        // middle waypoints), the path goes round it; there only while the arm is still at the
+        // start of its swing, the path stays the straight line.
+        let (start, goal, mid) = swing();
+        let ball = Obstacles { capsules: vec![(mid, mid, 0.05)], ..Default::default() };
+        let p = ChompParams::default();
+        let t = p.waypoints;
+        let line = straight(&start, &goal, t);
+        let during = |range: std::ops::Range<usize>| -> Vec<Obstacles> {
+            (0..t).map(|i| if range.contains(&i) { ball.clone() } else { Obstacles::default() }).collect()
+        };
+        let passing = t / 2 - 3..t / 2 + 3;
+        assert!(passing.clone().any(|i| path_cost(&line[i..=i], &ball, &p).1 < 0.0));
+        let r = optimise_among(&start, &[goal], 0, &during(passing.clone()), &p);
+        for i in passing {
+            let gap = path_cost(&r.path[i..=i], &ball, &p).1;
+            assert!(gap > 0.0, "waypoint {i} still in the ball: {gap}");
+        }
+        let early = 0..3;
+        assert_eq!(path_cost(&line[early.clone()], &ball, &p).0, 0.0, "the start is clear of the ball");
+        let r = optimise_among(&start, &[goal], 0, &during(early), &p);
+        for (w, l) in r.path.iter().zip(&line) {
+            assert!(dist(w, l) < 1e-9, "the path left the straight line");
+        }
+        // The same ball at every waypoint moves the path (the test above).
+        let r = optimise(&start, &[goal], 0, &ball, &p);
+        assert!(r.path.iter().zip(&line).any(|(w, l)| dist(w, l) > 0.05));
     }
 
     #[test]

@@ -7,7 +7,7 @@ mod chomp;
 mod landmarks;
 mod resample;
 
-pub use chomp::{ChompParams, ChompResult, Obstacles, optimise};
+pub use chomp::{ChompParams, ChompResult, Obstacles, optimise, optimise_among};
 pub use landmarks::{LandmarkParams, landmarks, next_after};
 pub use resample::resample;
 
@@ -173,6 +173,10 @@ pub struct ExpertParams {
     /// Before the plan's end, close where the gripper is within this share of the grasp
     /// tolerance (0: only at the plan's end).
     pub early_close: f64,
+    /// While the human moves (foresighted variants), the optimiser keeps each waypoint off the
+    /// hand and object where they will be when the arm passes it, not only where they will be
+    /// at the moment aimed at (false: the latter throughout).
+    pub timed_obstacles: bool,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -245,6 +249,10 @@ impl Default for ExpertParams {
             // 432 / 417 -> 417 (one drop more on test; on val one each way); the whole
             // tolerance: 428 on test, 6 drops more (the arm still moving as the fingers close).
             early_close: 0.5,
+            // Session 27, on 500 t0 test / val scenes (and 500 train scenes of objects 10k):
+            // successes 432 -> 439 / 417 -> 417 (412 -> 412), human contacts 29 -> 23 / 43 ->
+            // 37 (29 -> 30), T 6.112 -> 6.188 s / 6.317 -> 6.260 s (6.207 -> 6.165 s).
+            timed_obstacles: true,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -854,9 +862,9 @@ impl Expert {
         // the task-space order above does not see it (a wrist turned the other way is close
         // in task space and far in joint space).
         goals.sort_by(|a, b| robot::joint_distance(q, &a.0).total_cmp(&robot::joint_distance(q, &b.0)));
-        let obstacles = self.obstacles(p, target);
         let configs: Vec<Joints> = goals.iter().map(|g| g.0).collect();
-        let r = optimise(q, &configs, 0, &obstacles, &self.params.chomp);
+        let obstacles = self.timed_obstacles(q, &configs[0], p, target);
+        let r = optimise_among(q, &configs, 0, &obstacles, &self.params.chomp);
         let grasp = goals[r.goal].1;
         self.goal_q = Some(goals[r.goal].0);
         // The stand-off approach: straight along the approach axis onto the grasp (not while
@@ -953,6 +961,40 @@ impl Expert {
     }
 
     /// The human hand (at the target pose), the object and the table, in the base frame.
+    /// The obstacles per waypoint of a plan from `q` towards `goal` (CHOMP's waypoints): while
+    /// the human moves (foresighted variants), the hand and object where the script puts them
+    /// as the arm passes each waypoint, taking the straight path's length in steps of L spread
+    /// evenly over the waypoints, and no later than the moment whose pose is aimed at; else
+    /// the hand and object at `target` throughout. The moving hand swept into arm links that
+    /// a plan kept off its pose at the target moment only.
+    fn timed_obstacles(&self, q: &Joints, goal: &Joints, p: &Privileged, target: &Pose) -> Vec<Obstacles> {
+        let at_target = self.obstacles(p, target);
+        if !self.params.timed_obstacles || !self.params.variant.foresight() || at_rest(p) {
+            return vec![at_target];
+        }
+        // The moment aimed at: where the script comes nearest the target.
+        let duration = p.scene.trajectory.duration();
+        let (mut aimed, mut nearest) = (p.motion_time, f64::INFINITY);
+        let mut tau = p.motion_time;
+        while tau <= duration {
+            let d = (self.scripted_ahead(p, tau).translation.vector - target.translation.vector).norm();
+            if d < nearest {
+                (aimed, nearest) = (tau, d);
+            }
+            tau += STEP_DT;
+        }
+        let t = self.params.chomp.waypoints.max(3);
+        let steps = robot::joint_distance(q, goal) / self.params.step_length;
+        let mut out: Vec<Obstacles> = (0..t - 1)
+            .map(|i| {
+                let tau = (p.motion_time + steps * i as f64 / (t - 1) as f64 * STEP_DT).min(aimed);
+                self.obstacles(p, &self.scripted_ahead(p, tau))
+            })
+            .collect();
+        out.push(at_target);
+        out
+    }
+
     fn obstacles(&self, p: &Privileged, target: &Pose) -> Obstacles {
         let base_inv = p.base.inverse();
         let hand_pose = base_inv * target * p.scene.hand.object_to_hand;
@@ -1750,6 +1792,46 @@ mod tests {
         assert_eq!(rotation, [0.0; 3], "a lunge only translates");
         let step = ee.rotation * Vector3::from(translation);
         Some((step, tip.norm(), (tip + step).norm()))
+    }
+
+    #[test]
+    fn while_the_human_moves_each_waypoint_keeps_off_the_hand_where_it_will_be() {
+        let (scene, mut e) = expert_on_a_scene();
+        let p = privileged(&scene, 1.0, false);
+        // 0.8 rad of q1: 10 action steps of L, spread over the waypoints.
+        let q = robot::READY;
+        let mut goal = q;
+        goal[0] += 10.0 * e.params.step_length;
+        let hand_at = |o: &Obstacles| o.capsules[0].0;
+        let hand_when = |e: &Expert, tau: f64| hand_at(&e.obstacles(&p, &scene.object_pose(tau)));
+        assert!((hand_when(&e, 1.0) - hand_when(&e, 1.0 + 10.0 * STEP_DT)).norm() > 0.05, "the hand moves");
+        let t = e.params.chomp.waypoints;
+        let far = scene.object_pose(1.0 + 20.0 * STEP_DT);
+        let o = e.timed_obstacles(&q, &goal, &p, &far);
+        assert_eq!(o.len(), t);
+        for i in [0, 10, t - 2] {
+            let tau = 1.0 + 10.0 * i as f64 / (t - 1) as f64 * STEP_DT;
+            assert!((hand_at(&o[i]) - hand_when(&e, tau)).norm() < 1e-9, "waypoint {i}");
+        }
+        assert!((hand_at(&o[t - 1]) - hand_at(&e.obstacles(&p, &far))).norm() < 1e-12);
+        // Aimed at a moment before the arm arrives: held there from that moment on.
+        let near = scene.object_pose(1.0 + 3.0 * STEP_DT);
+        let o = e.timed_obstacles(&q, &goal, &p, &near);
+        assert!((hand_at(&o[5]) - hand_when(&e, 1.0 + 50.0 / 29.0 * STEP_DT)).norm() < 1e-9);
+        for w in &o[9..] {
+            assert!((hand_at(w) - hand_at(&e.obstacles(&p, &near))).norm() < 1e-9);
+        }
+        // At rest, without foresight, or off: the target's obstacles throughout.
+        let single = |e: &Expert, p: &Privileged| {
+            let o = e.timed_obstacles(&q, &goal, p, &far);
+            o.len() == 1 && (hand_at(&o[0]) - hand_at(&e.obstacles(p, &far))).norm() < 1e-12
+        };
+        assert!(single(&e, &privileged(&scene, 1.0, true)));
+        e.params.variant = Variant::Dense;
+        assert!(single(&e, &p));
+        e.params.variant = Variant::Landmark;
+        e.params.timed_obstacles = false;
+        assert!(single(&e, &p));
     }
 
     #[test]
