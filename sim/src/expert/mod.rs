@@ -234,7 +234,10 @@ impl Default for ExpertParams {
             // Session 25, with the robust margin below, on 500 t0 test / val scenes: successes
             // 427 -> 431 / 414 -> 415, T 6.10 -> 6.13 s / 6.38 -> 6.33 s; 0.45 / 0.6: 433 / 430
             // on test, 417 / 416 on val (session 24, without it: 0.3-0.5 within noise).
-            lunge_reach: 0.5,
+            // Session 27, with the timed obstacles, on 500 t0 test / val / train-split scenes:
+            // 0.5 -> 0.45: successes 438 -> 441 / 417 -> 420 / 409 -> 411, T 6.189 -> 6.216 s /
+            // 6.260 -> 6.298 s / 6.165 -> 6.179 s; 0.4: 436 / 416; 0.55: 437 / 417.
+            lunge_reach: 0.45,
             // Session 25, on 500 t0 test / val scenes: successes 417 -> 427 / 410 -> 414
             // (contacts 44 -> 35 / 48 -> 44), T 6.03 -> 6.10 s / 6.29 -> 6.38 s; also at rest:
             // 429 / 416, T 6.19 / 6.44 s; 3 / 7.5 / 10 mm (also at rest): 425 / 430 / 422 on
