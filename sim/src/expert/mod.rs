@@ -252,9 +252,10 @@ impl Default for ExpertParams {
             // 432 / 417 -> 417 (one drop more on test; on val one each way); the whole
             // tolerance: 428 on test, 6 drops more (the arm still moving as the fingers close).
             early_close: 0.5,
-            // Session 27, on 500 t0 test / val scenes (and 500 train scenes of objects 10k):
-            // successes 432 -> 439 / 417 -> 417 (412 -> 412), human contacts 29 -> 23 / 43 ->
-            // 37 (29 -> 30), T 6.112 -> 6.188 s / 6.317 -> 6.260 s (6.207 -> 6.165 s).
+            // Session 27, on 500 t0 test / val / train-split scenes: successes 432 -> 438 /
+            // 417 -> 417 / 412 -> 409, human contacts 29 -> 23 / 43 -> 38 / 29 -> 30, T 6.112
+            // -> 6.189 s / 6.317 -> 6.260 s / 6.207 -> 6.165 s (the time estimate 0.7 / 1.5
+            // times as long: 432 / 434 on test).
             timed_obstacles: true,
             hold_off: 0.12,
             hold_off_steps: 3,
@@ -963,7 +964,6 @@ impl Expert {
         tip.translation.vector.z > TABLE_HEIGHT + 0.01
     }
 
-    /// The human hand (at the target pose), the object and the table, in the base frame.
     /// The obstacles per waypoint of a plan from `q` towards `goal` (CHOMP's waypoints): while
     /// the human moves (foresighted variants), the hand and object where the script puts them
     /// as the arm passes each waypoint, taking the straight path's length in steps of L spread
@@ -998,6 +998,7 @@ impl Expert {
         out
     }
 
+    /// The human hand (at the target pose), the object and the table, in the base frame.
     fn obstacles(&self, p: &Privileged, target: &Pose) -> Obstacles {
         let base_inv = p.base.inverse();
         let hand_pose = base_inv * target * p.scene.hand.object_to_hand;
