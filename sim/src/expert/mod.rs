@@ -307,6 +307,19 @@ struct Candidate {
     closed: Arc<parry3d::shape::Compound>,
 }
 
+/// The human hand's capsules (hand frame) and the object's surface points (object frame) that
+/// the optimiser's obstacles place.
+struct ObstacleShapes {
+    hand: Vec<HandCapsule>,
+    object: Vec<Point3<f64>>,
+}
+
+impl ObstacleShapes {
+    fn of(p: &Privileged) -> ObstacleShapes {
+        ObstacleShapes { hand: p.scene.hand.capsules(), object: p.scene.object.surface_points(96) }
+    }
+}
+
 /// The optimisation-based expert as a [`Policy`].
 pub struct Expert {
     pub params: ExpertParams,
@@ -971,7 +984,8 @@ impl Expert {
     /// the hand and object at `target` throughout. The moving hand swept into arm links that
     /// a plan kept off its pose at the target moment only.
     fn timed_obstacles(&self, q: &Joints, goal: &Joints, p: &Privileged, target: &Pose) -> Vec<Obstacles> {
-        let at_target = self.obstacles(p, target);
+        let shapes = ObstacleShapes::of(p);
+        let at_target = self.obstacles(p, &shapes, target);
         if !self.params.timed_obstacles || !self.params.variant.foresight() || at_rest(p) {
             return vec![at_target];
         }
@@ -991,20 +1005,21 @@ impl Expert {
         let mut out: Vec<Obstacles> = (0..t - 1)
             .map(|i| {
                 let tau = (p.motion_time + steps * i as f64 / (t - 1) as f64 * STEP_DT).min(aimed);
-                self.obstacles(p, &self.scripted_ahead(p, tau))
+                self.obstacles(p, &shapes, &self.scripted_ahead(p, tau))
             })
             .collect();
         out.push(at_target);
         out
     }
 
-    /// The human hand (at the target pose), the object and the table, in the base frame.
-    fn obstacles(&self, p: &Privileged, target: &Pose) -> Obstacles {
+    /// The human hand (at the target pose), the object and the table, in the base frame,
+    /// placing `shapes` (built once per plan: the timed obstacles place them 30 times).
+    fn obstacles(&self, p: &Privileged, shapes: &ObstacleShapes, target: &Pose) -> Obstacles {
         let base_inv = p.base.inverse();
         let hand_pose = base_inv * target * p.scene.hand.object_to_hand;
-        let caps: Vec<HandCapsule> = crate::hand::transform(&p.scene.hand.capsules(), &hand_pose);
+        let caps: Vec<HandCapsule> = crate::hand::transform(&shapes.hand, &hand_pose);
         let obj = base_inv * target;
-        let points = p.scene.object.surface_points(96).into_iter().map(|q| obj * q).collect();
+        let points = shapes.object.iter().map(|q| obj * q).collect();
         let lo = Point3::new(
             TABLE_CENTRE[0] - TABLE_HALF[0],
             TABLE_CENTRE[1] - TABLE_HALF[1],
@@ -1807,7 +1822,8 @@ mod tests {
         let mut goal = q;
         goal[0] += 10.0 * e.params.step_length;
         let hand_at = |o: &Obstacles| o.capsules[0].0;
-        let hand_when = |e: &Expert, tau: f64| hand_at(&e.obstacles(&p, &scene.object_pose(tau)));
+        let shapes = ObstacleShapes::of(&p);
+        let hand_when = |e: &Expert, tau: f64| hand_at(&e.obstacles(&p, &shapes, &scene.object_pose(tau)));
         assert!((hand_when(&e, 1.0) - hand_when(&e, 1.0 + 10.0 * STEP_DT)).norm() > 0.05, "the hand moves");
         let t = e.params.chomp.waypoints;
         let far = scene.object_pose(1.0 + 20.0 * STEP_DT);
@@ -1817,18 +1833,18 @@ mod tests {
             let tau = 1.0 + 10.0 * i as f64 / (t - 1) as f64 * STEP_DT;
             assert!((hand_at(&o[i]) - hand_when(&e, tau)).norm() < 1e-9, "waypoint {i}");
         }
-        assert!((hand_at(&o[t - 1]) - hand_at(&e.obstacles(&p, &far))).norm() < 1e-12);
+        assert!((hand_at(&o[t - 1]) - hand_at(&e.obstacles(&p, &shapes, &far))).norm() < 1e-12);
         // Aimed at a moment before the arm arrives: held there from that moment on.
         let near = scene.object_pose(1.0 + 3.0 * STEP_DT);
         let o = e.timed_obstacles(&q, &goal, &p, &near);
         assert!((hand_at(&o[5]) - hand_when(&e, 1.0 + 50.0 / 29.0 * STEP_DT)).norm() < 1e-9);
         for w in &o[9..] {
-            assert!((hand_at(w) - hand_at(&e.obstacles(&p, &near))).norm() < 1e-9);
+            assert!((hand_at(w) - hand_at(&e.obstacles(&p, &shapes, &near))).norm() < 1e-9);
         }
         // At rest, without foresight, or off: the target's obstacles throughout.
         let single = |e: &Expert, p: &Privileged| {
             let o = e.timed_obstacles(&q, &goal, p, &far);
-            o.len() == 1 && (hand_at(&o[0]) - hand_at(&e.obstacles(p, &far))).norm() < 1e-12
+            o.len() == 1 && (hand_at(&o[0]) - hand_at(&e.obstacles(p, &shapes, &far))).norm() < 1e-12
         };
         assert!(single(&e, &privileged(&scene, 1.0, true)));
         e.params.variant = Variant::Dense;
