@@ -177,6 +177,13 @@ pub struct ExpertParams {
     /// hand and object where they will be when the arm passes it, not only where they will be
     /// at the moment aimed at (false: the latter throughout).
     pub timed_obstacles: bool,
+    /// While it lunges, the gripper turns about its tip towards the grasp it will likely take
+    /// once the human stops, by at most this per step (radians; 0: the lunge only translates),
+    /// and only while the tip is more than `lunge_turn_until` (metres) beyond the stop
+    /// distance: a lunge that keeps the gripper's orientation leaves it to turn after the stop.
+    pub lunge_turn: f64,
+    /// Metres beyond the stop distance where the lunge's turn ends (see `lunge_turn`).
+    pub lunge_turn_until: f64,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -257,6 +264,12 @@ impl Default for ExpertParams {
             // -> 6.189 s / 6.317 -> 6.260 s / 6.207 -> 6.165 s (the time estimate 0.7 / 1.5
             // times as long: 432 / 434 on test).
             timed_obstacles: true,
+            // Session 28, on 500 t0 test / val / train-split scenes: successes 441 -> 442 /
+            // 420 -> 418 / 411 -> 413, T 6.216 -> 5.959 s / 6.298 -> 5.974 s / 6.179 -> 5.974
+            // s; 0.1 / 0.2 / 0.3: 441 / 438 / 434 on test, 420 / 420 / 415 on val, T 6.03 /
+            // 5.90 / 5.85 s on test; 0.3 until the tip is 0.2 m beyond: 437 / 410.
+            lunge_turn: 0.15,
+            lunge_turn_until: 0.1,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),
@@ -714,6 +727,15 @@ impl Expert {
         }
         let mut hand = obs.ee_pose;
         hand.translation.vector += step;
+        // The turn ends `lunge_turn_until` beyond the stop distance: the last steps only
+        // translate, towards an object whose pose by then is nearly the one it stops at.
+        let turn_steps = ((d - stop - self.params.lunge_turn_until) / max).ceil();
+        let turned = (self.params.lunge_turn > 0.0 && turn_steps >= 1.0)
+            .then(|| self.lunge_turned(q, p, &hand, turn_steps as usize))
+            .flatten();
+        if let Some(t) = turned {
+            hand = t;
+        }
         if grasps::touches(&self.open, &(object.inverse() * hand), &self.lunge_caps) {
             return None;
         }
@@ -723,8 +745,64 @@ impl Expert {
         if self.predicted_stop(p).is_some_and(|ts| ts <= window_end) {
             return None;
         }
+        if turned.is_some() {
+            // (Turning about the tip moves the hand a little more than the tip: the action's
+            // bound clips it, as the episode would.)
+            let (mut translation, rotation) =
+                crate::policy::delta_components(&(obs.ee_pose.inverse() * hand));
+            let n = nalgebra::Vector3::from(translation).norm();
+            if n > max {
+                translation = translation.map(|x| x * max / n);
+            }
+            return Some(Motion::Delta { translation, rotation });
+        }
         let local = obs.ee_pose.rotation.inverse() * step;
         Some(Motion::Delta { translation: [local.x, local.y, local.z], rotation: [0.0; 3] })
+    }
+
+    /// The lunge's next hand pose `hand` turned about the gripper tip towards the grasp the arm
+    /// is likely to take once the human stops, `steps` steps on: of the six grasps nearest
+    /// `hand` whose standard retreat clears the hand there (by `robust_margin` more, where any
+    /// does), the one whose stand-off IK lies nearest the arm's configuration `q`. It turns by
+    /// that grasp's share of the rotation per step, at most `lunge_turn`. `None` where no such
+    /// grasp has an IK.
+    fn lunge_turned(&self, q: &Joints, p: &Privileged, hand: &Pose, steps: usize) -> Option<Pose> {
+        let object = self.scripted_ahead(p, p.motion_time + (steps + 1) as f64 * STEP_DT);
+        let mut near: Vec<(f64, usize)> = (0..self.candidates.len())
+            .filter(|i| !self.blocked.contains(i))
+            .map(|i| (task_distance(&(object * self.candidates[i].pose), hand), i))
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let check = self.params.retreat_check;
+        let clearing = |caps: &[parry3d::shape::Capsule]| -> Vec<usize> {
+            near.iter()
+                .map(|(_, i)| *i)
+                .filter(|i| self.retreat_clearance_of(&self.candidates[*i], &object, &p.goal, caps) >= check)
+                .take(6)
+                .collect()
+        };
+        let mut pool = clearing(&self.robust_caps);
+        if pool.is_empty() {
+            pool = clearing(&self.hand_caps);
+        }
+        let ik = IkOptions { restarts: 0, ..Default::default() };
+        let (_, g) = pool
+            .iter()
+            .filter_map(|i| {
+                let s = robot::solve_ik(&self.behind_grasp(p, &object, *i, self.params.standoff), q, &ik);
+                s.converged.then(|| (robot::joint_distance(q, &s.q), *i))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))?;
+        let want = (object * self.candidates[g].pose).rotation;
+        let angle = hand.rotation.angle_to(&want);
+        if angle < 1e-6 {
+            return None;
+        }
+        let turn = (angle / steps as f64).min(self.params.lunge_turn);
+        let rotation = hand.rotation.slerp(&want, turn / angle);
+        let tip_local = nalgebra::Vector3::new(0.0, 0.0, robot::TIP_OFFSET);
+        let tip = hand.translation.vector + hand.rotation * tip_local;
+        Some(Pose::from_parts(Translation3::from(tip - rotation * tip_local), rotation))
     }
 
     /// `clear_at` over the whole scripted motion. Where no candidate's retreat clears at any
@@ -1785,32 +1863,47 @@ mod tests {
         Observation { time: 0.0, frame: 0, step, joints, ee_pose: ee, cloud, privileged }
     }
 
-    /// The expert's lunge (its step in the world, and the tip's distance from the object's
-    /// centre before and after it) with the arm at READY on a base placed so that the
-    /// gripper tip sits at `tip` (world, from the object's centre) at motion time `tau`, the
-    /// object clear for the first `clear` action steps only.
+    /// The expert's lunge (the tip's step in the world, the tip's distance from the object's
+    /// centre before and after it, and the hand's turn in radians) with the arm at READY on a
+    /// base placed so that the gripper tip sits at `tip` (world, from the object's centre) at
+    /// motion time `tau`, the object clear for the first `clear` action steps only.
     fn lunge_from(
         e: &mut Expert,
         scene: &Scene,
         (tau, stopped): (f64, bool),
         tip: Vector3<f64>,
         clear: usize,
-    ) -> Option<(Vector3<f64>, f64, f64)> {
+    ) -> Option<(Vector3<f64>, f64, f64, f64)> {
         e.clear_at = (0..200).map(|k| k < clear).collect();
+        let (p, q, ee) = lunge_setup(e, scene, (tau, stopped), tip);
+        let cloud = crate::camera::PointCloud::default();
+        let obs = observed(0, ee, &cloud, None);
+        let Motion::Delta { translation, rotation } = e.lunge(&q, &obs, &p)? else {
+            panic!("a lunge is a delta")
+        };
+        assert!(Vector3::from(translation).norm() <= crate::policy::MAX_DELTA_TRANSLATION + 1e-12);
+        let moved = ee * crate::policy::delta_pose(&translation, &rotation);
+        let tip_of = |hand: &Pose| (hand * Point3::new(0.0, 0.0, robot::TIP_OFFSET)).coords;
+        let step = tip_of(&moved) - tip_of(&ee);
+        let turn = crate::policy::delta_pose(&[0.0; 3], &rotation).rotation.angle();
+        Some((step, tip.norm(), (tip + step).norm(), turn))
+    }
+
+    /// The privileged view, the ready configuration and its hand pose, with the base placed so
+    /// that the gripper tip is at `tip` from the centre of the object one step ahead.
+    fn lunge_setup<'a>(
+        e: &Expert,
+        scene: &'a Scene,
+        (tau, stopped): (f64, bool),
+        tip: Vector3<f64>,
+    ) -> (Privileged<'a>, Joints, Pose) {
         let mut p = privileged(scene, tau, stopped);
         let centre = e.scripted_ahead(&p, tau + STEP_DT).translation.vector;
         let q = robot::READY;
         let at_ready = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX).translation.vector;
         p.base = Pose::from_parts((centre + tip - at_ready).into(), UnitQuaternion::identity());
-        let cloud = crate::camera::PointCloud::default();
         let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
-        let obs = observed(0, ee, &cloud, None);
-        let Motion::Delta { translation, rotation } = e.lunge(&q, &obs, &p)? else {
-            panic!("a lunge is a delta")
-        };
-        assert_eq!(rotation, [0.0; 3], "a lunge only translates");
-        let step = ee.rotation * Vector3::from(translation);
-        Some((step, tip.norm(), (tip + step).norm()))
+        (p, q, ee)
     }
 
     #[test]
@@ -1854,23 +1947,32 @@ mod tests {
         assert!(single(&e, &p));
     }
 
+    /// The object's pose at motion time `tau`, and the horizontal direction from it opposite
+    /// the human hand (level with the object: below it may be the table).
+    fn away_from_hand(scene: &Scene, tau: f64) -> (Pose, Vector3<f64>) {
+        let object = scene.object_pose(tau);
+        let hand = scene.hand.capsules_in_object();
+        let mut to_hand =
+            object.rotation * hand.iter().map(|c| c.a.coords + c.b.coords).sum::<Vector3<f64>>();
+        to_hand.z = 0.0;
+        (object, -to_hand.normalize())
+    }
+
     #[test]
     fn a_lunge_stops_the_human_inside_a_closing_clear_window() {
         let (scene, mut e) = expert_on_a_scene();
         let moving = (1.0, false);
         let k = step_at(1.0);
         let (stop, radius) = (scene.preset.stop_distance, scene.object.bounding_radius());
-        // Level with the object (below it may be the table), opposite the human hand.
-        let object = scene.object_pose(1.0 + STEP_DT);
+        let (object, away) = away_from_hand(&scene, 1.0 + STEP_DT);
         let hand = scene.hand.capsules_in_object();
-        let mut to_hand =
-            object.rotation * hand.iter().map(|c| c.a.coords + c.b.coords).sum::<Vector3<f64>>();
-        to_hand.z = 0.0;
-        let away = -to_hand.normalize();
         // The tip 0.15 m beyond the stop distance from the object's bounding sphere, the window
         // ending 8 steps on: one step of 0.06 m, straight towards the object.
         let tip = away * (radius + stop + 0.15);
-        let (step, before, after) = lunge_from(&mut e, &scene, moving, tip, k + 8).expect("a lunge");
+        // (The lunge's turn has its own test.)
+        e.params.lunge_turn = 0.0;
+        let (step, before, after, turn) = lunge_from(&mut e, &scene, moving, tip, k + 8).expect("a lunge");
+        assert_eq!(turn, 0.0, "only translates");
         let max = crate::policy::MAX_DELTA_TRANSLATION;
         assert!((step.norm() - max).abs() < 1e-9, "{}", step.norm());
         assert!(after < before - 0.05, "towards the object: {before} -> {after}");
@@ -1887,13 +1989,53 @@ mod tests {
         assert!(lunge_from(&mut e, &scene, (1.0, true), tip, k + 8).is_none());
         // Near the object, the last step ends inside the stop distance; with the tip on a
         // finger of the hand the open gripper would stay on it.
-        let (step, _, _) =
-            lunge_from(&mut e, &scene, moving, away * (radius + 0.05), k + 8).expect("a lunge");
+        let (step, ..) = lunge_from(&mut e, &scene, moving, away * (radius + 0.05), k + 8).expect("a lunge");
         assert!(step.norm() < max);
         let finger = object.rotation * ((hand[0].a.coords + hand[0].b.coords) / 2.0);
         assert!(lunge_from(&mut e, &scene, moving, finger, k + 8).is_none());
         e.params.lunge_steps = 0;
         assert!(lunge_from(&mut e, &scene, moving, tip, k + 8).is_none(), "off");
+    }
+
+    #[test]
+    fn a_lunge_turns_the_gripper_about_its_tip_towards_a_grasp_it_can_take() {
+        let (scene, mut e) = expert_on_a_scene();
+        let moving = (1.0, false);
+        let k = step_at(1.0);
+        let (stop, radius) = (scene.preset.stop_distance, scene.object.bounding_radius());
+        let (_, away) = away_from_hand(&scene, 1.0 + STEP_DT);
+        let far = away * (radius + stop + 0.3);
+        e.clear_at = (0..200).map(|i| i < k + 12).collect();
+        let (p, q, ee) = lunge_setup(&e, &scene, moving, far);
+        // Turned by its share of the rotation, at most lunge_turn, about the tip, and towards
+        // a grasp's orientation with the object where it will be after the steps.
+        let steps = 3;
+        let turned = e.lunge_turned(&q, &p, &ee, steps).expect("a grasp to turn towards");
+        let turn = turned.rotation.angle_to(&ee.rotation);
+        assert!(turn > 0.01 && turn <= e.params.lunge_turn + 1e-9, "{turn}");
+        let tip_of = |h: &Pose| (h * Point3::new(0.0, 0.0, robot::TIP_OFFSET)).coords;
+        assert!((tip_of(&turned) - tip_of(&ee)).norm() < 1e-9, "about the tip");
+        let later = e.scripted_ahead(&p, p.motion_time + (steps + 1) as f64 * STEP_DT);
+        let towards = e.candidates.iter().any(|c| {
+            let want = (later * c.pose).rotation;
+            let (from, to) = (ee.rotation.angle_to(&want), turned.rotation.angle_to(&want));
+            (from - to - turn).abs() < 1e-6
+                && (turn - (from / steps as f64).min(e.params.lunge_turn)).abs() < 1e-6
+        });
+        assert!(towards, "the turn goes straight towards a candidate grasp's orientation");
+        // The lunge's step carries the turn while the tip is farther than lunge_turn_until
+        // beyond the stop distance, and the tip still closes on the object.
+        let (_, before, after, turn) = lunge_from(&mut e, &scene, moving, far, k + 12).expect("a lunge");
+        assert!(turn > 0.01 && turn <= e.params.lunge_turn + 1e-9, "{turn}");
+        assert!(after < before - 0.04, "towards the object: {before} -> {after}");
+        // Nearer than that (here the last step, which ends inside the stop distance), the
+        // lunge only translates.
+        let near = away * (radius + 0.05);
+        let (.., turn) = lunge_from(&mut e, &scene, moving, near, k + 12).expect("a lunge");
+        assert_eq!(turn, 0.0);
+        // Without a grasp to take, nothing to turn towards.
+        e.blocked = (0..e.candidates.len()).collect();
+        assert!(e.lunge_turned(&q, &p, &ee, steps).is_none());
     }
 
     #[test]
