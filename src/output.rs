@@ -18,6 +18,19 @@ pub fn print_json<T: Serialize>(value: &T) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Refuses an output path given as `flag` that exists or whose directory does not, before
+/// minutes of work are spent, not after.
+pub fn check_new_file(p: &std::path::Path, flag: &str) -> anyhow::Result<()> {
+    if p.exists() {
+        anyhow::bail!("{flag} {}: already exists; not overwritten", p.display());
+    }
+    let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
+    if !dir.is_dir() {
+        anyhow::bail!("{flag} {}: directory {} does not exist", p.display(), dir.display());
+    }
+    Ok(())
+}
+
 /// Logs go to stderr, filtered by `RUST_LOG` (default: warnings; services also log progress).
 pub fn init_logging(service: bool) {
     let default = if service { "warn,h2r_coordinator=info,h2r_worker=info" } else { "warn" };

@@ -89,6 +89,44 @@ fn bench_expert_reports_s_t_as() {
 }
 
 #[test]
+fn bench_expert_lists_its_episodes_deterministically_and_never_overwrites() {
+    let dir = tempfile::tempdir().unwrap();
+    let (a, b) = (dir.path().join("a.jsonl"), dir.path().join("b.jsonl"));
+    let run = |path: &std::path::Path| {
+        let args =
+            ["bench", "expert", "--seeds", "3..6", "--split", "test", "--threads", "2", "--format", "json"];
+        let mut args: Vec<&str> = args.to_vec();
+        args.extend(["--episodes", path.to_str().unwrap()]);
+        json(&args)
+    };
+    let report = run(&a);
+    let text = std::fs::read_to_string(&a).unwrap();
+    let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    // One line per episode in seed order, the split's scenes, agreeing with the report.
+    assert_eq!(lines.iter().map(|l| l["seed"].as_u64().unwrap()).collect::<Vec<_>>(), [3, 4, 5]);
+    let scenes = json(&["scene", "--seed", &lines[0]["scene"].to_string(), "--format", "json"]);
+    assert_eq!(scenes["split"], "test", "{scenes}");
+    for k in ["success", "human_contact", "object_drop", "timeout"] {
+        let n = lines.iter().filter(|l| l["status"] == k).count() as u64;
+        assert_eq!(n, report["outcomes"][k].as_u64().unwrap(), "{k}");
+    }
+    for l in &lines {
+        assert!((l["frame"].as_f64().unwrap() / 1000.0 - l["time_s"].as_f64().unwrap()).abs() < 1e-9, "{l}");
+        assert_eq!(l["release"].is_null(), l["release_frame"].is_null(), "{l}");
+        assert_eq!(l["status"] == "human_contact", !l["contact_link"].is_null(), "{l}");
+    }
+    // The same run gives the same bytes; an existing file is refused and left as it was.
+    run(&b);
+    assert_eq!(std::fs::read(&b).unwrap(), text.as_bytes());
+    let out = h2r(&["bench", "expert", "--seeds", "0..1", "--episodes", a.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("already exists"));
+    assert_eq!(std::fs::read_to_string(&a).unwrap(), text);
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+    assert_eq!(names.len(), 2, "no partial file left: {names:?}");
+}
+
+#[test]
 fn planner_parameters_reach_the_expert_and_bad_ones_are_named() {
     // The default expert on this scene gets the object from the human...
     let a = json(&["episode", "--seed", "180", "--format", "json"]);

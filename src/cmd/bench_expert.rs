@@ -50,6 +50,11 @@ impl SceneSetArgs {
         }
         Ok((preset, ids, threads))
     }
+
+    /// The range's first seed.
+    pub fn first_seed(&self) -> anyhow::Result<u64> {
+        Ok(crate::seeds::parse_range(&self.seeds)?.start)
+    }
 }
 
 #[derive(clap::Args, Debug)]
@@ -62,8 +67,34 @@ pub struct Args {
     /// at their defaults), as `campaign create --planner-params` takes them.
     #[arg(long, default_value = "{}")]
     planner_params: String,
+    /// Also write one JSON line per episode, in seed order (scene, outcome, frame, steps,
+    /// release, the link that touched the human, the closing grasp's retreat clearance), for
+    /// finding the scenes behind the figures. Never overwrites; the file appears complete or
+    /// not at all.
+    #[arg(long, value_name = "FILE.jsonl")]
+    episodes: Option<std::path::PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
+}
+
+/// One line of `--episodes`: deterministic (no wall times), so two runs compare with `diff`.
+#[derive(Serialize)]
+struct EpisodeLine {
+    /// The seed (the split's i-th scene with --split).
+    seed: u64,
+    scene: u64,
+    status: &'static str,
+    /// The physics frame at which the outcome was decided.
+    frame: u64,
+    time_s: f64,
+    steps: u32,
+    release: Option<&'static str>,
+    release_frame: Option<u64>,
+    contact_link: Option<&'static str>,
+    /// How far the standard retreat of the grasp the expert closed on clears the hand, with
+    /// the object where it was at the close (metres; `retreat_check` means all the way).
+    closing_clearance: Option<f64>,
+    plans: usize,
 }
 
 #[derive(Serialize)]
@@ -115,6 +146,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let params = h2r_worker::policies::expert_params(variant, &a.planner_params)
         .map_err(|e| anyhow::anyhow!("--planner-params '{}': {e}", a.planner_params))?;
     let (preset, ids, threads) = a.scenes.resolve()?;
+    if let Some(p) = &a.episodes {
+        crate::output::check_new_file(p, "--episodes")?;
+    }
     let cfg = SimConfig::default();
     let opts = EpisodeOptions { config: cfg.clone(), record: false };
     let bar = progress_bar(ids.len());
@@ -125,7 +159,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         threads,
         &opts,
         &|| Expert::new(params.clone()),
-        &|e: &Expert, _| e.plan_ms.clone(),
+        &|e: &Expert, _| (e.plan_ms.clone(), e.closing_clearance),
         &|| {
             if let Some(b) = &bar {
                 b.inc(1);
@@ -136,7 +170,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         b.finish_and_clear();
     }
     let seconds = start.elapsed().as_secs_f64();
-    let mut plans: Vec<f64> = results.iter().flat_map(|r| r.extra.iter().copied()).collect();
+    if let Some(path) = &a.episodes {
+        write_episodes(path, a.scenes.first_seed()?, &results)?;
+    }
+    let mut plans: Vec<f64> = results.iter().flat_map(|r| r.extra.0.iter().copied()).collect();
     plans.sort_by(f64::total_cmp);
     let mut rep =
         report(&results, &cfg, &preset.name, variant.name(), a.scenes.split.clone(), seconds, threads);
@@ -149,6 +186,47 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             Ok(())
         }
     }
+}
+
+/// The `--episodes` lines, written beside the target and renamed onto it once complete.
+fn write_episodes(
+    path: &std::path::Path,
+    first_seed: u64,
+    results: &[Finished<(Vec<f64>, Option<f64>)>],
+) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut text = String::new();
+    for (i, r) in results.iter().enumerate() {
+        let e = &r.result;
+        let line = EpisodeLine {
+            seed: first_seed + i as u64,
+            scene: r.scene_id,
+            status: e.outcome.status.name(),
+            frame: e.outcome.frame,
+            time_s: e.time_s,
+            steps: e.steps,
+            release: e.release.map(|(why, _)| h2r_storage::record::release_name(why)),
+            release_frame: e.release.map(|(_, f)| f),
+            contact_link: e.human_contact_link.map(|l| l.name()),
+            closing_clearance: r.extra.1,
+            plans: r.extra.0.len(),
+        };
+        text.push_str(&serde_json::to_string(&line)?);
+        text.push('\n');
+    }
+    let mut partial = path.as_os_str().to_owned();
+    partial.push(".partial");
+    let partial = std::path::PathBuf::from(partial);
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&partial)?;
+        f.write_all(text.as_bytes())?;
+        f.sync_all()?;
+        std::fs::rename(&partial, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&partial);
+        anyhow::anyhow!("--episodes {}: {e}", path.display())
+    })
 }
 
 /// A progress bar on a terminal, nothing otherwise.

@@ -6,7 +6,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use h2r_sim::episode::{EpisodeOptions, run_episode};
 use h2r_sim::policy::Policy;
-use h2r_storage::record::{Provenance, from_sim};
+use h2r_storage::record::{Provenance, from_sim, release_name};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
 use serde::Serialize;
 
@@ -106,11 +106,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         time_s: r.time_s,
         frames: r.frames,
         steps: r.steps,
-        release: r.release.map(|(why, _)| match why {
-            h2r_sim::world::Release::Pads => "pads",
-            h2r_sim::world::Release::RobotContact => "robot_contact",
-            h2r_sim::world::Release::Drift => "drift",
-        }),
+        release: r.release.map(|(why, _)| release_name(why)),
         release_frame: r.release.map(|(_, f)| f),
         contact_link: r.human_contact_link.map(|l| l.name()),
         object_family: scene.object.family.name(),
@@ -145,12 +141,5 @@ fn check_record_path(p: &std::path::Path) -> anyhow::Result<()> {
     if p.extension().is_none_or(|e| e != "mcap") {
         bail!("--record {}: the file name must end in .mcap", p.display());
     }
-    if p.exists() {
-        bail!("--record {}: already exists; shards are never overwritten", p.display());
-    }
-    let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(std::path::Path::new("."));
-    if !dir.is_dir() {
-        bail!("--record {}: directory {} does not exist", p.display(), dir.display());
-    }
-    Ok(())
+    crate::output::check_new_file(p, "--record")
 }
