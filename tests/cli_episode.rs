@@ -114,6 +114,12 @@ fn bench_expert_lists_its_episodes_deterministically_and_never_overwrites() {
         assert!((l["frame"].as_f64().unwrap() / 1000.0 - l["time_s"].as_f64().unwrap()).abs() < 1e-9, "{l}");
         assert_eq!(l["release"].is_null(), l["release_frame"].is_null(), "{l}");
         assert_eq!(l["status"] == "human_contact", !l["contact_link"].is_null(), "{l}");
+        // The expert closed wherever the human let go to the pads, and plans at least once.
+        let e = &l["expert"];
+        assert!(e["plans"].as_u64().unwrap() >= 1, "{l}");
+        if l["release"] == "pads" {
+            assert!(e["closing_clearance"].as_f64().is_some(), "{l}");
+        }
     }
     // The same run gives the same bytes; an existing file is refused and left as it was.
     run(&b);

@@ -158,8 +158,31 @@ fn the_evaluator_scores_a_scripted_policy_as_h2r_episode_does() {
         }
         *counts.entry(status).or_insert(0u64) += 1;
     }
-    let r = json(&["eval", "--policy", "scripted", "--seeds", "0..4", "--threads", "2", "--format", "json"]);
+    let dir = tempfile::tempdir().unwrap();
+    let list = dir.path().join("episodes.jsonl");
+    let r = json(&[
+        "eval",
+        "--policy",
+        "scripted",
+        "--seeds",
+        "0..4",
+        "--threads",
+        "2",
+        "--episodes",
+        list.to_str().unwrap(),
+        "--format",
+        "json",
+    ]);
     assert_eq!(r["planner"], "scripted");
+    // Its per-episode lines say what `h2r episode` says of each scene.
+    let lines: Vec<serde_json::Value> =
+        std::fs::read_to_string(&list).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), seeds.len());
+    for (l, s) in lines.iter().zip(seeds) {
+        let e = json(&["episode", "--seed", &s.to_string(), "--planner", "scripted", "--format", "json"]);
+        assert_eq!((&l["scene"], &l["status"], &l["frame"]), (&e["seed"], &e["status"], &e["frame"]), "{l}");
+        assert!(l.get("expert").is_none(), "no expert fields for another policy: {l}");
+    }
     assert_eq!(r["outcomes"]["success"].as_u64().unwrap(), success);
     for (status, n) in &counts {
         assert_eq!(r["outcomes"][status.as_str()].as_u64().unwrap(), *n, "{status} in {r}");

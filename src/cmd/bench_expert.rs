@@ -67,14 +67,55 @@ pub struct Args {
     /// at their defaults), as `campaign create --planner-params` takes them.
     #[arg(long, default_value = "{}")]
     planner_params: String,
-    /// Also write one JSON line per episode, in seed order (scene, outcome, frame, steps,
-    /// release, the link that touched the human, the closing grasp's retreat clearance), for
-    /// finding the scenes behind the figures. Never overwrites; the file appears complete or
-    /// not at all.
-    #[arg(long, value_name = "FILE.jsonl")]
-    episodes: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    episodes: EpisodesArg,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
+}
+
+/// `--episodes`: where a closed-loop benchmark lists its episodes.
+#[derive(clap::Args, Debug)]
+pub struct EpisodesArg {
+    /// Also write one JSON line per episode, in seed order (scene, outcome, frame, steps,
+    /// release, the link that touched the human; for the expert also the closing grasp's
+    /// retreat clearance and its plans), for finding the scenes behind the figures. Never
+    /// overwrites; the file appears complete or not at all.
+    #[arg(long, value_name = "FILE.jsonl")]
+    pub episodes: Option<std::path::PathBuf>,
+}
+
+impl EpisodesArg {
+    /// Refuses the path before any episode runs.
+    pub fn check(&self) -> anyhow::Result<()> {
+        match &self.episodes {
+            Some(p) => crate::output::check_new_file(p, "--episodes"),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes the lines, if asked; `expert` gives the expert's part of an episode's line.
+    pub fn write<T>(
+        &self,
+        scenes: &SceneSetArgs,
+        results: &[Finished<T>],
+        expert: &dyn Fn(&T) -> Option<ExpertFields>,
+    ) -> anyhow::Result<()> {
+        match &self.episodes {
+            Some(path) => write_episodes(path, scenes.first_seed()?, results, expert),
+            None => Ok(()),
+        }
+    }
+}
+
+/// The expert's own part of an `--episodes` line (absent for other policies).
+#[derive(Serialize)]
+pub struct ExpertFields {
+    /// How far the standard retreat of the grasp the expert closed on clears the hand, with
+    /// the object where it was at the close (metres; `retreat_check` means all the way; null
+    /// where it never closed).
+    pub closing_clearance: Option<f64>,
+    /// Optimised plans.
+    pub plans: usize,
 }
 
 /// One line of `--episodes`: deterministic (no wall times), so two runs compare with `diff`.
@@ -91,10 +132,8 @@ struct EpisodeLine {
     release: Option<&'static str>,
     release_frame: Option<u64>,
     contact_link: Option<&'static str>,
-    /// How far the standard retreat of the grasp the expert closed on clears the hand, with
-    /// the object where it was at the close (metres; `retreat_check` means all the way).
-    closing_clearance: Option<f64>,
-    plans: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    expert: Option<ExpertFields>,
 }
 
 #[derive(Serialize)]
@@ -146,9 +185,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     let params = h2r_worker::policies::expert_params(variant, &a.planner_params)
         .map_err(|e| anyhow::anyhow!("--planner-params '{}': {e}", a.planner_params))?;
     let (preset, ids, threads) = a.scenes.resolve()?;
-    if let Some(p) = &a.episodes {
-        crate::output::check_new_file(p, "--episodes")?;
-    }
+    a.episodes.check()?;
     let cfg = SimConfig::default();
     let opts = EpisodeOptions { config: cfg.clone(), record: false };
     let bar = progress_bar(ids.len());
@@ -170,9 +207,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         b.finish_and_clear();
     }
     let seconds = start.elapsed().as_secs_f64();
-    if let Some(path) = &a.episodes {
-        write_episodes(path, a.scenes.first_seed()?, &results)?;
-    }
+    a.episodes.write(&a.scenes, &results, &|(plans, clearance)| {
+        Some(ExpertFields { closing_clearance: *clearance, plans: plans.len() })
+    })?;
     let mut plans: Vec<f64> = results.iter().flat_map(|r| r.extra.0.iter().copied()).collect();
     plans.sort_by(f64::total_cmp);
     let mut rep =
@@ -189,10 +226,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
 }
 
 /// The `--episodes` lines, written beside the target and renamed onto it once complete.
-fn write_episodes(
+fn write_episodes<T>(
     path: &std::path::Path,
     first_seed: u64,
-    results: &[Finished<(Vec<f64>, Option<f64>)>],
+    results: &[Finished<T>],
+    expert: &dyn Fn(&T) -> Option<ExpertFields>,
 ) -> anyhow::Result<()> {
     use std::io::Write;
     let mut text = String::new();
@@ -208,8 +246,7 @@ fn write_episodes(
             release: e.release.map(|(why, _)| h2r_storage::record::release_name(why)),
             release_frame: e.release.map(|(_, f)| f),
             contact_link: e.human_contact_link.map(|l| l.name()),
-            closing_clearance: r.extra.1,
-            plans: r.extra.0.len(),
+            expert: expert(&r.extra),
         };
         text.push_str(&serde_json::to_string(&line)?);
         text.push('\n');

@@ -15,7 +15,7 @@ use h2r_sim::scripted::ScriptedGrasp;
 use h2r_trainer::policy::{CAGE_FAR, GraspTrigger, LearnedPolicy, StraightAtObject};
 use h2r_trainer::train;
 
-use super::bench_expert::{SceneSetArgs, print_table, progress_bar, report};
+use super::bench_expert::{EpisodesArg, SceneSetArgs, print_table, progress_bar, report};
 use crate::output::{Format, print_json};
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
@@ -42,6 +42,8 @@ pub struct Args {
     cage_far: f32,
     #[command(flatten)]
     scenes: SceneSetArgs,
+    #[command(flatten)]
+    episodes: EpisodesArg,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -57,6 +59,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             a.cage_far
         );
     }
+    a.episodes.check()?;
     let trigger = GraspTrigger { far: a.cage_far };
     let device = train::device();
     let learned = match (a.policy, &a.model) {
@@ -88,6 +91,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    a.episodes.write(&a.scenes, &results, &|_| None)?;
     let name = make().name();
     let rep = report(
         &results,
