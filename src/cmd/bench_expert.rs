@@ -14,6 +14,7 @@ use h2r_sim::scene::{Preset, Split};
 use serde::Serialize;
 
 use super::bench::quantile;
+use super::episode::OutcomeFields;
 use crate::output::{Format, print_json};
 
 /// Which scenes a closed-loop benchmark runs, and on how many threads.
@@ -124,14 +125,8 @@ struct EpisodeLine {
     /// The seed (the split's i-th scene with --split).
     seed: u64,
     scene: u64,
-    status: &'static str,
-    /// The physics frame at which the outcome was decided.
-    frame: u64,
-    time_s: f64,
-    steps: u32,
-    release: Option<&'static str>,
-    release_frame: Option<u64>,
-    contact_link: Option<&'static str>,
+    #[serde(flatten)]
+    outcome: OutcomeFields,
     #[serde(skip_serializing_if = "Option::is_none")]
     expert: Option<ExpertFields>,
 }
@@ -235,17 +230,10 @@ fn write_episodes<T>(
     use std::io::Write;
     let mut text = String::new();
     for (i, r) in results.iter().enumerate() {
-        let e = &r.result;
         let line = EpisodeLine {
             seed: first_seed + i as u64,
             scene: r.scene_id,
-            status: e.outcome.status.name(),
-            frame: e.outcome.frame,
-            time_s: e.time_s,
-            steps: e.steps,
-            release: e.release.map(|(why, _)| h2r_storage::record::release_name(why)),
-            release_frame: e.release.map(|(_, f)| f),
-            contact_link: e.human_contact_link.map(|l| l.name()),
+            outcome: OutcomeFields::of(&r.result),
             expert: expert(&r.extra),
         };
         text.push_str(&serde_json::to_string(&line)?);

@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, bail};
-use h2r_sim::episode::{EpisodeOptions, run_episode};
+use h2r_sim::episode::{EpisodeOptions, EpisodeResult, run_episode};
 use h2r_sim::policy::Policy;
 use h2r_storage::record::{Provenance, from_sim, release_name};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
@@ -37,21 +37,45 @@ struct Report {
     benchmark: String,
     split: &'static str,
     planner: String,
-    status: &'static str,
-    status_code: u8,
-    /// The physics frame at which the outcome was decided.
-    frame: u64,
-    time_s: f64,
-    frames: u64,
-    steps: u32,
-    release: Option<&'static str>,
-    release_frame: Option<u64>,
-    /// The robot link that touched the human, for a human-contact outcome.
-    contact_link: Option<&'static str>,
+    #[serde(flatten)]
+    outcome: OutcomeFields,
     object_family: &'static str,
     wall_ms: f64,
     /// The shard written by `--record`.
     record: Option<Recorded>,
+}
+
+/// How an episode ended, as `h2r episode` and the `--episodes` lines of the closed-loop
+/// benchmarks report it.
+#[derive(Serialize)]
+pub struct OutcomeFields {
+    pub status: &'static str,
+    pub status_code: u8,
+    /// The physics frame at which the outcome was decided.
+    pub frame: u64,
+    pub time_s: f64,
+    pub frames: u64,
+    pub steps: u32,
+    pub release: Option<&'static str>,
+    pub release_frame: Option<u64>,
+    /// The robot link that touched the human, for a human-contact outcome.
+    pub contact_link: Option<&'static str>,
+}
+
+impl OutcomeFields {
+    pub fn of(r: &EpisodeResult) -> OutcomeFields {
+        OutcomeFields {
+            status: r.outcome.status.name(),
+            status_code: r.outcome.status.code(),
+            frame: r.outcome.frame,
+            time_s: r.time_s,
+            frames: r.frames,
+            steps: r.steps,
+            release: r.release.map(|(why, _)| release_name(why)),
+            release_frame: r.release.map(|(_, f)| f),
+            contact_link: r.human_contact_link.map(|l| l.name()),
+        }
+    }
 }
 
 #[derive(Serialize)]
@@ -100,15 +124,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         benchmark: preset.name.clone(),
         split: scene.index.split.name(),
         planner: r.policy.clone(),
-        status: r.outcome.status.name(),
-        status_code: r.outcome.status.code(),
-        frame: r.outcome.frame,
-        time_s: r.time_s,
-        frames: r.frames,
-        steps: r.steps,
-        release: r.release.map(|(why, _)| release_name(why)),
-        release_frame: r.release.map(|(_, f)| f),
-        contact_link: r.human_contact_link.map(|l| l.name()),
+        outcome: OutcomeFields::of(&r),
         object_family: scene.object.family.name(),
         wall_ms,
         record,
@@ -121,10 +137,10 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 rep.seed,
                 rep.benchmark,
                 rep.split,
-                rep.status,
-                rep.status_code,
-                rep.time_s,
-                rep.steps,
+                rep.outcome.status,
+                rep.outcome.status_code,
+                rep.outcome.time_s,
+                rep.outcome.steps,
                 rep.planner,
                 rep.wall_ms
             );
