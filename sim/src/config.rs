@@ -19,6 +19,10 @@ pub struct SimConfig {
     /// `world::pads`); off, each finger is its bare convex hull.
     #[serde(default = "pads_on")]
     pub finger_pads: bool,
+    /// The pads' torsional friction coefficient, metres: the most torque about the closing
+    /// axis per newton of squeeze (see `world::twist`); 0 leaves only rapier's contacts.
+    #[serde(default = "pad_torsion")]
+    pub finger_torsion: f64,
     /// How long a release or success condition must hold, seconds.
     pub hold_time: f64,
     /// GenH2R's release on drift: the object this far from its scripted pose is let go.
@@ -42,6 +46,7 @@ impl Default for SimConfig {
             time_limit: 13.0,
             finger_force: 20.0,
             finger_pads: true,
+            finger_torsion: pad_torsion(),
             hold_time: 0.1,
             drift_release: 0.03,
             goal: Point3::new(0.61, -0.20, 1.25),
@@ -55,6 +60,12 @@ impl Default for SimConfig {
 
 fn pads_on() -> bool {
     true
+}
+
+/// A uniform-pressure patch of radius a gives (2/3) mu a of torque per newton; a = 5 mm and
+/// the grip's mu of about 1.4 make 0.0047 m. MuJoCo's default torsional friction is 0.005.
+fn pad_torsion() -> f64 {
+    0.005
 }
 
 impl SimConfig {

@@ -126,13 +126,17 @@ fn opening_the_gripper_after_release_drops_the_object() {
             world.set_joint_targets(world.q);
             world.set_gripper(Gripper::Close);
         }
+        // (Stop at the release: held this near the goal, the grasp succeeds 0.1 s later.)
         for _ in 0..cfg.steps_per_action {
             world.step();
+            if world.human_released() {
+                break;
+            }
         }
         step += 1;
     }
     assert!(world.human_released(), "the human never let go ({:?})", world.outcome);
-    assert!(!world.done());
+    assert!(!world.done(), "{:?}", world.outcome);
     // Open: the object falls to the table.
     world.set_gripper(Gripper::Open);
     for _ in 0..3000 {
@@ -275,7 +279,8 @@ fn the_pads_hold_what_bare_fingers_let_turn_out() {
         let scene = static_scene(object, IN_FRONT);
         let mut held = [false; 2];
         for (k, pads) in [false, true].into_iter().enumerate() {
-            let config = SimConfig { finger_pads: pads, ..Default::default() };
+            // (Without the pads' torsional friction: these are the contacts' own hold.)
+            let config = SimConfig { finger_pads: pads, finger_torsion: 0.0, ..Default::default() };
             let options = EpisodeOptions { record: false, config };
             let r = run_episode(scene.clone(), &mut ScriptedGrasp::off_centre(), &options);
             held[k] = r.outcome.status == Status::Success;
@@ -296,4 +301,51 @@ fn the_pads_hold_what_bare_fingers_let_turn_out() {
         dropped[0],
         dropped[1]
     );
+}
+
+/// The object's largest turn in the hand, radians, from the moment the fingers start closing
+/// until they let go, and gravity's torque about the closing axis through the pads' centre
+/// then (N m).
+fn turn_in_hand(records: &[h2r_sim::episode::StepRecord], mass: f64) -> (f64, f64) {
+    let mut first: Option<Pose> = None;
+    let (mut turn, mut torque) = (0.0f64, 0.0);
+    for s in records {
+        let rel = s.ee_pose.inverse() * s.object_pose;
+        if first.is_none() && s.joints[7] < 0.039 {
+            first = Some(rel);
+            let g = s.ee_pose.rotation.inverse() * Vector3::new(0.0, 0.0, -9.8 * mass);
+            let lever = rel.translation.vector - Vector3::new(0.0, 0.0, robot::TCP_OFFSET);
+            torque = lever.cross(&g).y.abs();
+        }
+        if let Some(f) = first.filter(|_| s.joints[7] > 0.001) {
+            turn = turn.max(f.rotation.angle_to(&rel.rotation));
+        }
+    }
+    (turn, torque)
+}
+
+#[test]
+fn the_pads_torsional_friction_holds_an_object_that_their_contacts_let_turn() {
+    // Off-centre grasps on static objects where gravity's torque about the closing axis is
+    // 0.09-0.14 N m, inside the 0.2 N m that the two pads' torsional friction holds (0.005 m x
+    // 20 N each): rapier's contacts alone let the object turn about the pad point that carries
+    // most of the squeeze (0.48-2.8 rad, object 74 falls); with the torsion it stays within
+    // 0.11 rad (`world::twist`).
+    for object in [8u64, 27, 29, 74] {
+        let scene = static_scene(object, IN_FRONT);
+        let mut turns = [0.0; 2];
+        for (k, torsion) in [0.0, SimConfig::default().finger_torsion].into_iter().enumerate() {
+            let config = SimConfig { finger_torsion: torsion, ..Default::default() };
+            let r = run_episode(
+                scene.clone(),
+                &mut ScriptedGrasp::off_centre(),
+                &EpisodeOptions { record: true, config },
+            );
+            let (turn, torque) = turn_in_hand(&r.records, scene.object.mass);
+            assert!((0.05..0.2).contains(&torque), "object {object}: gravity's torque {torque} N m");
+            turns[k] = turn;
+        }
+        assert!(turns[0] > 0.3, "object {object}: turned {} rad without the torsion", turns[0]);
+        assert!(turns[1] < 0.15, "object {object}: turned {} rad with the torsion", turns[1]);
+    }
 }

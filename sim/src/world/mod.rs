@@ -7,6 +7,7 @@
 
 mod contacts;
 mod pads;
+mod twist;
 
 use std::sync::Arc;
 
@@ -98,6 +99,8 @@ pub struct World {
     /// Each finger's pad contacts: small balls on its inner face, in the pad box.
     pad_colliders: [Vec<ColliderHandle>; 2],
     finger_joints: [ImpulseJointHandle; 2],
+    /// Each finger's torsional-friction joint to the object while it squeezes it (`twist`).
+    twist_joints: [Option<ImpulseJointHandle>; 2],
     hand_caps: Vec<HandCapsule>,
     /// Arm joint positions and the controller's targets.
     pub q: Joints,
@@ -296,6 +299,7 @@ impl World {
             qd: [0.0; 7],
             gripper: Gripper::Open,
             finger_target: FINGER_MAX,
+            twist_joints: [None, None],
             frame: 0,
             pad_frames: 0,
             other_frames: 0,
@@ -472,6 +476,7 @@ impl World {
         if self.gripper == Gripper::Close {
             self.drive_fingers();
         }
+        self.update_twist_friction();
         self.physics.step();
         self.frame += 1;
         self.apply_rules(&scripted);

@@ -1,0 +1,56 @@
+//! The pads' torsional friction. A rubber patch pressed on the object resists the object's
+//! turn about the closing axis up to a torque in proportion to the squeeze: the soft-finger
+//! contact model (MuJoCo's torsional friction, PyBullet's spinning friction). Rapier's
+//! contacts resist a turn about their normal only between points of one manifold, and how
+//! the squeeze splits among a finger's points is the solver's pick of a statically
+//! indeterminate load: often one pad ball carries most of it, and the object turns about that
+//! ball almost freely (on t0 test scene 3780, at 20 N on each finger, 0.4 kg held 5 cm off
+//! its centre of mass turned 2.8 rad in 0.7 s and fell).
+//!
+//! Each finger touching the object while the gripper closes gets a joint to it with no axis
+//! locked and one velocity motor about the finger's closing axis: target relative speed zero,
+//! at most `finger_torsion * finger_force` of torque. That is Coulomb friction about the
+//! normal, solved together with the contacts; it goes when the finger loses the object.
+
+use rapier3d::prelude::*;
+
+use super::{Gripper, World};
+
+/// The motor's damping (N m s / rad): high enough that the torque cap, not the damping,
+/// decides once the object turns at all (2 mrad/s at the cap of 0.1 N m).
+const DAMPING: f32 = 50.0;
+
+impl World {
+    /// Adds or removes each finger's torsional-friction joint to match its contact with the
+    /// object; before each physics step.
+    pub(super) fn update_twist_friction(&mut self) {
+        let torque = (self.config.finger_torsion * self.config.finger_force) as f32;
+        let squeezing = self.gripper == Gripper::Close && torque > 0.0;
+        for i in 0..2 {
+            let touching = squeezing && !self.finger_points(i, self.object_collider).is_empty();
+            match (touching, self.twist_joints[i]) {
+                (true, None) => {
+                    let finger = self.finger_bodies[i];
+                    let at = *self.physics.bodies[finger].position();
+                    let object = *self.physics.bodies[self.object_body].position();
+                    // The joint's x axis along the finger's y, its closing axis.
+                    let frame1 = Pose::rotation(Vector::Z * std::f32::consts::FRAC_PI_2);
+                    let joint = GenericJointBuilder::new(JointAxesMask::empty())
+                        .local_frame1(frame1)
+                        .local_frame2(object.inverse() * at * frame1)
+                        .motor_model(JointAxis::AngX, MotorModel::ForceBased)
+                        .motor_velocity(JointAxis::AngX, 0.0, DAMPING)
+                        .motor_max_force(JointAxis::AngX, torque)
+                        .contacts_enabled(true);
+                    let j = self.physics.impulse_joints.insert(finger, self.object_body, joint, true);
+                    self.twist_joints[i] = Some(j);
+                }
+                (false, Some(j)) => {
+                    self.physics.impulse_joints.remove(j, true);
+                    self.twist_joints[i] = None;
+                }
+                _ => {}
+            }
+        }
+    }
+}
