@@ -52,7 +52,7 @@ impl World {
 
     /// Contact points of a finger's colliders (its hull and its pads) with `b`, in the
     /// finger's frame.
-    pub(super) fn finger_points(&self, i: usize, b: ColliderHandle) -> Vec<Vector> {
+    fn finger_points(&self, i: usize, b: ColliderHandle) -> Vec<Vector> {
         let mut out = self.touch_points(self.finger_colliders[i], b);
         for pc in &self.pad_colliders[i] {
             let offset =

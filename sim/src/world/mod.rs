@@ -101,6 +101,9 @@ pub struct World {
     finger_joints: [ImpulseJointHandle; 2],
     /// Each finger's torsional-friction joint to the object while it squeezes it (`twist`).
     twist_joints: [Option<ImpulseJointHandle>; 2],
+    /// Whether each finger touched the object after the last physics step (the rules'
+    /// contacts, kept for `twist` so the next step need not query them again).
+    finger_touch: [bool; 2],
     hand_caps: Vec<HandCapsule>,
     /// Arm joint positions and the controller's targets.
     pub q: Joints,
@@ -300,6 +303,7 @@ impl World {
             gripper: Gripper::Open,
             finger_target: FINGER_MAX,
             twist_joints: [None, None],
+            finger_touch: [false; 2],
             frame: 0,
             pad_frames: 0,
             other_frames: 0,
@@ -485,6 +489,7 @@ impl World {
     fn apply_rules(&mut self, scripted: &DPose) {
         let hold = (self.config.hold_time / self.config.physics_dt).round() as u32;
         let c = self.contacts();
+        self.finger_touch = c.fingers;
         if c.human {
             self.human_contact_link = c.human_link;
             self.decide(Status::HumanContact);

@@ -27,7 +27,7 @@ impl World {
         let torque = (self.config.finger_torsion * self.config.finger_force) as f32;
         let squeezing = self.gripper == Gripper::Close && torque > 0.0;
         for i in 0..2 {
-            let touching = squeezing && !self.finger_points(i, self.object_collider).is_empty();
+            let touching = squeezing && self.finger_touch[i];
             match (touching, self.twist_joints[i]) {
                 (true, None) => {
                     let finger = self.finger_bodies[i];
