@@ -199,12 +199,23 @@ impl Expert {
         let solve = |back: f64, seed: &Joints, restarts: usize| {
             let pre = self.behind_grasp(p, target, i, back);
             let s = robot::solve_ik(&pre, seed, &IkOptions { restarts, ..Default::default() });
-            (s.converged && self.table_clear(&s.q, p)).then_some((s.q, back))
+            (s.converged && self.table_clear(&s.q, p) && self.approach_reaches(&s.q, p, target, i, back))
+                .then_some((s.q, back))
         };
         let previous = self.goal_q.filter(|_| current);
         previous.and_then(|g| solve(back, &g, 0)).or_else(|| solve(back, q, 2)).or_else(|| {
             (current && !hold_off).then(|| solve(back / 2.0, &previous.unwrap_or(*q), 0)).flatten()
         })
+    }
+
+    /// Whether the straight final approach from stand-off `q` (`back` behind candidate `i`)
+    /// can be followed onto the grasp itself (`reach_check`; always where it is off). A
+    /// stand-off in reach whose grasp is not is a dead end: the arm gets there, finds the
+    /// approach blocked and plans again from there, at the edge of its reach.
+    fn approach_reaches(&self, q: &Joints, p: &Privileged, target: &Pose, i: usize, back: f64) -> bool {
+        !self.params.reach_check
+            || back <= 0.0
+            || self.approach_path(q, p, target, i, back).len() == self.params.approach_steps.max(1) + 1
     }
 
     /// The gripper at a configuration stays above the table.

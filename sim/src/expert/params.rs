@@ -98,6 +98,9 @@ pub struct ExpertParams {
     pub lunge_turn: f64,
     /// Metres beyond the stop distance where the lunge's turn ends (see `lunge_turn`).
     pub lunge_turn_until: f64,
+    /// A grasp's stand-off is a goal only where the straight final approach from it onto the
+    /// grasp can be followed (false: the stand-off's IK alone).
+    pub reach_check: bool,
     #[serde(skip)]
     pub chomp: ChompParams,
     #[serde(skip)]
@@ -184,6 +187,12 @@ impl Default for ExpertParams {
             // 5.90 / 5.85 s on test; 0.3 until the tip is 0.2 m beyond: 437 / 410.
             lunge_turn: 0.15,
             lunge_turn_until: 0.1,
+            // Session 32, on 500 t0 test / val scenes and on test scenes 500..1000: successes
+            // 448 -> 450 / 420 -> 423 / 428 -> 430 (timeouts 17 -> 15 / 20 -> 20 / 11 -> 8: the
+            // rescued scenes are stalls at the edge of reach, 12-13 s long), T 5.952 -> 5.993 s /
+            // 5.982 -> 6.006 s / 5.892 -> 5.909 s. (The grasp's IK in one jump from the
+            // stand-off instead: the same successes, T 5.999 s on test.)
+            reach_check: true,
             hold_off: 0.12,
             hold_off_steps: 3,
             chomp: ChompParams::default(),

@@ -217,6 +217,24 @@ fn towards_the_base(base: &Pose, d: f64) -> Pose {
     Pose::from_parts(Translation3::from(c), crate::math::rotation_from_zy(&-out, &Vector3::z()))
 }
 
+/// The IK of world pose `pose` for a robot based at `base`, from the ready configuration.
+fn reach_from_ready(base: &Pose, pose: &Pose) -> robot::IkSolution {
+    robot::solve_ik(&(base.inverse() * pose), &READY, &IkOptions::default())
+}
+
+/// The reach along the line of poses `grasp_at(d)`, d from 0.3 to 1.5 m (bisection to a
+/// millimetre): the last d whose pose has an IK.
+fn reach_along(base: &Pose, grasp_at: impl Fn(f64) -> Pose) -> f64 {
+    let reaches = |d: f64| reach_from_ready(base, &grasp_at(d)).converged;
+    let (mut lo, mut hi) = (0.3, 1.5);
+    assert!(reaches(lo) && !reaches(hi));
+    while hi - lo > 1e-3 {
+        let mid = 0.5 * (lo + hi);
+        if reaches(mid) { lo = mid } else { hi = mid }
+    }
+    lo
+}
+
 /// The expert with one grasp (the object frame itself, in both orientations), nothing held
 /// back and no hand in the way.
 fn with_one_grasp(e: &mut Expert) {
@@ -234,14 +252,8 @@ fn the_grasp_being_approached_is_kept_where_only_its_stand_off_has_moved_out_of_
     let p = on_the_base(&scene, 1.0, true);
     let base = p.base;
     let grasp_at = |d: f64| towards_the_base(&base, d);
-    let reaches = |pose: &Pose| robot::solve_ik(&(base.inverse() * pose), &READY, &IkOptions::default());
-    // The reach along that line (bisection to a millimetre).
-    let (mut lo, mut hi) = (0.3, 1.5);
-    assert!(reaches(&grasp_at(lo)).converged && !reaches(&grasp_at(hi)).converged);
-    while hi - lo > 1e-3 {
-        let mid = 0.5 * (lo + hi);
-        if reaches(&grasp_at(mid)).converged { lo = mid } else { hi = mid }
-    }
+    let reaches = |pose: &Pose| reach_from_ready(&base, pose);
+    let lo = reach_along(&base, grasp_at);
     let standoff = e.params.standoff;
     // The last plan was made with the object 5 cm nearer, its stand-off then in reach; the
     // object has since moved out, and the stand-off with it, beyond the reach.
@@ -271,6 +283,51 @@ fn the_grasp_being_approached_is_kept_where_only_its_stand_off_has_moved_out_of_
     let end = at(&last);
     assert!((end.translation.vector - target.translation.vector).norm() < 1e-3, "{end:?}");
     assert!(end.rotation.angle_to(&target.rotation) < 1e-3);
+}
+
+#[test]
+fn a_stand_off_in_reach_is_no_goal_where_its_grasp_is_out_of_reach() {
+    let (scene, mut e) = expert_on_a_scene();
+    let p = on_the_base(&scene, 1.0, true);
+    let base = p.base;
+    // Hand poses straight out from the base (30 cm up), approaching away from it and a little
+    // down: the stand-off lies nearer the base than the grasp. (Level, at that height, the
+    // wrist passes the shoulder's singular line.)
+    let grasp_at = |d: f64| {
+        let out = base.rotation * Vector3::x();
+        let c = base.translation.vector + out * d + Vector3::new(0.0, 0.0, 0.3);
+        let approach = out * 0.3f64.cos() - Vector3::z() * 0.3f64.sin();
+        Pose::from_parts(
+            Translation3::from(c),
+            crate::math::rotation_from_zy(&approach, &(base.rotation * Vector3::y())),
+        )
+    };
+    let reaches = |pose: &Pose| reach_from_ready(&base, pose).converged;
+    let lo = reach_along(&base, grasp_at);
+    // The grasp 2 cm beyond the reach, its stand-off 6 cm inside it.
+    let standoff = e.params.standoff;
+    let target = grasp_at(lo + 0.02);
+    assert!(!reaches(&target));
+    assert!(reaches(&(target * Pose::translation(0.0, 0.0, -standoff))));
+    // Without the check the stand-off is a goal, and the plan ends short of the grasp.
+    with_one_grasp(&mut e);
+    e.params.reach_check = false;
+    assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
+    let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
+    let end = base * robot::fk_link(&last, robot::Link::Hand, FINGER_MAX);
+    assert!((end.translation.vector - target.translation.vector).norm() > 0.01, "{end:?}");
+    // With it the grasp is no goal: no plan rather than one onto a dead end.
+    with_one_grasp(&mut e);
+    e.params.reach_check = true;
+    e.grasp = None;
+    assert_eq!(e.plan(&READY, &p, &target, false), Planned::Failed);
+    // 10 cm further in, the same grasp plans with the check, and the plan ends on it.
+    let inside = grasp_at(lo - 0.1);
+    with_one_grasp(&mut e);
+    assert_eq!(e.plan(&READY, &p, &inside, false), Planned::Optimised);
+    let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
+    let end = base * robot::fk_link(&last, robot::Link::Hand, FINGER_MAX);
+    assert!((end.translation.vector - inside.translation.vector).norm() < 1e-3, "{end:?}");
 }
 
 #[test]
@@ -773,7 +830,8 @@ fn the_plan_is_kept_while_the_object_stays_where_it_was_made_for() {
             let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
             e.act(&observed(step, ee, &cloud, Some(p)));
         }
-        e.plan_ms.len()
+        // (Plans made, and tried where none was found.)
+        e.plan_ms.len() + e.failed_plans
     };
     let end = scene.trajectory.duration();
     // (Aiming P steps ahead: the plan made at 1 s no longer meets the object a period on.)
