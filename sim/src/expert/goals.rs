@@ -209,7 +209,7 @@ impl Expert {
     }
 
     /// Whether the straight final approach from stand-off `q` (`back` behind candidate `i`)
-    /// can be followed onto the grasp itself (`reach_check`; always where it is off). A
+    /// can be followed onto the grasp itself (`reach_check`; true wherever the check is off). A
     /// stand-off in reach whose grasp is not is a dead end: the arm gets there, finds the
     /// approach blocked and plans again from there, at the edge of its reach.
     fn approach_reaches(&self, q: &Joints, p: &Privileged, target: &Pose, i: usize, back: f64) -> bool {
