@@ -303,6 +303,11 @@ fn a_stand_off_in_reach_is_no_goal_where_its_grasp_is_out_of_reach() {
         )
     };
     let reaches = |pose: &Pose| reach_from_ready(&base, pose).converged;
+    // Where the plan's last waypoint puts the hand.
+    let plan_end = |e: &Expert| {
+        let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
+        base * robot::fk_link(&last, robot::Link::Hand, FINGER_MAX)
+    };
     let lo = reach_along(&base, grasp_at);
     // The grasp 2 cm beyond the reach, its stand-off 6 cm inside it.
     let standoff = e.params.standoff;
@@ -313,8 +318,7 @@ fn a_stand_off_in_reach_is_no_goal_where_its_grasp_is_out_of_reach() {
     with_one_grasp(&mut e);
     e.params.reach_check = false;
     assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
-    let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
-    let end = base * robot::fk_link(&last, robot::Link::Hand, FINGER_MAX);
+    let end = plan_end(&e);
     assert!((end.translation.vector - target.translation.vector).norm() > 0.01, "{end:?}");
     // With it the grasp is no goal: no plan rather than one onto a dead end.
     with_one_grasp(&mut e);
@@ -325,8 +329,7 @@ fn a_stand_off_in_reach_is_no_goal_where_its_grasp_is_out_of_reach() {
     let inside = grasp_at(lo - 0.1);
     with_one_grasp(&mut e);
     assert_eq!(e.plan(&READY, &p, &inside, false), Planned::Optimised);
-    let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
-    let end = base * robot::fk_link(&last, robot::Link::Hand, FINGER_MAX);
+    let end = plan_end(&e);
     assert!((end.translation.vector - inside.translation.vector).norm() < 1e-3, "{end:?}");
 }
 
