@@ -7,113 +7,11 @@ mod common;
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
+use common::procs::{assert_complete, coordinator, spawn, status, wait_for, worker};
 use common::{fails, json};
-
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn spawn(args: &[&str]) -> Proc {
-    Proc(
-        Command::new(env!("CARGO_BIN_EXE_h2r"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("start h2r"),
-    )
-}
-
-/// Starts a coordinator on `listen` and returns it with the address it printed.
-fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
-    let mut p = spawn(&[
-        "coordinator",
-        "--listen",
-        listen,
-        "--data",
-        data.to_str().unwrap(),
-        "--lease-seconds",
-        "2",
-        "--token-file",
-        token.to_str().unwrap(),
-    ]);
-    let mut line = String::new();
-    BufReader::new(p.0.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
-    let addr = line
-        .trim()
-        .strip_prefix("listening ")
-        .unwrap_or_else(|| panic!("coordinator said {line:?}"))
-        .to_string();
-    (p, addr)
-}
-
-fn worker(addr: &str, token: &Path, scratch: &Path) -> Proc {
-    spawn(&[
-        "worker",
-        "--coordinator",
-        addr,
-        "--threads",
-        "1",
-        "--exit-when-drained",
-        "--token-file",
-        token.to_str().unwrap(),
-        "--scratch",
-        scratch.to_str().unwrap(),
-    ])
-}
-
-fn status(addr: &str, token: &Path) -> serde_json::Value {
-    json(&["status", "--coordinator", addr, "--token-file", token.to_str().unwrap(), "--format", "json"])
-}
-
-fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
-    let t = Instant::now();
-    while !cond() {
-        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
-
-/// Every seed of the range exactly once in the index, and the index and shards agree.
-fn assert_complete(data: &Path, seeds: std::ops::Range<i64>) {
-    let d = data.to_str().unwrap();
-    let rows = json(&["index", "query", "--data", d, "--format", "json"]);
-    let mut got: Vec<i64> = rows.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
-    got.sort_unstable();
-    assert_eq!(got, seeds.collect::<Vec<_>>(), "each seed indexed exactly once");
-    let v = json(&["index", "verify", "--data", d, "--format", "json"]);
-    assert_eq!(v["problems"].as_array().unwrap().len(), 0, "{v}");
-    // The shards alone give the same index.
-    let copy = tempfile::tempdir().unwrap();
-    let shards = copy.path().join("shards");
-    let copied = Command::new("cp")
-        .args(["-r", data.join("shards").to_str().unwrap(), shards.to_str().unwrap()])
-        .status();
-    assert!(copied.unwrap().success());
-    let c = copy.path().to_str().unwrap();
-    let r = json(&["index", "rebuild", "--data", c, "--format", "json"]);
-    assert_eq!(r["episodes"].as_i64().unwrap(), got.len() as i64, "{r}");
-    let rows2 = json(&["index", "query", "--data", c, "--format", "json"]);
-    let mut got2: Vec<i64> = rows2.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
-    got2.sort_unstable();
-    assert_eq!(got, got2);
-    // A coordinator on the rebuilt directory knows every unit is done: nothing to lease.
-    let token = copy.path().join("token");
-    std::fs::write(&token, "t\n").unwrap();
-    let (_c, addr) = coordinator(copy.path(), "127.0.0.1:0", &token);
-    let s = status(&addr, &token);
-    for c in s["campaigns"].as_array().unwrap() {
-        assert_eq!(c["seeds"]["done"], c["seeds"]["total"], "{c}");
-    }
-}
 
 #[test]
 fn workers_and_coordinator_survive_kills_and_restarts() {
@@ -182,7 +80,7 @@ fn workers_and_coordinator_survive_kills_and_restarts() {
     assert!(err.contains("bad bearer token"), "{err}");
     let err = fails(&["status", "--coordinator", &addr]);
     assert!(err.contains("Bearer"), "{err}");
-    // A malformed request gets INVALID_ARGUMENT naming the field.
+    // A malformed request is refused naming the field.
     let err = fails(&[
         "campaign",
         "create",
@@ -197,7 +95,9 @@ fn workers_and_coordinator_survive_kills_and_restarts() {
         "--unit-size",
         "0",
     ]);
-    assert!(err.contains("unit size 0") && err.contains("InvalidArgument"), "{err}");
+    // Refused by the CLI before it is sent, with the words of the coordinator's own check
+    // (the same function; the server's refusal is tested in the book's tests).
+    assert!(err.contains("unit size 0"), "{err}");
     let err = fails(&[
         "campaign",
         "create",
@@ -315,6 +215,7 @@ fn duplicate_and_malformed_completions_are_fenced() {
                 campaign: "dup".into(),
                 writer: "test".into(),
                 spec: Some(spec),
+                unit: Some(h2r_storage::shard::UnitRange { index: 0, seed_start: 5, seed_end: 7 }),
             };
             let mut w = h2r_storage::shard::ShardWriter::create(&path, meta, &Default::default()).unwrap();
             let preset = h2r_sim::scene::Preset::by_name("t0").unwrap();
@@ -360,8 +261,30 @@ fn duplicate_and_malformed_completions_are_fenced() {
         assert_eq!(e.code(), tonic::Code::NotFound);
         let e = send(good.clone(), sha.clone(), "../../etc/passwd".into()).await.unwrap_err();
         assert_eq!(e.code(), tonic::Code::InvalidArgument);
-        // The real completion, then the same again: the second is answered as a duplicate.
-        let r = send(good.clone(), sha.clone(), lease.lease_id.clone()).await.unwrap().into_inner();
+        // Step data damaged under a checksum the sender computed over the damage: the chunk CRC
+        // check refuses it.
+        let mut damaged = good.clone();
+        {
+            let r = h2r_storage::shard::ShardReader::from_bytes(Path::new("good"), good.clone()).unwrap();
+            let s = r.summary();
+            let steps = s
+                .chunk_indexes
+                .iter()
+                .find(|c| c.message_index_offsets.keys().any(|id| s.channels[id].topic == "/tf"))
+                .unwrap();
+            damaged[(steps.chunk_start_offset + steps.chunk_length / 2) as usize] ^= 0x5a;
+        }
+        let dsha = {
+            use sha2::Digest;
+            hex::encode(sha2::Sha256::digest(&damaged))
+        };
+        let e = send(damaged, dsha, lease.lease_id.clone()).await.unwrap_err();
+        assert_eq!(e.code(), tonic::Code::InvalidArgument, "{e:?}");
+        assert!(e.message().contains("damaged"), "{}", e.message());
+        // The real completion with its checksum in upper case (normalised, so that `index
+        // verify` agrees), then the same again: the second is answered as a duplicate.
+        let r =
+            send(good.clone(), sha.to_ascii_uppercase(), lease.lease_id.clone()).await.unwrap().into_inner();
         assert_eq!(r.result, "accepted");
         let r = send(good, sha, lease.lease_id.clone()).await.unwrap().into_inner();
         assert_eq!(r.result, "duplicate");

@@ -123,6 +123,9 @@ pub async fn serve(
     listener: TcpListener,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<(), ServeError> {
+    // One owner per data directory, for as long as this serves: a second coordinator's clean-up
+    // would delete this one's uploads.
+    let _owner = h2r_storage::index::DataLock::acquire(&config.data, "coordinator")?;
     let index = Index::open_for_service(&config.data).await?;
     clean_up(&index).await?;
     let lease_ms = config.lease.as_millis() as i64;
@@ -146,15 +149,21 @@ pub async fn serve(
     let (health, health_svc) = tonic_health::server::health_reporter();
     health.set_serving::<WorkerServer<Service>>().await;
     health.set_serving::<AdminServer<Service>>().await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()
-        .map_err(|e| ServeError::Io(format!("reflection: {e}")))?;
+    // Both reflection versions: grpcurl speaks v1, the Python client (grpcio-reflection) and
+    // many tools still v1alpha.
+    let reflection = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection_v1 = reflection().build_v1().map_err(|e| ServeError::Io(format!("reflection: {e}")))?;
+    let reflection_v1alpha =
+        reflection().build_v1alpha().map_err(|e| ServeError::Io(format!("reflection: {e}")))?;
     let t1 = config.token.clone();
     let t2 = config.token.clone();
     let t3 = config.token.clone();
     let t4 = config.token.clone();
+    let t5 = config.token.clone();
     let worker = WorkerServer::new(svc())
         .max_decoding_message_size(MAX_MESSAGE_BYTES)
         .max_encoding_message_size(MAX_MESSAGE_BYTES);
@@ -184,8 +193,12 @@ pub async fn serve(
             move |r: Request<()>| check_token(&t3, &r).map(|_| r),
         ))
         .add_service(tonic::service::interceptor::InterceptedService::new(
-            reflection,
+            reflection_v1,
             move |r: Request<()>| check_token(&t4, &r).map(|_| r),
+        ))
+        .add_service(tonic::service::interceptor::InterceptedService::new(
+            reflection_v1alpha,
+            move |r: Request<()>| check_token(&t5, &r).map(|_| r),
         ))
         .serve_with_incoming_shutdown(incoming(listener), shutdown)
         .await?;

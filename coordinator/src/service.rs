@@ -15,6 +15,9 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::book::{Book, BookError, Completion};
 
+/// Most bytes of campaign specs in one `ListCampaigns` reply: far below any client's limit.
+const LIST_REPLY_BYTES: usize = 1 << 20;
+
 /// Counters for `/metrics`.
 #[derive(Default)]
 pub struct Metrics {
@@ -35,6 +38,10 @@ fn status_of(e: BookError) -> Status {
         BookError::Invalid(m) => Status::invalid_argument(m),
         BookError::NotFound(m) => Status::not_found(m),
         BookError::Conflict(m) => Status::already_exists(m),
+        BookError::Refused(m) => Status::failed_precondition(m),
+        BookError::Storage { message, full: true } => Status::resource_exhausted(message),
+        BookError::Storage { message, full: false } => Status::unavailable(message),
+        BookError::Db(e) => status_of(BookError::from_db("the index", e)),
         other => {
             tracing::error!("internal error: {other}");
             Status::internal(other.to_string())
@@ -64,20 +71,8 @@ fn spec_from(p: Option<pb::CampaignSpec>) -> Result<CampaignSpec, Status> {
         seed_end: p.seed_end,
         unit_size: p.unit_size,
     };
+    // The one check the CLI and `index rebuild` apply too.
     spec.validate().map_err(|m| Status::invalid_argument(format!("spec: {m}")))?;
-    require(
-        ["t0", "simultaneous", "sequential"].contains(&spec.preset.as_str()),
-        format!("spec.preset '{}': expected t0, simultaneous or sequential", spec.preset),
-    )?;
-    require(
-        ["landmark", "dense", "destination", "dense-foresight", "sparse", "scripted", "idle"]
-            .contains(&spec.planner.as_str()),
-        format!("spec.planner '{}': unknown planner", spec.planner),
-    )?;
-    require(
-        serde_json::from_str::<serde_json::Value>(&spec.planner_params).is_ok_and(|v| v.is_object()),
-        "spec.planner_params: expected a JSON object",
-    )?;
     Ok(spec)
 }
 
@@ -131,6 +126,9 @@ impl Worker for Service {
                     planner_params: l.spec.planner_params.clone(),
                     deadline_ms: l.deadline_ms,
                     attempt: l.attempt,
+                    campaign_seed_start: l.spec.seed_start,
+                    campaign_seed_end: l.spec.seed_end,
+                    unit_size: l.spec.unit_size,
                 }
             })
             .collect();
@@ -162,6 +160,9 @@ impl Worker for Service {
             h.sha256.len() == 64 && h.sha256.chars().all(|c| c.is_ascii_hexdigit()),
             "sha256: expected 64 hex digits",
         )?;
+        // Stored as `index verify` computes it: lower case.
+        let mut h = h;
+        h.sha256.make_ascii_lowercase();
         require(h.bytes > 0 && h.bytes <= 8 << 30, format!("bytes {}: must be 1 byte to 8 GiB", h.bytes))?;
         // Fails early for an unknown lease, before any bytes are stored.
         self.book.lease_unit(&h.lease_id).await.map_err(status_of)?;
@@ -171,12 +172,21 @@ impl Worker for Service {
         // The file name is the coordinator's own; nothing from the client becomes a path.
         let path = incoming.join(format!("{}-{:016x}.partial", h.lease_id, rand::random::<u64>()));
         let result = self.receive(&mut stream, &h, &path).await;
+        if let Err(e) = &result {
+            self.book.storage_failed(e);
+        }
+        let result = result.map_err(status_of);
         let out = match result {
             Ok(kept) => {
                 self.book.complete_received(&h.lease_id, &path, &h.sha256, kept).await.map_err(status_of)
             }
             Err(e) => Err(e),
         };
+        if let Err(s) = &out
+            && matches!(s.code(), tonic::Code::ResourceExhausted | tonic::Code::Unavailable)
+        {
+            tracing::error!(lease = %h.lease_id, "shard not stored: {}", s.message());
+        }
         // An accepted shard was moved into place; anything else leaves its upload here. (An
         // unlink of the moved name would still take the directory's lock, which every upload's
         // create needs.)
@@ -218,8 +228,12 @@ impl Service {
         stream: &mut Streaming<pb::CompleteChunk>,
         h: &pb::CompleteHeader,
         path: &std::path::Path,
-    ) -> Result<Option<Vec<u8>>, Status> {
-        let io = |e: std::io::Error| Status::internal(format!("{}: {e}", path.display()));
+    ) -> Result<Option<Vec<u8>>, BookError> {
+        let io = |e: std::io::Error| {
+            let full = crate::book::is_disk_full(&e);
+            BookError::storage(&format!("receiving the shard into {}", path.display()), &e, full)
+        };
+        let invalid = |m: String| BookError::Invalid(m);
         let file = std::fs::File::create(path).or_else(|e| {
             // `incoming/` removed under a running coordinator: made again.
             if e.kind() != std::io::ErrorKind::NotFound {
@@ -233,25 +247,32 @@ impl Service {
         let mut n = 0u64;
         let mut kept = (h.bytes < SMALL_SHARD_BYTES).then(|| Vec::with_capacity(h.bytes as usize));
         while let Some(chunk) = stream.next().await {
-            match chunk?.part {
+            let chunk = chunk.map_err(|s| invalid(format!("the upload broke off: {}", s.message())))?;
+            match chunk.part {
                 Some(pb::complete_chunk::Part::Data(d)) => {
                     n += d.len() as u64;
-                    require(n <= h.bytes, format!("more than the announced {} bytes", h.bytes))?;
+                    if n > h.bytes {
+                        return Err(invalid(format!("more than the announced {} bytes", h.bytes)));
+                    }
                     hasher.update(&d);
                     f.write_all(&d).map_err(io)?;
                     if let Some(k) = kept.as_mut() {
                         k.extend_from_slice(&d);
                     }
                 }
-                _ => return Err(Status::invalid_argument("only data chunks may follow the header")),
+                _ => return Err(invalid("only data chunks may follow the header".into())),
             }
         }
-        require(n == h.bytes, format!("received {n} bytes, the header announced {}", h.bytes))?;
+        if n != h.bytes {
+            return Err(invalid(format!("received {n} bytes, the header announced {}", h.bytes)));
+        }
         let got = hex::encode(hasher.finalize());
-        require(
-            got == h.sha256.to_ascii_lowercase(),
-            format!("checksum mismatch: header {}, received bytes hash to {got}", h.sha256),
-        )?;
+        if got != h.sha256 {
+            return Err(invalid(format!(
+                "checksum mismatch: header {}, received bytes hash to {got}",
+                h.sha256
+            )));
+        }
         // The book syncs it to disk, once it has checked what it holds.
         f.into_inner().map_err(|e| io(e.into_error()))?;
         Ok(kept)
@@ -272,13 +293,51 @@ impl Admin for Service {
 
     async fn list_campaigns(
         &self,
-        _: Request<pb::ListCampaignsRequest>,
+        req: Request<pb::ListCampaignsRequest>,
     ) -> Result<Response<pb::ListCampaignsResponse>, Status> {
-        let list = self.book.list().await.map_err(status_of)?;
+        let r = req.into_inner();
+        let size = match r.page_size {
+            0 => 100,
+            n => n.min(1000) as usize,
+        };
+        let after = if r.page_token.is_empty() {
+            0
+        } else {
+            r.page_token.parse::<i64>().map_err(|_| {
+                Status::invalid_argument(format!(
+                    "page_token '{}': not one this coordinator gave",
+                    r.page_token
+                ))
+            })?
+        };
+        let (list, next) = self.book.list(after, size, LIST_REPLY_BYTES).await.map_err(status_of)?;
         Ok(Response::new(pb::ListCampaignsResponse {
             campaigns: list.iter().map(|(s, _)| spec_to(s)).collect(),
             states: list.into_iter().map(|(_, st)| st).collect(),
+            next_page_token: next.map(|n| n.to_string()).unwrap_or_default(),
         }))
+    }
+
+    async fn delete_campaign(
+        &self,
+        req: Request<pb::DeleteCampaignRequest>,
+    ) -> Result<Response<pb::DeleteCampaignResponse>, Status> {
+        let r = req.into_inner();
+        require(!r.name.is_empty(), "name: missing")?;
+        let (shards, episodes) = self.book.delete(&r.name, r.purge).await.map_err(status_of)?;
+        tracing::info!(campaign = %r.name, shards, episodes, "campaign deleted");
+        Ok(Response::new(pb::DeleteCampaignResponse { shards_removed: shards, episodes_removed: episodes }))
+    }
+
+    async fn retry_campaign(
+        &self,
+        req: Request<pb::RetryCampaignRequest>,
+    ) -> Result<Response<pb::RetryCampaignResponse>, Status> {
+        let name = req.into_inner().name;
+        require(!name.is_empty(), "name: missing")?;
+        let n = self.book.retry(&name).await.map_err(status_of)?;
+        tracing::info!(campaign = %name, units = n, "parked units re-queued");
+        Ok(Response::new(pb::RetryCampaignResponse { units_requeued: n }))
     }
 
     async fn cancel_campaign(
@@ -302,6 +361,7 @@ impl Admin for Service {
             parked: c.parked,
         };
         Ok(Response::new(pb::StatusResponse {
+            warnings: self.book.warnings(),
             campaigns: list
                 .iter()
                 .map(|s| pb::CampaignStatus {

@@ -68,10 +68,21 @@ pub fn rss_mib(field: &str) -> f64 {
         .unwrap_or(0.0)
 }
 
-fn tiny_shard(dir: &std::path::Path, seed: u64) -> anyhow::Result<(h2r_proto::Bytes, String)> {
+/// A worker's shard of one-seed unit `seed` of `spec`, as the intake checks it (spec, unit).
+fn tiny_shard(
+    dir: &std::path::Path,
+    spec: &h2r_storage::campaign::CampaignSpec,
+    seed: u64,
+) -> anyhow::Result<(h2r_proto::Bytes, String)> {
     let path = dir.join(format!("s{seed}.mcap"));
-    let e = Episode::stepless(seed, "lease", "idle");
-    let mut w = ShardWriter::create(&path, ShardMeta::default(), &ShardOptions::default())?;
+    let e = Episode::stepless(seed, &spec.name, &spec.planner);
+    let meta = ShardMeta {
+        campaign: spec.name.clone(),
+        writer: "bench".into(),
+        spec: Some(spec.clone()),
+        unit: Some(h2r_storage::shard::UnitRange { index: seed, seed_start: seed, seed_end: seed + 1 }),
+    };
+    let mut w = ShardWriter::create(&path, meta, &ShardOptions::default())?;
     w.append(&e)?;
     let info = w.finish()?;
     // The file stays until the bench ends: on ext4 without a journal, thousands of files
@@ -99,8 +110,19 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         let scratch = dir.path().join("scratch");
         std::fs::create_dir_all(&scratch)?;
         // The workers' shards are made before the clock starts: this measures the coordinator.
-        let shards: Arc<Vec<(h2r_proto::Bytes, String)>> =
-            Arc::new((0..a.units).map(|s| tiny_shard(&scratch, s)).collect::<anyhow::Result<_>>()?);
+        let p = spec("lease", a.units, 1);
+        let lease_spec = h2r_storage::campaign::CampaignSpec {
+            name: p.name,
+            preset: p.preset,
+            planner: p.planner,
+            planner_params: p.planner_params,
+            seed_start: p.seed_start,
+            seed_end: p.seed_end,
+            unit_size: p.unit_size,
+        };
+        let shards: Arc<Vec<(h2r_proto::Bytes, String)>> = Arc::new(
+            (0..a.units).map(|s| tiny_shard(&scratch, &lease_spec, s)).collect::<anyhow::Result<_>>()?,
+        );
         let done = Arc::new(AtomicU64::new(0));
         let (start, cpu_start) = (Instant::now(), cpu_seconds());
         let mut tasks = Vec::new();

@@ -62,7 +62,7 @@ pub fn shard_bench(a: ShardArgs) -> anyhow::Result<()> {
     let base = real_episodes()?;
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("bench.mcap");
-    let meta = ShardMeta { campaign: "bench".into(), writer: "bench".into(), spec: None };
+    let meta = ShardMeta { campaign: "bench".into(), writer: "bench".into(), spec: None, unit: None };
     let limit = a.mib << 20;
     let start = Instant::now();
     let mut w = ShardWriter::create(&path, meta, &ShardOptions::default())?;

@@ -111,7 +111,8 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 wall_time_s: wall_ms / 1e3,
             };
             let ep = from_sim(&scene, &r, &opts.config, &prov);
-            let meta = ShardMeta { campaign: String::new(), writer: "h2r episode".into(), spec: None };
+            let meta =
+                ShardMeta { campaign: String::new(), writer: "h2r episode".into(), spec: None, unit: None };
             let mut w = ShardWriter::create(path, meta, &ShardOptions::default())
                 .with_context(|| format!("--record {}", path.display()))?;
             w.append(&ep)?;

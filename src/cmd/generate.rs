@@ -144,7 +144,11 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             .map_err(|s| anyhow::anyhow!("{}", s.message()))?;
         let st = status_json(st.into_inner());
         local.stop().await?;
-        let _ = std::fs::remove_dir_all(a.out.join(".scratch"));
+        // The workers removed their own directories; what is left empty goes.
+        for i in 0..workers {
+            let _ = std::fs::remove_dir(scratch_dir(&a.out, i));
+        }
+        let _ = std::fs::remove_dir(a.out.join(".scratch"));
         let c = &st.campaigns[0];
         let index = Index::open_existing(&a.out).await?;
         let stats = index.stats(&Filter { campaign: Some(CAMPAIGN.into()), ..Default::default() }).await?;

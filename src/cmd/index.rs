@@ -263,6 +263,9 @@ async fn verify(a: DataArgs) -> anyhow::Result<()> {
         for p in &rep.problems {
             println!("  {}: {}", p.shard, p.what);
         }
+        for d in &rep.damaged {
+            println!("  {d}: set aside by `index rebuild` as damaged (not indexed)");
+        }
     }
     if !rep.problems.is_empty() {
         bail!("{}: {} problems found", a.data.display(), rep.problems.len());
@@ -282,6 +285,17 @@ async fn rebuild_cmd(a: DataArgs) -> anyhow::Result<()> {
         for p in &rep.skipped {
             println!("  skipped {}: {}", p.shard, p.what);
         }
+        for p in &rep.damaged {
+            println!("  damaged {}: {}", p.shard, p.what);
+        }
+    }
+    if !rep.damaged.is_empty() {
+        bail!(
+            "{}: {} damaged shards set aside in {}/ and not indexed; their units are pending again",
+            a.data.display(),
+            rep.damaged.len(),
+            h2r_storage::index::DAMAGED_DIR
+        );
     }
     if !rep.skipped.is_empty() {
         bail!("{}: {} shards could not be indexed", a.data.display(), rep.skipped.len());

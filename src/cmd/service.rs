@@ -93,6 +93,12 @@ pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
         )),
         _ => None,
     };
+    // Refused before it listens (and says so), where another process owns the directory; the
+    // server takes the lock for good when it starts.
+    drop(
+        h2r_storage::index::DataLock::acquire(&a.data, "coordinator")
+            .with_context(|| format!("--data {}", a.data.display()))?,
+    );
     super::block_on_multi(async move {
         let listener =
             tokio::net::TcpListener::bind(addr).await.with_context(|| format!("--listen {addr}"))?;
@@ -127,7 +133,8 @@ pub struct WorkerArgs {
     /// The CA certificate (PEM) that signed the coordinator's, for https:// coordinators.
     #[arg(long)]
     tls_ca: Option<PathBuf>,
-    /// Where shards wait for upload (default: a directory under the system's temporary one).
+    /// Where shards wait for upload (default: the system's temporary directory). The worker
+    /// works in a directory of its own inside it and removes only that.
     #[arg(long)]
     scratch: Option<PathBuf>,
     /// Exit once every campaign is finished instead of waiting for more.
@@ -151,8 +158,7 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
     if threads == 0 {
         bail!("--threads must be at least 1");
     }
-    let scratch =
-        a.scratch.unwrap_or_else(|| std::env::temp_dir().join(format!("h2r-worker-{}", std::process::id())));
+    let scratch = a.scratch.unwrap_or_else(std::env::temp_dir);
     let cfg = h2r_worker::WorkerConfig {
         target: target(&a.coordinator, token, &a.tls_ca)?,
         threads,
@@ -170,7 +176,6 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         });
         h2r_worker::run(cfg, stop).await
     });
-    let _ = std::fs::remove_dir_all(&scratch);
     let rep = rep?;
     eprintln!(
         "worker done: {} units, {} seeds, {} duplicates, {} failed; peak memory {:.0} MiB",
@@ -191,6 +196,20 @@ pub enum Campaign {
     List(ClientArgs),
     /// Stop leasing a campaign's units.
     Cancel(CancelArgs),
+    /// Re-queue a campaign's parked units with fresh attempts (after mending the cause).
+    Retry(CancelArgs),
+    /// Remove a campaign (refused while its units are leased).
+    Delete(DeleteArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DeleteArgs {
+    #[command(flatten)]
+    client: ClientArgs,
+    name: String,
+    /// Also delete its indexed shards and episodes (without it, a campaign that has any is kept).
+    #[arg(long)]
+    purge: bool,
 }
 
 #[derive(clap::Args, Debug, Clone)]
@@ -239,7 +258,7 @@ async fn admin(c: &ClientArgs) -> anyhow::Result<h2r_worker::client::Admin> {
 }
 
 fn rpc(s: tonic::Status) -> anyhow::Error {
-    anyhow::anyhow!("coordinator: {} ({:?})", s.message(), s.code())
+    anyhow::anyhow!("coordinator: {} ({:?})", h2r_worker::client::explain(&s), s.code())
 }
 
 pub fn campaign(c: Campaign) -> anyhow::Result<()> {
@@ -252,6 +271,18 @@ pub fn campaign(c: Campaign) -> anyhow::Result<()> {
                 h2r_worker::policies::make_policy(&a.planner, &a.planner_params).map_err(|e| {
                     anyhow::anyhow!("--planner {} --planner-params {}: {e}", a.planner, a.planner_params)
                 })?;
+                // The check the coordinator applies: refused here with the same words.
+                h2r_storage::campaign::CampaignSpec {
+                    name: a.name.clone(),
+                    preset: a.benchmark.clone(),
+                    planner: a.planner.clone(),
+                    planner_params: a.planner_params.clone(),
+                    seed_start: range.start,
+                    seed_end: range.end,
+                    unit_size: a.unit_size,
+                }
+                .validate()
+                .map_err(|e| anyhow::anyhow!("--name {}: {e}", a.name))?;
                 let spec = pb::CampaignSpec {
                     name: a.name.clone(),
                     preset: a.benchmark,
@@ -275,16 +306,25 @@ pub fn campaign(c: Campaign) -> anyhow::Result<()> {
                 }
             }
             Campaign::List(a) => {
-                let r = admin(&a)
-                    .await?
-                    .list_campaigns(pb::ListCampaignsRequest {})
-                    .await
-                    .map_err(rpc)?
-                    .into_inner();
-                let list: Vec<serde_json::Value> = r
-                    .campaigns
+                let mut c = admin(&a).await?;
+                let (mut campaigns, mut states) = (Vec::new(), Vec::new());
+                let mut page_token = String::new();
+                loop {
+                    let r = c
+                        .list_campaigns(pb::ListCampaignsRequest { page_size: 0, page_token })
+                        .await
+                        .map_err(rpc)?
+                        .into_inner();
+                    campaigns.extend(r.campaigns);
+                    states.extend(r.states);
+                    if r.next_page_token.is_empty() {
+                        break;
+                    }
+                    page_token = r.next_page_token;
+                }
+                let list: Vec<serde_json::Value> = campaigns
                     .iter()
-                    .zip(&r.states)
+                    .zip(&states)
                     .map(|(c, s)| {
                         serde_json::json!({"name": c.name, "state": s, "benchmark": c.preset, "planner": c.planner,
                             "planner_params": c.planner_params, "seeds": format!("{}..{}", c.seed_start, c.seed_end), "unit_size": c.unit_size})
@@ -308,6 +348,39 @@ pub fn campaign(c: Campaign) -> anyhow::Result<()> {
                     .await
                     .map_err(rpc)?;
                 println!("campaign {}: cancelled", a.name);
+                Ok(())
+            }
+            Campaign::Retry(a) => {
+                let r = admin(&a.client)
+                    .await?
+                    .retry_campaign(pb::RetryCampaignRequest { name: a.name.clone() })
+                    .await
+                    .map_err(rpc)?
+                    .into_inner();
+                if a.client.format == Format::Json {
+                    return print_json(
+                        &serde_json::json!({ "name": a.name, "units_requeued": r.units_requeued }),
+                    );
+                }
+                println!("campaign {}: {} parked units re-queued", a.name, r.units_requeued);
+                Ok(())
+            }
+            Campaign::Delete(a) => {
+                let r = admin(&a.client)
+                    .await?
+                    .delete_campaign(pb::DeleteCampaignRequest { name: a.name.clone(), purge: a.purge })
+                    .await
+                    .map_err(rpc)?
+                    .into_inner();
+                if a.client.format == Format::Json {
+                    return print_json(&serde_json::json!({
+                        "name": a.name, "shards_removed": r.shards_removed, "episodes_removed": r.episodes_removed
+                    }));
+                }
+                println!(
+                    "campaign {}: deleted ({} shards, {} episodes removed)",
+                    a.name, r.shards_removed, r.episodes_removed
+                );
                 Ok(())
             }
         }
@@ -357,6 +430,8 @@ pub struct CampaignJson {
 #[derive(Serialize)]
 pub struct StatusJson {
     pub campaigns: Vec<CampaignJson>,
+    /// The coordinator's own problems (its data disk full), while they last.
+    pub warnings: Vec<String>,
 }
 
 pub fn status_json(r: pb::StatusResponse) -> StatusJson {
@@ -365,6 +440,7 @@ pub fn status_json(r: pb::StatusResponse) -> StatusJson {
         CountsJson { total: c.total, pending: c.pending, leased: c.leased, done: c.done, parked: c.parked }
     };
     StatusJson {
+        warnings: r.warnings,
         campaigns: r
             .campaigns
             .into_iter()
@@ -404,6 +480,9 @@ pub fn status(a: StatusArgs) -> anyhow::Result<()> {
             if a.client.format == Format::Json {
                 print_json(&s)?;
             } else {
+                for w in &s.warnings {
+                    println!("coordinator: {w}");
+                }
                 for c in &s.campaigns {
                     println!(
                         "{} [{}]: {}/{} seeds done, {} leased, {} pending, {} parked; {:.2} seeds/s, eta {}",

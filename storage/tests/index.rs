@@ -24,7 +24,7 @@ fn spec() -> CampaignSpec {
 
 async fn add(index: &Index, name: &str, eps: &[Episode]) -> ShardInfo {
     let path = index.data_dir().join("shards").join(name);
-    let meta = ShardMeta { campaign: "c1".into(), writer: "tests".into(), spec: Some(spec()) };
+    let meta = ShardMeta { campaign: "c1".into(), writer: "tests".into(), spec: Some(spec()), unit: None };
     let mut w = ShardWriter::create(&path, meta, &ShardOptions::default()).unwrap();
     for e in eps {
         w.append(e).unwrap();
@@ -136,4 +136,41 @@ async fn a_directory_without_an_index_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let err = Index::open_existing(Path::new(dir.path())).await.err().unwrap().to_string();
     assert!(err.contains(&dir.path().display().to_string()) && err.contains("index.sqlite"), "{err}");
+}
+
+#[tokio::test]
+async fn rebuild_refuses_unsafe_campaign_names_and_verify_finds_strays_anywhere() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path();
+    let index = Index::open(data).await.unwrap();
+    add(&index, "good.mcap", &[Episode::stepless(0, "c1", "scripted")]).await;
+    index.close().await;
+    // A shard that says its campaign is "..": its files would land outside shards/NAME/.
+    let mut dots = spec();
+    dots.name = "..".into();
+    let bad = data.join("shards").join("dots.mcap");
+    let meta = ShardMeta { campaign: "..".into(), writer: "tests".into(), spec: Some(dots), unit: None };
+    let mut w = ShardWriter::create(&bad, meta, &ShardOptions::default()).unwrap();
+    w.append(&Episode::stepless(1, "..", "scripted")).unwrap();
+    w.finish().unwrap();
+    let rep = rebuild(data).await.unwrap();
+    assert_eq!(rep.shards, 1);
+    assert!(
+        rep.skipped
+            .iter()
+            .any(|p| p.shard == "shards/dots.mcap" && p.what.contains("must start with a letter")),
+        "{:?}",
+        rep.skipped
+    );
+    fs::remove_file(&bad).unwrap();
+    // A shard outside shards/ (where `..` once wrote) is reported; hidden ones are not.
+    let index = Index::open_existing(data).await.unwrap();
+    fs::copy(data.join("shards/good.mcap"), data.join("unit-00000000.mcap")).unwrap();
+    fs::create_dir_all(data.join(".scratch")).unwrap();
+    fs::copy(data.join("shards/good.mcap"), data.join(".scratch/s.mcap")).unwrap();
+    let rep = index.verify().await.unwrap();
+    assert_eq!(rep.problems.len(), 1, "{:?}", rep.problems);
+    assert_eq!(rep.problems[0].shard, "unit-00000000.mcap");
+    assert!(rep.problems[0].what.contains("not indexed"));
+    index.close().await;
 }

@@ -9,7 +9,7 @@ use h2r_storage::record::Episode;
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardReader, ShardSet, ShardWriter, recover};
 
 fn meta() -> ShardMeta {
-    ShardMeta { campaign: "test".into(), writer: "tests".into(), spec: None }
+    ShardMeta { campaign: "test".into(), writer: "tests".into(), spec: None, unit: None }
 }
 
 fn write(path: &Path, eps: &[Episode]) -> h2r_storage::shard::ShardInfo {

@@ -2,6 +2,8 @@
 
 #![allow(dead_code)]
 
+pub mod procs;
+
 use std::process::{Command, Output};
 
 pub fn h2r(args: &[&str]) -> Output {

@@ -38,21 +38,49 @@ pub struct Target {
     pub token: Option<String>,
 }
 
-async fn channel(t: &Target) -> Result<Channel, String> {
-    let url = &t.url;
-    let mut ep = Endpoint::from_shared(url.to_string()).map_err(|e| format!("--coordinator {url}: {e}"))?;
-    if url.starts_with("https://") {
-        let mut tls = tonic::transport::ClientTlsConfig::new();
-        match &t.ca {
-            Some(ca) => tls = tls.ca_certificate(tonic::transport::Certificate::from_pem(ca)),
-            None => {
+impl Target {
+    /// The endpoint this target describes, or what is wrong with it: errors no retry can mend.
+    pub fn endpoint(&self) -> Result<Endpoint, String> {
+        let url = &self.url;
+        let mut ep =
+            Endpoint::from_shared(url.to_string()).map_err(|e| format!("--coordinator {url}: {e}"))?;
+        if url.starts_with("https://") {
+            let Some(ca) = &self.ca else {
                 return Err(format!(
                     "--coordinator {url}: https needs --tls-ca (the CA certificate that signed the coordinator's)"
                 ));
-            }
+            };
+            let tls = tonic::transport::ClientTlsConfig::new()
+                .ca_certificate(tonic::transport::Certificate::from_pem(ca));
+            ep = ep.tls_config(tls).map_err(|e| format!("--coordinator {url}: {e}"))?;
+        } else if !url.starts_with("http://") {
+            return Err(format!(
+                "--coordinator {url}: expected http://HOST:PORT, https://HOST:PORT or HOST:PORT"
+            ));
         }
-        ep = ep.tls_config(tls).map_err(|e| format!("--coordinator {url}: {e}"))?;
+        Ok(ep)
     }
+
+    /// Checks the target without connecting.
+    pub fn check(&self) -> Result<(), String> {
+        self.endpoint().map(|_| ())
+    }
+}
+
+/// A gRPC error's message, with a hint where it is the sign of a protocol mismatch: a plain
+/// `http://` client talking to a TLS coordinator sees only "h2 protocol error".
+pub fn explain(s: &Status) -> String {
+    let m = s.message();
+    if m.contains("h2 protocol error") || m.contains("frame with invalid size") {
+        format!("{m} (is the coordinator serving TLS? then use https://HOST:PORT with --tls-ca)")
+    } else {
+        m.to_string()
+    }
+}
+
+async fn channel(t: &Target) -> Result<Channel, String> {
+    let url = &t.url;
+    let ep = t.endpoint()?;
     ep.connect_timeout(std::time::Duration::from_secs(5))
         .connect()
         .await
@@ -65,5 +93,6 @@ pub async fn worker(t: &Target) -> Result<Worker, String> {
 }
 
 pub async fn admin(t: &Target) -> Result<Admin, String> {
-    Ok(AdminClient::with_interceptor(channel(t).await?, auth(t.token.as_deref())?))
+    let c = AdminClient::with_interceptor(channel(t).await?, auth(t.token.as_deref())?);
+    Ok(c.max_decoding_message_size(MAX_MESSAGE_BYTES))
 }

@@ -13,7 +13,7 @@ use h2r_sim::objects::ObjectSource;
 use h2r_sim::scene::{Preset, SceneCache};
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::record::{Episode, Provenance, VERSION, from_sim};
-use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
+use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter, UnitRange};
 use tonic::Code;
 
 use crate::client;
@@ -23,7 +23,8 @@ use crate::policies::make_policy;
 pub struct WorkerConfig {
     pub target: client::Target,
     pub threads: usize,
-    /// Where shards wait for upload.
+    /// Where shards wait for upload: the worker makes a directory of its own in it, and removes
+    /// only that (and `scratch` itself if it made it and it is left empty).
     pub scratch: PathBuf,
     /// Stop once the coordinator says every campaign is finished (else wait for more work).
     pub exit_when_drained: bool,
@@ -41,11 +42,38 @@ pub struct WorkerReport {
 /// Runs until `stop` is set (the unit in hand is finished first) or, with
 /// `exit_when_drained`, until there is no work left. Reconnects with backoff.
 pub async fn run(cfg: WorkerConfig, stop: Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {
-    std::fs::create_dir_all(&cfg.scratch).map_err(|e| anyhow::anyhow!("{}: {e}", cfg.scratch.display()))?;
+    // A configuration that cannot work is an error now, not a reason to retry forever.
+    cfg.target.check().map_err(anyhow::Error::msg)?;
+    let made_scratch = !cfg.scratch.exists();
+    let own = cfg.scratch.join(format!("h2r-worker-{}-{:08x}", std::process::id(), rand_u32()));
+    std::fs::create_dir_all(&own).map_err(|e| anyhow::anyhow!("--scratch {}: {e}", own.display()))?;
+    let cfg = WorkerConfig { scratch: own.clone(), ..cfg };
+    let r = pull(&cfg, &stop).await;
+    let scratch = own.parent().unwrap_or(&own);
+    // Only what this worker made goes: its own directory once empty (a shard that was never
+    // accepted stays there, and is named), then the scratch directory if it made that too.
+    if let Err(e) = std::fs::remove_dir(&own) {
+        tracing::warn!("{}: not removed ({e}): it holds shards that were not accepted", own.display());
+    } else if made_scratch {
+        let _ = std::fs::remove_dir(scratch);
+    }
+    r
+}
+
+fn rand_u32() -> u32 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos(),
+    );
+    h.finish() as u32
+}
+
+async fn pull(cfg: &WorkerConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {
     let mut report = WorkerReport::default();
     let mut backoff = Duration::from_millis(200);
     while !stop.load(Ordering::Relaxed) {
-        match session(&cfg, &stop, &mut report).await {
+        match session(cfg, stop, &mut report).await {
             Ok(()) => return Ok(report),
             Err(Fatal(e)) => return Err(e),
             Err(Retry(e)) => {
@@ -72,16 +100,19 @@ fn classify(s: tonic::Status) -> SessionError {
         | Code::Cancelled
         | Code::DeadlineExceeded
         | Code::Aborted
-        | Code::Internal => Retry(s.to_string()),
+        | Code::Internal
+        // The coordinator could not store a shard (its disk is full): its trouble, not the unit's.
+        | Code::ResourceExhausted => Retry(s.to_string()),
         _ => Fatal(anyhow::anyhow!("coordinator refused: {}", s.message())),
     }
 }
 
 async fn session(
     cfg: &WorkerConfig,
-    stop: &AtomicBool,
+    stop_flag: &Arc<AtomicBool>,
     report: &mut WorkerReport,
 ) -> Result<(), SessionError> {
+    let stop: &AtomicBool = stop_flag;
     let mut c = client::worker(&cfg.target).await.map_err(Retry)?;
     let reg = c
         .register(pb::RegisterRequest {
@@ -99,11 +130,13 @@ async fn session(
     let mut uploading: Option<tokio::task::JoinHandle<Result<Uploaded, SessionError>>> = None;
     let result = async {
         while !stop.load(Ordering::Relaxed) {
-            let resp = c
-                .acquire(pb::AcquireRequest { worker_id: reg.worker_id.clone(), max_units: 1 })
-                .await
-                .map_err(classify)?
-                .into_inner();
+            let resp = match c.acquire(pb::AcquireRequest { worker_id: reg.worker_id.clone(), max_units: 1 }).await
+            {
+                Ok(r) => r.into_inner(),
+                // A coordinator that does not know this id (its index rebuilt): register again.
+                Err(s) if s.code() == Code::NotFound => return Err(Retry(s.message().to_string())),
+                Err(s) => return Err(classify(s)),
+            };
             let Some(lease) = resp.leases.into_iter().next() else {
                 if let Some(u) = uploading.take() {
                     // The unit in flight may be the campaign's last: wait for it, then ask again.
@@ -122,18 +155,24 @@ async fn session(
             if let Some(u) = uploading.take() {
                 finished(u.await, report)?;
             }
-            if let Some((path, sha256, bytes)) = produced {
+            if let Some(Produced { path, sha256, bytes, beating }) = produced {
                 let mut c = c.clone();
+                let stop = stop_flag.clone();
                 uploading = Some(tokio::spawn(async move {
                     let started = Instant::now();
-                    let outcome = upload(&mut c, &lease, &path, &sha256, bytes).await;
-                    let _ = std::fs::remove_file(&path);
+                    let outcome = upload(&mut c, &lease, &path, &sha256, bytes, &stop).await;
+                    drop(beating);
                     let outcome = match outcome {
                         Ok(r) => Ok(r),
                         // Refused for good: counted by `finished`; the session goes on.
                         Err(Fatal(e)) => Err(e),
-                        Err(retry) => return Err(retry),
+                        // Stopped before it was accepted: the shard stays in the scratch directory.
+                        Err(retry) => {
+                            tracing::error!(lease = %lease.lease_id, shard = %path.display(), "stopped before the shard was accepted; it is kept");
+                            return Err(retry);
+                        }
                     };
+                    let _ = std::fs::remove_file(&path);
                     Ok(Uploaded { lease, outcome, seconds: started.elapsed().as_secs_f64() })
                 }));
             }
@@ -189,63 +228,84 @@ fn finished(
     Ok(())
 }
 
+/// The whole campaign a lease is a unit of, as the shard records it for `index rebuild`.
 fn spec_of(l: &pb::Lease) -> CampaignSpec {
     CampaignSpec {
         name: l.campaign.clone(),
         preset: l.preset.clone(),
         planner: l.planner.clone(),
         planner_params: l.planner_params.clone(),
-        seed_start: l.seed_start,
-        seed_end: l.seed_end,
-        unit_size: l.seed_end - l.seed_start,
+        seed_start: l.campaign_seed_start,
+        seed_end: l.campaign_seed_end,
+        unit_size: l.unit_size,
     }
 }
 
-/// One leased unit's episodes, with heartbeats, written to a shard in the scratch directory:
-/// its path, checksum and size; `None` when the unit failed (and was reported failed).
+/// A lease's heartbeats, which stop when this is dropped.
+struct Beating(tokio::task::JoinHandle<()>);
+
+impl Drop for Beating {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// Heartbeats `lease_id` every `heartbeat_s` seconds, with the seeds done so far.
+fn heartbeats(mut c: client::Worker, lease_id: String, heartbeat_s: u32, done: Arc<AtomicU32>) -> Beating {
+    Beating(tokio::spawn(async move {
+        let mut tick = tokio::time::interval(Duration::from_secs(u64::from(heartbeat_s.max(1))));
+        tick.tick().await;
+        loop {
+            tick.tick().await;
+            let r = c
+                .heartbeat(pb::HeartbeatRequest {
+                    lease_id: lease_id.clone(),
+                    seeds_done: done.load(Ordering::Relaxed),
+                })
+                .await;
+            match r {
+                Ok(r) if r.get_ref().lost => {
+                    tracing::warn!(lease = %lease_id, "lease lost; finishing anyway (the coordinator decides)")
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!(lease = %lease_id, "heartbeat failed: {}", e.message()),
+            }
+        }
+    }))
+}
+
+/// A unit's shard, written and waiting for upload; its lease is heartbeaten until it is
+/// answered, however long the previous unit's upload takes.
+struct Produced {
+    path: PathBuf,
+    sha256: String,
+    bytes: u64,
+    beating: Beating,
+}
+
+/// One leased unit's episodes, with heartbeats, written to a shard in the scratch directory;
+/// `None` when the unit failed (and was reported failed).
 async fn work(
     cfg: &WorkerConfig,
     c: &mut client::Worker,
     lease: &pb::Lease,
     heartbeat_s: u32,
     report: &mut WorkerReport,
-) -> Result<Option<(PathBuf, String, u64)>, SessionError> {
+) -> Result<Option<Produced>, SessionError> {
     let started = Instant::now();
     let done = Arc::new(AtomicU32::new(0));
-    let hb = {
-        let (mut c, id, done) = (c.clone(), lease.lease_id.clone(), done.clone());
-        tokio::spawn(async move {
-            let mut tick = tokio::time::interval(Duration::from_secs(u64::from(heartbeat_s.max(1))));
-            tick.tick().await;
-            loop {
-                tick.tick().await;
-                let r = c
-                    .heartbeat(pb::HeartbeatRequest {
-                        lease_id: id.clone(),
-                        seeds_done: done.load(Ordering::Relaxed),
-                    })
-                    .await;
-                match r {
-                    Ok(r) if r.get_ref().lost => {
-                        tracing::warn!(lease = %id, "lease lost; finishing anyway (the coordinator decides)")
-                    }
-                    Ok(_) => {}
-                    Err(e) => tracing::warn!(lease = %id, "heartbeat failed: {}", e.message()),
-                }
-            }
-        })
-    };
+    let beating = heartbeats(c.clone(), lease.lease_id.clone(), heartbeat_s, done.clone());
     let path = cfg.scratch.join(format!("{}-{:08}-{}.mcap", lease.campaign, lease.unit, lease.lease_id));
     let (threads, l, p, d) = (cfg.threads, lease.clone(), path.clone(), done.clone());
     let result = tokio::task::spawn_blocking(move || produce(&l, threads, &p, &d)).await;
-    hb.abort();
     let result = result.unwrap_or_else(|e| Err(format!("episode pool panicked: {e}")));
     match result {
         Ok((sha256, bytes)) => {
             tracing::debug!(lease = %lease.lease_id, seconds = started.elapsed().as_secs_f64(), "unit produced");
-            Ok(Some((path, sha256, bytes)))
+            Ok(Some(Produced { path, sha256, bytes, beating }))
         }
         Err(error) => {
+            drop(beating);
             tracing::error!(lease = %lease.lease_id, "unit failed: {error}");
             report.failed += 1;
             let _ = std::fs::remove_file(&path);
@@ -255,20 +315,27 @@ async fn work(
     }
 }
 
-/// Streams the shard; retried on transport errors (the coordinator's fencing makes a repeat
-/// harmless).
+/// Tries after a stop before an unaccepted shard is left in the scratch directory.
+const TRIES_AFTER_STOP: u32 = 3;
+
+/// Streams the shard until the coordinator answers it: through transport errors and a
+/// coordinator that cannot store it (a full disk), while the caller heartbeats the lease, so
+/// that the wait costs the unit no attempt (the coordinator's fencing makes a repeat harmless).
+/// Gives up on a refusal, or a few tries after `stop`.
 async fn upload(
     c: &mut client::Worker,
     lease: &pb::Lease,
     path: &Path,
     sha256: &str,
     bytes: u64,
+    stop: &AtomicBool,
 ) -> Result<pb::CompleteResponse, SessionError> {
     let data = h2r_proto::Bytes::from(
         std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?,
     );
     let mut delay = Duration::from_millis(200);
-    for attempt in 0..6 {
+    let mut after_stop = 0;
+    loop {
         let header = pb::CompleteHeader {
             lease_id: lease.lease_id.clone(),
             sha256: sha256.into(),
@@ -281,18 +348,23 @@ async fn upload(
             pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d)) }
         }));
         match c.complete(tokio_stream::iter(chunks)).await {
-            Ok(r) => return Ok(r.into_inner()),
+            Ok(r) => break Ok(r.into_inner()),
             Err(s) => match classify(s) {
-                Retry(e) if attempt < 5 => {
-                    tracing::warn!(lease = %lease.lease_id, "upload failed ({e}); retrying");
+                Retry(e) => {
+                    if stop.load(Ordering::Relaxed) {
+                        after_stop += 1;
+                        if after_stop > TRIES_AFTER_STOP {
+                            break Err(Retry(format!("stopped; the upload was not accepted: {e}")));
+                        }
+                    }
+                    tracing::warn!(lease = %lease.lease_id, "upload not accepted yet ({e}); keeping the shard, retrying in {delay:?}");
                     tokio::time::sleep(delay).await;
-                    delay *= 2;
+                    delay = (delay * 2).min(Duration::from_secs(10));
                 }
-                other => return Err(other),
+                fatal => break Err(fatal),
             },
         }
     }
-    Err(Retry("upload kept failing".into()))
 }
 
 /// The process's recent objects: consecutive seeds share their object (20 trajectories each),
@@ -326,6 +398,7 @@ fn produce(
         campaign: lease.campaign.clone(),
         writer: "h2r worker".into(),
         spec: Some(spec_of(lease)),
+        unit: Some(UnitRange { index: lease.unit, seed_start: lease.seed_start, seed_end: lease.seed_end }),
     };
     let mut w = ShardWriter::create(path, meta, &ShardOptions::default()).map_err(|e| e.to_string())?;
     for e in &episodes {

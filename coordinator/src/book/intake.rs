@@ -8,7 +8,7 @@ use std::sync::{Arc, Mutex};
 
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::index::{EpisodeRow, add_shards_tx, relative_path, rows_of};
-use h2r_storage::shard::{ShardInfo, ShardReader};
+use h2r_storage::shard::{ShardInfo, ShardReader, UnitRange};
 use tokio::sync::{Notify, mpsc, oneshot};
 
 use super::ledger::{Dirty, Ledger};
@@ -99,24 +99,29 @@ impl Committer {
                 // that one bad shard does not fail the others.
                 tracing::warn!("commit of {} shards failed ({e}); committing one by one", shards.len());
                 let mut none = Vec::new();
-                let r = self.commit(&dirty, &mut none).await;
+                let r =
+                    self.commit(&dirty, &mut none).await.map_err(|e| self.stored_not(e, "the lease book"));
                 if let Err(e) = &r {
                     tracing::error!("writing the lease book failed: {e}");
                     lock(&self.ledger).restore_dirty(dirty);
                 }
                 for f in flushes {
-                    let _ =
-                        f.send(r.as_ref().map(|_| ()).map_err(|e| BookError::Invalid(format!("index: {e}"))));
+                    let _ = f.send(r.as_ref().map(|_| ()).map_err(|e| BookError::Storage {
+                        message: e.to_string(),
+                        full: matches!(e, BookError::Storage { full: true, .. }),
+                    }));
                 }
                 for job in shards {
                     let mut one = vec![job];
                     match self.commit(&Dirty::default(), &mut one).await {
                         Ok(done) => self.settle(one, done),
                         Err(e) => {
+                            let e = self.stored_not(e, "the shard");
                             tracing::error!("intake commit failed: {e}");
-                            let msg = format!("intake commit failed: {e}");
+                            let full = matches!(e, BookError::Storage { full: true, .. });
                             for job in one {
-                                let _ = job.reply.send(Err(BookError::Invalid(msg.clone())));
+                                let message = e.to_string();
+                                let _ = job.reply.send(Err(BookError::Storage { message, full }));
                             }
                         }
                     }
@@ -130,6 +135,9 @@ impl Committer {
         let now = now_ms();
         {
             let mut l = lock(&self.ledger);
+            if !shards.is_empty() {
+                l.storage_error = None;
+            }
             for (job, c) in shards.iter().zip(&done) {
                 if matches!(c, Completion::Accepted { .. }) {
                     l.mark_done(job.cid, job.unit, now);
@@ -139,6 +147,24 @@ impl Committer {
         for (job, c) in shards.into_iter().zip(done) {
             let _ = job.reply.send(Ok(c));
         }
+    }
+
+    /// A failed commit as the storage failure it is (the disk full, named as such), recorded
+    /// for `status`.
+    fn stored_not(&self, e: BookError, what: &str) -> BookError {
+        let e = match e {
+            BookError::Io { path, source } => BookError::storage(
+                &format!("storing {what} at {}", path.display()),
+                &source,
+                super::is_disk_full(&source),
+            ),
+            BookError::Db(d) => BookError::from_db(&format!("committing {what} to the index"), d),
+            other => other,
+        };
+        if let BookError::Storage { message, .. } = &e {
+            lock(&self.ledger).storage_error = Some((now_ms(), message.clone()));
+        }
+        e
     }
 
     /// One transaction: the ledger's changes, then the shards (moved into place, indexed, their
@@ -250,8 +276,10 @@ fn sync_shards(data: &Path, dirs: &BTreeSet<PathBuf>, moved: &[(PathBuf, PathBuf
 pub type Checked =
     (Vec<EpisodeRow>, Vec<h2r_storage::shard::EpisodeEntry>, h2r_storage::shard::ShardMeta, u64);
 
-/// The shard holds exactly the unit's seeds, made with the campaign's preset and planner.
-/// `bytes`, when given, are the file's (kept from the upload): not read back.
+/// The shard holds exactly the unit's seeds, made with the campaign's preset and planner, records
+/// the campaign's spec and this unit, and every chunk's CRC holds (a checksum the sender
+/// computed over damaged bytes vouches for nothing). `bytes`, when given, are the file's (kept
+/// from the upload): not read back.
 pub fn check_shard(
     file: &Path,
     bytes: Option<Vec<u8>>,
@@ -274,6 +302,25 @@ pub fn check_shard(
             spec.name, seeds.start, seeds.end, got
         )));
     }
+    let meta = reader.meta();
+    if meta.spec.as_ref() != Some(spec) {
+        return Err(BookError::Invalid(format!(
+            "shard for unit {unit} of '{}' records campaign spec {}, the campaign's is {}",
+            spec.name,
+            meta.spec.as_ref().map_or("none".into(), |s| serde_json::to_string(s).unwrap_or_default()),
+            serde_json::to_string(spec).unwrap_or_default()
+        )));
+    }
+    let want = UnitRange { index: unit, seed_start: seeds.start, seed_end: seeds.end };
+    if meta.unit != Some(want) {
+        return Err(BookError::Invalid(format!(
+            "shard for unit {unit} of '{}' records unit {:?}, expected {want:?}",
+            spec.name, meta.unit
+        )));
+    }
+    reader
+        .check_crcs()
+        .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: damaged: {e}")))?;
     let summaries = reader.summaries().map_err(|e| BookError::Invalid(e.to_string()))?;
     if let Some((i, _)) = summaries.iter().find(|(i, _)| i.preset != spec.preset || i.planner != spec.planner)
     {
@@ -282,7 +329,7 @@ pub fn check_shard(
             i.preset, i.planner, spec.preset, spec.planner
         )));
     }
-    Ok((rows_of(&summaries, reader.episodes()), reader.episodes().to_vec(), reader.meta(), reader.bytes()))
+    Ok((rows_of(&summaries, reader.episodes()), reader.episodes().to_vec(), meta, reader.bytes()))
 }
 
 #[cfg(test)]

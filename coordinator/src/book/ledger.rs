@@ -101,6 +101,11 @@ impl Campaign {
                     .any(|u| matches!(u.state, UnitState::Pending | UnitState::Leased { .. })))
     }
 
+    /// Whether every unit is done.
+    pub fn finished(&self) -> bool {
+        self.done_units >= self.spec.units()
+    }
+
     /// The state a unit is in, by its number.
     pub fn state_of(&self, unit: u64) -> &'static str {
         if self.done.get(unit) { "done" } else { self.units.get(&unit).map_or("pending", |u| u.state.name()) }
@@ -156,6 +161,11 @@ pub struct Ledger {
     last_expiry_ms: i64,
     /// When this book was loaded: the rate window starts no earlier.
     pub opened_ms: i64,
+    /// Registered worker ids: a lease goes only to one of them.
+    pub workers: std::collections::HashSet<String>,
+    /// The last time the coordinator could not store a shard, and why; cleared by the next
+    /// shard it stores.
+    pub storage_error: Option<(i64, String)>,
 }
 
 /// Why a lease could not be failed.
@@ -290,6 +300,40 @@ impl Ledger {
         self.leases.remove(lease_id);
         self.dirty_units.insert((cid, n));
         Ok(parked)
+    }
+
+    /// A campaign's parked units back to the queue with their attempts reset; how many.
+    pub fn retry(&mut self, cid: i64) -> u64 {
+        let Some(c) = self.campaigns.get_mut(&cid) else { return 0 };
+        let mut n = 0;
+        for (&unit, u) in c.units.iter_mut().filter(|(_, u)| u.state == UnitState::Parked) {
+            u.state = UnitState::Pending;
+            u.attempts = 0;
+            u.last_error = None;
+            c.queue.insert(unit);
+            self.dirty_units.insert((cid, unit));
+            n += 1;
+        }
+        n
+    }
+
+    /// Stops handing out a campaign's units for a deletion; refused (false) while one is leased.
+    pub fn hold_for_deletion(&mut self, cid: i64) -> bool {
+        let Some(c) = self.campaigns.get_mut(&cid) else { return false };
+        if c.units.values().any(|u| matches!(u.state, UnitState::Leased { .. })) {
+            return false;
+        }
+        c.active = false;
+        true
+    }
+
+    /// Forgets a deleted campaign, and whatever of it was still to be written.
+    pub fn remove_campaign(&mut self, cid: i64) {
+        self.campaigns.remove(&cid);
+        self.leases.retain(|_, (c, _)| *c != cid);
+        self.dirty_units.retain(|(c, _)| *c != cid);
+        self.dirty_campaigns.remove(&cid);
+        self.new_leases.retain(|l| l.campaign != cid);
     }
 
     pub fn is_done(&self, cid: i64, unit: u64) -> bool {
@@ -482,6 +526,37 @@ mod tests {
         l.mark_done(1, 1, 90_000);
         let c = &l.campaigns[&1];
         assert!((l.seeds_per_second(c, 90_000) - 20.0 / 60.0).abs() < 1e-9, "the first fell out");
+    }
+
+    #[test]
+    fn retry_requeues_parked_units_with_fresh_attempts() {
+        let mut l = ledger(2);
+        let mut id = ids();
+        for _ in 0..3 {
+            let (a, _) = l.acquire("w", 1, 0, 1000, &mut id);
+            l.fail(&a[0].lease_id, "No space left on device").unwrap();
+        }
+        assert_eq!(l.campaigns[&1].state_of(0), "parked");
+        l.take_dirty();
+        assert_eq!(l.retry(1), 1);
+        assert_eq!(l.retry(1), 0, "nothing parked any more");
+        assert_eq!(l.take_dirty().units.len(), 1, "the change is written");
+        let (a, _) = l.acquire("w", 1, 0, 1000, &mut id);
+        assert_eq!((a[0].unit, a[0].attempt), (0, 1));
+    }
+
+    #[test]
+    fn a_campaign_with_a_live_lease_is_not_deleted_and_a_deleted_one_leaves_nothing_to_write() {
+        let mut l = ledger(3);
+        let mut id = ids();
+        let (a, _) = l.acquire("w", 1, 0, 1000, &mut id);
+        assert!(!l.hold_for_deletion(1));
+        l.fail(&a[0].lease_id, "x").unwrap();
+        assert!(l.hold_for_deletion(1));
+        assert!(l.acquire("w", 1, 0, 1000, &mut id).0.is_empty(), "held: nothing handed out");
+        l.remove_campaign(1);
+        assert!(l.take_dirty().is_empty());
+        assert!(l.campaigns.is_empty() && l.leases.is_empty());
     }
 
     #[test]

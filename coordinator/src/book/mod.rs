@@ -32,6 +32,13 @@ pub enum BookError {
     NotFound(String),
     #[error("{0}")]
     Conflict(String),
+    /// Not now: the state of things forbids it (a campaign with live leases is not deleted).
+    #[error("{0}")]
+    Refused(String),
+    /// The coordinator could not store what it was sent (its disk is full when `full`): not
+    /// the sender's fault; the sender keeps it and sends it again.
+    #[error("{message}")]
+    Storage { message: String, full: bool },
     #[error(transparent)]
     Index(#[from] h2r_storage::index::IndexError),
     #[error("index: {0}")]
@@ -41,6 +48,38 @@ pub enum BookError {
 }
 
 pub type Result<T> = std::result::Result<T, BookError>;
+
+/// Whether an I/O error says the file system is full.
+pub fn is_disk_full(e: &std::io::Error) -> bool {
+    e.kind() == std::io::ErrorKind::StorageFull || e.raw_os_error() == Some(28)
+}
+
+impl BookError {
+    /// A failure to store: ENOSPC named as such, with what to do about it.
+    pub fn storage(what: &str, e: &dyn std::fmt::Display, full: bool) -> BookError {
+        let message = if full {
+            format!(
+                "the coordinator's data disk is full (ENOSPC): {what}: {e}; free space on it (units wait, \
+                 their workers keep their shards; `h2r campaign retry NAME` re-queues parked units)"
+            )
+        } else {
+            format!("the coordinator's storage failed: {what}: {e}")
+        };
+        BookError::Storage { message, full }
+    }
+
+    /// A database error, as a storage failure where SQLite says its disk is full.
+    pub fn from_db(what: &str, e: sqlx::Error) -> BookError {
+        let full = match &e {
+            sqlx::Error::Io(io) => is_disk_full(io),
+            sqlx::Error::Database(d) => {
+                d.code().is_some_and(|c| c == "13") || d.message().contains("disk is full")
+            }
+            _ => false,
+        };
+        BookError::storage(what, &e, full)
+    }
+}
 
 pub fn now_ms() -> i64 {
     std::time::SystemTime::now()
@@ -113,7 +152,7 @@ fn new_lease_id() -> String {
 }
 
 fn shutting_down<T>(_: T) -> BookError {
-    BookError::Invalid("the coordinator is shutting down".into())
+    BookError::Storage { message: "the coordinator is shutting down".into(), full: false }
 }
 
 impl Book {
@@ -169,9 +208,102 @@ impl Book {
         Ok(true)
     }
 
-    pub async fn list(&self) -> Result<Vec<(CampaignSpec, String)>> {
+    /// Campaigns in creation order after the one with id `after`, at most `max` of them and
+    /// fewer where their specs would pass `max_bytes`; the id to continue after, if more follow.
+    pub async fn list(
+        &self,
+        after: i64,
+        max: usize,
+        max_bytes: usize,
+    ) -> Result<(Vec<(CampaignSpec, String)>, Option<i64>)> {
         let l = lock(&self.ledger);
-        Ok(l.campaigns.values().map(|c| (c.spec.clone(), state_name(c).into())).collect())
+        let mut out = Vec::new();
+        let mut bytes = 0;
+        for (&id, c) in l.campaigns.range(after + 1..) {
+            let size = c.spec.planner_params.len() + c.spec.name.len() + 64;
+            if out.len() >= max || (!out.is_empty() && bytes + size > max_bytes) {
+                let last = l.campaigns.range(..id).next_back().map(|(&i, _)| i).unwrap_or(after);
+                return Ok((out, Some(last)));
+            }
+            bytes += size;
+            out.push((c.spec.clone(), state_name(c).into()));
+        }
+        Ok((out, None))
+    }
+
+    fn campaign_id(&self, name: &str) -> Result<i64> {
+        lock(&self.ledger)
+            .campaign_by_name(name)
+            .map(|c| c.id)
+            .ok_or_else(|| BookError::NotFound(format!("no campaign named '{name}'")))
+    }
+
+    /// Re-queues a campaign's parked units with fresh attempts (after the cause, a full disk
+    /// for one, is mended); how many. Durable before it returns.
+    pub async fn retry(&self, name: &str) -> Result<u64> {
+        let cid = self.campaign_id(name)?;
+        let n = lock(&self.ledger).retry(cid);
+        self.flush().await?;
+        Ok(n)
+    }
+
+    /// Deletes a campaign: refused while a unit of it is leased, and, without `purge`, while it
+    /// has indexed shards. With `purge` its episodes, shards' rows and shard files go too.
+    /// Returns the shards and episodes removed.
+    pub async fn delete(&self, name: &str, purge: bool) -> Result<(u64, u64)> {
+        let cid = self.campaign_id(name)?;
+        let _w = self.write.lock().await;
+        let was_active = lock(&self.ledger).campaigns.get(&cid).is_some_and(|c| c.active);
+        if !lock(&self.ledger).hold_for_deletion(cid) {
+            return Err(BookError::Refused(format!(
+                "campaign '{name}' has units leased to workers: cancel it, wait for them, then delete"
+            )));
+        }
+        let r = self.delete_rows(cid, name, purge).await;
+        let Ok((paths, episodes)) = r else {
+            if let Some(c) = lock(&self.ledger).campaigns.get_mut(&cid) {
+                c.active = was_active;
+            }
+            return r.map(|_| (0, 0));
+        };
+        lock(&self.ledger).remove_campaign(cid);
+        drop(_w);
+        for p in &paths {
+            let f = self.index.data_dir().join(p);
+            if let Err(e) = std::fs::remove_file(&f) {
+                tracing::warn!(shard = %f.display(), "deleting a purged shard: {e}");
+            }
+        }
+        let _ = std::fs::remove_dir(self.index.data_dir().join(h2r_storage::index::SHARD_DIR).join(name));
+        Ok((paths.len() as u64, episodes))
+    }
+
+    /// The index rows of a campaign, in one transaction; the shard paths it had.
+    async fn delete_rows(&self, cid: i64, name: &str, purge: bool) -> Result<(Vec<String>, u64)> {
+        let mut tx = self.pool().begin().await?;
+        let paths: Vec<String> = sqlx::query_scalar("SELECT path FROM shards WHERE campaign_id = ?")
+            .bind(cid)
+            .fetch_all(&mut *tx)
+            .await?;
+        if !paths.is_empty() && !purge {
+            return Err(BookError::Refused(format!(
+                "campaign '{name}' has {} indexed shards: --purge deletes them with it",
+                paths.len()
+            )));
+        }
+        let episodes =
+            sqlx::query("DELETE FROM episodes WHERE campaign_id = ?").bind(cid).execute(&mut *tx).await?;
+        for sql in [
+            "DELETE FROM episode_counts WHERE campaign_id = ?",
+            "DELETE FROM units WHERE campaign_id = ?",
+            "DELETE FROM leases WHERE campaign_id = ?",
+        ] {
+            sqlx::query(sql).bind(cid).execute(&mut *tx).await?;
+        }
+        sqlx::query("DELETE FROM shards WHERE campaign_id = ?").bind(cid).execute(&mut *tx).await?;
+        sqlx::query("DELETE FROM campaigns WHERE id = ?").bind(cid).execute(&mut *tx).await?;
+        tx.commit().await?;
+        Ok((paths, episodes.rows_affected()))
     }
 
     pub async fn cancel(&self, name: &str) -> Result<()> {
@@ -193,7 +325,7 @@ impl Book {
     pub async fn register(&self, hostname: &str, threads: u32, version: &str) -> Result<String> {
         let id = format!("w-{}", &new_lease_id()[..12]);
         let _w = self.write.lock().await;
-        sqlx::query(
+        let written = sqlx::query(
             "INSERT INTO workers (id, hostname, threads, version, registered_ms) VALUES (?, ?, ?, ?, ?)",
         )
         .bind(&id)
@@ -202,7 +334,15 @@ impl Book {
         .bind(version)
         .bind(now_ms())
         .execute(self.pool())
-        .await?;
+        .await;
+        // The row is for people reading the index; leases need only the id in memory. A worker
+        // is not turned away because the disk is full: its shards wait with it.
+        if let Err(e) = written {
+            let e = BookError::from_db("registering a worker", e);
+            tracing::error!("{e}");
+            self.storage_failed(&e);
+        }
+        lock(&self.ledger).workers.insert(id.clone());
         Ok(id)
     }
 
@@ -210,6 +350,11 @@ impl Book {
     pub async fn acquire(&self, worker: &str, max: u32) -> Result<(Vec<Lease>, bool)> {
         let (leases, drained) = {
             let mut l = lock(&self.ledger);
+            if !l.workers.contains(worker) {
+                return Err(BookError::NotFound(format!(
+                    "worker '{worker}' is not registered with this coordinator (register first)"
+                )));
+            }
             let (issued, drained) = l.acquire(worker, max, now_ms(), self.lease_ms, new_lease_id);
             let leases: Vec<Lease> = issued
                 .into_iter()
@@ -305,6 +450,19 @@ impl Book {
         answer.await.map_err(shutting_down)?
     }
 
+    /// What is wrong with the coordinator itself now: its last storage failure, while no shard
+    /// has been stored since.
+    pub fn warnings(&self) -> Vec<String> {
+        lock(&self.ledger).storage_error.iter().map(|(ms, e)| format!("{e} (at unix ms {ms})")).collect()
+    }
+
+    /// Records a storage failure for `status`.
+    pub fn storage_failed(&self, e: &BookError) {
+        if let BookError::Storage { message, .. } = e {
+            lock(&self.ledger).storage_error = Some((now_ms(), message.clone()));
+        }
+    }
+
     pub async fn status(&self, campaign: Option<&str>) -> Result<Vec<CampaignStatus>> {
         let now = now_ms();
         let l = lock(&self.ledger);
@@ -323,8 +481,15 @@ impl Book {
     }
 }
 
+/// `active`, `done` (every unit done) or `cancelled`.
 fn state_name(c: &Campaign) -> &'static str {
-    if c.active { "active" } else { "cancelled" }
+    if !c.active {
+        "cancelled"
+    } else if c.finished() {
+        "done"
+    } else {
+        "active"
+    }
 }
 
 fn status_of(l: &Ledger, c: &Campaign, now: i64) -> CampaignStatus {

@@ -43,6 +43,11 @@ pub async fn load(pool: &sqlx::SqlitePool, now: i64, lease_ms: i64) -> sqlx::Res
         let c = campaign_of(&r);
         ledger.campaigns.insert(c.id, c);
     }
+    ledger.workers = sqlx::query_scalar::<_, String>("SELECT id FROM workers")
+        .fetch_all(pool)
+        .await?
+        .into_iter()
+        .collect();
     let rows = sqlx::query("SELECT campaign_id, unit, state, attempts, lease_id, last_error FROM units")
         .fetch_all(pool)
         .await?;

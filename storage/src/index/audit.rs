@@ -27,6 +27,9 @@ pub struct VerifyReport {
     pub episodes: u64,
     pub bytes: u64,
     pub problems: Vec<Problem>,
+    /// Shards that `index rebuild` set aside in `DIR/damaged/` (not problems of the index:
+    /// listed so that they are not forgotten).
+    pub damaged: Vec<String>,
 }
 
 #[derive(Clone, Debug, Default, Serialize)]
@@ -34,8 +37,11 @@ pub struct RebuildReport {
     pub campaigns: u64,
     pub shards: u64,
     pub episodes: u64,
-    /// Shards left out: unreadable, or holding seeds another shard already gave.
+    /// Shards left out: refused campaign names, or seeds another shard already gave.
     pub skipped: Vec<Problem>,
+    /// Shards whose bytes are damaged (a chunk CRC fails, or they do not parse): moved to
+    /// `DIR/damaged/`, not indexed.
+    pub damaged: Vec<Problem>,
 }
 
 /// Hex SHA-256 of a file, streamed.
@@ -79,9 +85,36 @@ pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
+/// Every `.mcap` file anywhere under the data directory, and apart those under
+/// `DIR/damaged/`; hidden files and directories (shards being written, a worker's scratch)
+/// excluded, symlinks not followed.
+fn mcap_files_under(data: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
+    let (mut files, mut damaged) = (Vec::new(), Vec::new());
+    let mut dirs = vec![data.to_path_buf()];
+    while let Some(dir) = dirs.pop() {
+        let io = |source| IndexError::Io { path: dir.clone(), source };
+        for e in std::fs::read_dir(&dir).map_err(io)? {
+            let e = e.map_err(io)?;
+            let p = e.path();
+            if e.file_name().to_string_lossy().starts_with('.') {
+                continue;
+            }
+            let t = e.file_type().map_err(io)?;
+            if t.is_dir() {
+                dirs.push(p);
+            } else if t.is_file() && p.extension().is_some_and(|x| x == "mcap") {
+                if p.starts_with(data.join(DAMAGED_DIR)) { damaged.push(p) } else { files.push(p) }
+            }
+        }
+    }
+    files.sort();
+    damaged.sort();
+    Ok((files, damaged))
+}
+
 impl Index {
     /// Checks that every indexed shard exists with its size and checksum, holds exactly its
-    /// indexed episodes, and that every shard on disk is indexed.
+    /// indexed episodes, and that every shard anywhere under the data directory is indexed.
     pub async fn verify(&self) -> Result<VerifyReport> {
         let mut rep = VerifyReport::default();
         let shards = sqlx::query("SELECT id, path, bytes, sha256 FROM shards ORDER BY id")
@@ -141,7 +174,9 @@ impl Index {
                 }
             }
         }
-        for f in shard_files(self.data_dir())? {
+        let (on_disk, damaged) = mcap_files_under(self.data_dir())?;
+        rep.damaged = damaged.iter().map(|f| relative_path(self.data_dir(), f)).collect();
+        for f in on_disk {
             if !indexed.contains(&f) {
                 rep.problems.push(Problem {
                     shard: relative_path(self.data_dir(), &f),
@@ -153,73 +188,100 @@ impl Index {
     }
 }
 
+/// Where `index rebuild` sets aside shards it finds damaged, under the data directory (their
+/// paths under `shards/` kept).
+pub const DAMAGED_DIR: &str = "damaged";
+
+/// A shard read for rebuild, before it is indexed.
+struct Found {
+    rel: String,
+    info: ShardInfo,
+    rows: Vec<super::EpisodeRow>,
+    spec: CampaignSpec,
+    /// Whether the spec is the campaign's own (recorded with the unit's range), rather than
+    /// guessed from a shard of an older version that recorded its unit's range as the spec.
+    whole: bool,
+}
+
 /// Rebuilds `DIR/index.sqlite` from the shards in `DIR/shards` alone, replacing the old index
-/// only once the new one is complete.
+/// only once the new one is complete. Holds the data directory's lock throughout. Every shard's
+/// chunk CRCs are checked: a damaged shard is moved to `DIR/damaged/` and reported, never
+/// indexed.
 pub async fn rebuild(data: &Path) -> Result<RebuildReport> {
+    let _owner = super::DataLock::acquire(data, "index rebuild")?;
     let tmp = data.join(format!(".{INDEX_FILE}.rebuild"));
     remove_db(&tmp);
-    let files = shard_files(data)?;
-    let index = Index::open_file(data, &tmp, true, sqlx::sqlite::SqliteSynchronous::Full).await?;
     let mut rep = RebuildReport::default();
+    let mut found = Vec::new();
+    for f in shard_files(data)? {
+        let rel = relative_path(data, &f);
+        let (path, r) = (f.clone(), rel.clone());
+        let read = tokio::task::spawn_blocking(move || read_for_rebuild(&path, r)).await;
+        match read.unwrap_or_else(|e| Err(Unusable::Damaged(format!("reading panicked: {e}")))) {
+            Ok(x) => found.push(x),
+            Err(Unusable::Skip(what)) => rep.skipped.push(Problem { shard: rel, what }),
+            Err(Unusable::Damaged(what)) => {
+                let to = data.join(DAMAGED_DIR).join(f.strip_prefix(data.join(SHARD_DIR)).unwrap_or(&f));
+                let moved = to
+                    .parent()
+                    .map_or(Ok(()), std::fs::create_dir_all)
+                    .and_then(|()| std::fs::rename(&f, &to));
+                let what = match moved {
+                    Ok(()) => format!("damaged ({what}); moved to {}", relative_path(data, &to)),
+                    Err(e) => format!("damaged ({what}); could not be moved aside: {e}"),
+                };
+                rep.damaged.push(Problem { shard: rel, what });
+            }
+        }
+    }
+    // The campaigns' specs: a recorded whole spec wins; older shards' unit specs are joined.
+    let mut specs: std::collections::BTreeMap<String, (CampaignSpec, bool)> = Default::default();
+    let mut kept = Vec::new();
+    for x in found {
+        match specs.get_mut(&x.spec.name) {
+            None => {
+                specs.insert(x.spec.name.clone(), (x.spec.clone(), x.whole));
+            }
+            Some((s, true)) if x.whole && *s != x.spec => {
+                rep.skipped.push(Problem {
+                    shard: x.rel.clone(),
+                    what: format!(
+                        "its campaign spec for '{}' differs from the one in the shards before it",
+                        s.name
+                    ),
+                });
+                continue;
+            }
+            Some((_, true)) => {}
+            Some(entry) if x.whole => *entry = (x.spec.clone(), true),
+            Some((s, false)) => {
+                s.seed_start = s.seed_start.min(x.spec.seed_start);
+                s.seed_end = s.seed_end.max(x.spec.seed_end);
+                s.unit_size = s.unit_size.max(x.spec.unit_size);
+            }
+        }
+        kept.push(x);
+    }
+    let index = Index::open_file(data, &tmp, true, sqlx::sqlite::SqliteSynchronous::Full).await?;
     let mut seen: HashSet<(i64, u64)> = HashSet::new();
     let mut campaigns = HashSet::new();
-    for f in files {
-        let rel = relative_path(data, &f);
-        let skip = |what: String| Problem { shard: rel.clone(), what };
-        let reader = match ShardReader::open(&f) {
-            Ok(r) => r,
-            Err(e) => {
-                rep.skipped.push(skip(e.to_string()));
-                continue;
-            }
-        };
-        let summaries = match reader.summaries() {
-            Ok(s) => s,
-            Err(e) => {
-                rep.skipped.push(skip(e.to_string()));
-                continue;
-            }
-        };
-        let meta = reader.meta();
-        let rows = rows_of(&summaries, reader.episodes());
-        let spec = meta.spec.clone().unwrap_or_else(|| {
-            let first = summaries.first().map(|(i, _)| i.clone()).unwrap_or_default();
-            let lo = rows.iter().map(|r| r.seed).min().unwrap_or(0);
-            let hi = rows.iter().map(|r| r.seed).max().unwrap_or(0);
-            CampaignSpec {
-                name: if meta.campaign.is_empty() { "unnamed".into() } else { meta.campaign.clone() },
-                preset: first.preset,
-                planner: first.planner,
-                planner_params: first.planner_params_json,
-                seed_start: lo,
-                seed_end: hi + 1,
-                unit_size: rows.len().max(1) as u64,
-            }
-        });
-        let sha256 = hex::encode(Sha256::digest(reader.data()));
-        let info = ShardInfo {
-            path: f.clone(),
-            bytes: reader.bytes(),
-            sha256,
-            episodes: reader.episodes().to_vec(),
-            meta,
-            payload_bytes: 0,
-        };
+    for x in kept {
+        let spec = &specs[&x.spec.name].0;
         let mut tx = index.pool().begin().await.map_err(index.db())?;
-        let cid = ensure_campaign_tx(&mut tx, &spec).await.map_err(index.db())?;
-        if let Some(r) = rows.iter().find(|r| seen.contains(&(cid, r.seed))) {
-            rep.skipped.push(skip(format!(
-                "seed {} of campaign {} is already in an earlier shard",
-                r.seed, spec.name
-            )));
+        let cid = ensure_campaign_tx(&mut tx, spec).await.map_err(index.db())?;
+        if let Some(r) = x.rows.iter().find(|r| seen.contains(&(cid, r.seed))) {
+            rep.skipped.push(Problem {
+                shard: x.rel,
+                what: format!("seed {} of campaign {} is already in an earlier shard", r.seed, spec.name),
+            });
             continue;
         }
-        add_shard_tx(&mut tx, data, cid, &info, &rows).await.map_err(index.db())?;
+        add_shard_tx(&mut tx, data, cid, &x.info, &x.rows).await.map_err(index.db())?;
         tx.commit().await.map_err(index.db())?;
-        seen.extend(rows.iter().map(|r| (cid, r.seed)));
+        seen.extend(x.rows.iter().map(|r| (cid, r.seed)));
         campaigns.insert(cid);
         rep.shards += 1;
-        rep.episodes += rows.len() as u64;
+        rep.episodes += x.rows.len() as u64;
     }
     rep.campaigns = campaigns.len() as u64;
     restore_units(&index).await.map_err(index.db())?;
@@ -228,6 +290,49 @@ pub async fn rebuild(data: &Path) -> Result<RebuildReport> {
     remove_db(&target);
     std::fs::rename(&tmp, &target).map_err(|source| IndexError::Io { path: target.clone(), source })?;
     Ok(rep)
+}
+
+/// Why a shard is not indexed.
+enum Unusable {
+    /// Readable, but not to be indexed (a bad campaign name).
+    Skip(String),
+    /// Its bytes are damaged.
+    Damaged(String),
+}
+
+fn read_for_rebuild(f: &Path, rel: String) -> std::result::Result<Found, Unusable> {
+    let damaged = |e: crate::shard::ShardError| Unusable::Damaged(e.to_string());
+    let reader = ShardReader::open(f).map_err(damaged)?;
+    reader.check_crcs().map_err(damaged)?;
+    let summaries = reader.summaries().map_err(damaged)?;
+    let meta = reader.meta();
+    let rows = rows_of(&summaries, reader.episodes());
+    let whole = meta.spec.is_some() && meta.unit.is_some();
+    let spec = meta.spec.clone().unwrap_or_else(|| {
+        let first = summaries.first().map(|(i, _)| i.clone()).unwrap_or_default();
+        let lo = rows.iter().map(|r| r.seed).min().unwrap_or(0);
+        let hi = rows.iter().map(|r| r.seed).max().unwrap_or(0);
+        CampaignSpec {
+            name: if meta.campaign.is_empty() { "unnamed".into() } else { meta.campaign.clone() },
+            preset: first.preset,
+            planner: first.planner,
+            planner_params: first.planner_params_json,
+            seed_start: lo,
+            seed_end: hi + 1,
+            unit_size: rows.len().max(1) as u64,
+        }
+    });
+    spec.validate_shape().map_err(|e| Unusable::Skip(format!("its campaign spec is refused: {e}")))?;
+    let sha256 = hex::encode(Sha256::digest(reader.data()));
+    let info = ShardInfo {
+        path: f.to_path_buf(),
+        bytes: reader.bytes(),
+        sha256,
+        episodes: reader.episodes().to_vec(),
+        meta,
+        payload_bytes: 0,
+    };
+    Ok(Found { rel, info, rows, spec, whole })
 }
 
 /// Removes an SQLite file and its WAL companions.

@@ -5,6 +5,7 @@
 //! build needs no database.
 
 mod audit;
+mod owner;
 mod query;
 mod rows;
 
@@ -17,7 +18,8 @@ use sqlx::sqlite::{
 };
 use sqlx::{QueryBuilder, Row, Sqlite, Transaction};
 
-pub use audit::{Problem, RebuildReport, VerifyReport, file_sha256, rebuild, shard_files};
+pub use audit::{DAMAGED_DIR, Problem, RebuildReport, VerifyReport, file_sha256, rebuild, shard_files};
+pub use owner::{DataLock, OWNER_FILE};
 pub use query::{Filter, Stats, StatsGroup};
 pub use rows::{EpisodeRow, IndexedEpisode, rows_of};
 

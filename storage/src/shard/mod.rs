@@ -34,6 +34,18 @@ pub struct ShardMeta {
     pub writer: String,
     /// The whole campaign, so that an index can be rebuilt from shards alone.
     pub spec: Option<crate::campaign::CampaignSpec>,
+    /// The campaign's unit this shard holds, for a coordinator's worker; `None` for shards
+    /// written outside a campaign's units (and by versions that did not record it).
+    pub unit: Option<UnitRange>,
+}
+
+/// One unit of a campaign: its number and its seeds `seed_start..seed_end`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UnitRange {
+    pub index: u64,
+    pub seed_start: u64,
+    /// Exclusive.
+    pub seed_end: u64,
 }
 
 /// One episode's place in a shard.

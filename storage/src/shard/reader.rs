@@ -134,6 +134,7 @@ impl ShardReader {
             campaign: self.meta.get("campaign").cloned().unwrap_or_default(),
             writer: self.meta.get("writer").cloned().unwrap_or_default(),
             spec: self.meta.get("campaign_spec").and_then(|s| serde_json::from_str(s).ok()),
+            unit: self.meta.get("unit").and_then(|s| serde_json::from_str(s).ok()),
         }
     }
 
@@ -259,8 +260,48 @@ impl ShardReader {
             .ok_or_else(|| ShardError::invalid(&self.path, format!("message on unknown channel {channel}")))
     }
 
-    /// Decodes every message of the file in one pass, checking chunk CRCs: the deep check.
-    pub fn validate(&self) -> Result<usize> {
+    /// Checks every chunk's CRC (over its decompressed records) through the chunk index,
+    /// without decoding messages: what the coordinator's intake and `index rebuild` ask of every
+    /// shard. Returns the chunks checked.
+    pub fn check_crcs(&self) -> Result<usize> {
+        let mut out = Vec::new();
+        for c in &self.summary.chunk_indexes {
+            let at = c.chunk_start_offset;
+            let bad = |what: String| ShardError::invalid(&self.path, format!("chunk at byte {at}: {what}"));
+            let record = usize::try_from(at)
+                .ok()
+                .zip(usize::try_from(c.chunk_length).ok())
+                .and_then(|(a, n)| self.map.get(a..a.checked_add(n)?))
+                .ok_or_else(|| bad("runs past the end of the file".into()))?;
+            if record.len() < 9 || record[0] != mcap::records::op::CHUNK {
+                return Err(bad("not a chunk record".into()));
+            }
+            let chunk = mcap::parse_record(record[0], &record[9..]).map_err(ShardError::mcap(&self.path))?;
+            let mcap::records::Record::Chunk { header, data } = chunk else {
+                return Err(bad("not a chunk record".into()));
+            };
+            let size = usize::try_from(header.uncompressed_size)
+                .ok()
+                .filter(|&n| n <= MAX_RECORD_BYTES)
+                .ok_or_else(|| bad(format!("{} bytes uncompressed, too large", header.uncompressed_size)))?;
+            out.clear();
+            out.resize(size, 0);
+            match header.compression.as_str() {
+                "" if data.len() == size => out.copy_from_slice(&data),
+                "zstd" => super::zstd_pool::decode_frame(&data, &mut out).map_err(|e| bad(e.to_string()))?,
+                other => {
+                    return Err(bad(format!("compression '{other}' or its size is not what was written")));
+                }
+            }
+            if header.uncompressed_crc != 0 && crc32fast::hash(&out) != header.uncompressed_crc {
+                return Err(bad("CRC mismatch: its records are damaged".into()));
+            }
+        }
+        Ok(self.summary.chunk_indexes.len())
+    }
+
+    /// Every record of the file in order, each chunk's CRC checked before it is read.
+    fn records(&self, mut each: impl FnMut(mcap::records::Record<'_>) -> Result<()>) -> Result<()> {
         // mcap's MessageStream reads a chunk's records before it checks the chunk's CRC and
         // trusts their lengths, so one damaged byte could ask for any allocation (a flipped byte
         // asked for 225 GB and aborted the process). The sans-io reader checks each chunk's CRC
@@ -269,9 +310,12 @@ impl ShardReader {
             .with_prevalidate_chunk_crcs(true)
             .with_record_length_limit(MAX_RECORD_BYTES);
         let mut reader = LinearReader::new_with_options(opts);
+        // The thread's pooled zstd context: this loop may decode one chunk over several calls,
+        // and nothing else on this thread decodes until it ends (`each` only parses).
+        reader
+            .add_decompressor(super::zstd_pool::PooledZstd::new().map_err(ShardError::mcap(&self.path))?)
+            .map_err(ShardError::mcap(&self.path))?;
         let mut rest: &[u8] = &self.map;
-        let mut n = 0;
-        let mut asms: BTreeMap<u64, Assembler> = BTreeMap::new();
         while let Some(event) = reader.next_event() {
             match event.map_err(ShardError::mcap(&self.path))? {
                 LinearReadEvent::ReadRequest(need) => {
@@ -281,18 +325,28 @@ impl ShardReader {
                     rest = &rest[len..];
                 }
                 LinearReadEvent::Record { opcode, data } => {
-                    let record = mcap::parse_record(opcode, data).map_err(ShardError::mcap(&self.path))?;
-                    if let mcap::records::Record::Message { header, data } = record {
-                        let topic = self.topic(header.channel_id)?;
-                        asms.entry(header.log_time / SLOT_NS)
-                            .or_default()
-                            .add(topic, header.log_time, &data)
-                            .map_err(|w| ShardError::invalid(&self.path, w))?;
-                        n += 1;
-                    }
+                    each(mcap::parse_record(opcode, data).map_err(ShardError::mcap(&self.path))?)?
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Decodes every message of the file in one pass, checking chunk CRCs: the deep check.
+    pub fn validate(&self) -> Result<usize> {
+        let mut n = 0;
+        let mut asms: BTreeMap<u64, Assembler> = BTreeMap::new();
+        self.records(|record| {
+            if let mcap::records::Record::Message { header, data } = record {
+                let topic = self.topic(header.channel_id)?;
+                asms.entry(header.log_time / SLOT_NS)
+                    .or_default()
+                    .add(topic, header.log_time, &data)
+                    .map_err(|w| ShardError::invalid(&self.path, w))?;
+                n += 1;
+            }
+            Ok(())
+        })?;
         if asms.len() != self.episodes.len() {
             return Err(ShardError::invalid(
                 &self.path,

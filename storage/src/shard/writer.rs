@@ -102,6 +102,9 @@ impl ShardWriter {
         if let Some(spec) = &meta.spec {
             shard_meta.insert("campaign_spec".into(), serde_json::to_string(spec).expect("spec serialises"));
         }
+        if let Some(unit) = &meta.unit {
+            shard_meta.insert("unit".into(), serde_json::to_string(unit).expect("a unit serialises"));
+        }
         // Before the schema records: metadata is written outside chunks, and would close the
         // chunk that they open, leaving them in one without messages (see `append`).
         w.write_metadata(&Metadata { name: META_SHARD.into(), metadata: shard_meta })

@@ -76,6 +76,30 @@ impl Decompressor for PooledZstd {
     }
 }
 
+/// Decodes one whole zstd frame of exactly `dst.len()` bytes on this thread's context.
+pub fn decode_frame(src: &[u8], dst: &mut [u8]) -> McapResult<()> {
+    let mut d = PooledZstd::new()?;
+    let (mut read, mut wrote) = (0, 0);
+    let r = loop {
+        if wrote == dst.len() {
+            break Ok(());
+        }
+        let step = d.decompress(&src[read..], &mut dst[wrote..]);
+        match step {
+            Ok(s) if s.consumed == 0 && s.wrote == 0 => {
+                break Err(McapError::DecompressionError("the frame ends early".into()));
+            }
+            Ok(s) => {
+                read += s.consumed;
+                wrote += s.wrote;
+            }
+            Err(e) => break Err(e),
+        }
+    };
+    d.reset()?;
+    r
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

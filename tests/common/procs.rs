@@ -1,0 +1,160 @@
+//! Real `h2r coordinator` and `h2r worker` processes for the service tests, and the check
+//! every such test ends with.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use super::json;
+
+pub struct Proc(pub Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+pub fn spawn(args: &[&str]) -> Proc {
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_h2r"))
+            .args(args)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("start h2r"),
+    )
+}
+
+/// Starts a coordinator on `listen` and returns it with the address it printed.
+pub fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
+    let mut p = spawn(&[
+        "coordinator",
+        "--listen",
+        listen,
+        "--data",
+        data.to_str().unwrap(),
+        "--lease-seconds",
+        "2",
+        "--token-file",
+        token.to_str().unwrap(),
+    ]);
+    let mut line = String::new();
+    BufReader::new(p.0.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
+    let addr = line
+        .trim()
+        .strip_prefix("listening ")
+        .unwrap_or_else(|| panic!("coordinator said {line:?}"))
+        .to_string();
+    (p, addr)
+}
+
+pub fn worker(addr: &str, token: &Path, scratch: &Path) -> Proc {
+    spawn(&[
+        "worker",
+        "--coordinator",
+        addr,
+        "--threads",
+        "1",
+        "--exit-when-drained",
+        "--token-file",
+        token.to_str().unwrap(),
+        "--scratch",
+        scratch.to_str().unwrap(),
+    ])
+}
+
+pub fn status(addr: &str, token: &Path) -> serde_json::Value {
+    json(&["status", "--coordinator", addr, "--token-file", token.to_str().unwrap(), "--format", "json"])
+}
+
+pub fn wait_for(what: &str, timeout: Duration, mut cond: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !cond() {
+        assert!(t.elapsed() < timeout, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Every seed of the range exactly once in the index, and the index and shards agree.
+pub fn assert_complete(data: &Path, seeds: std::ops::Range<i64>) {
+    let d = data.to_str().unwrap();
+    let rows = json(&["index", "query", "--data", d, "--format", "json"]);
+    let mut got: Vec<i64> = rows.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
+    got.sort_unstable();
+    assert_eq!(got, seeds.collect::<Vec<_>>(), "each seed indexed exactly once");
+    let v = json(&["index", "verify", "--data", d, "--format", "json"]);
+    assert_eq!(v["problems"].as_array().unwrap().len(), 0, "{v}");
+    // The shards alone give the same index.
+    let copy = tempfile::tempdir().unwrap();
+    let shards = copy.path().join("shards");
+    let copied = Command::new("cp")
+        .args(["-r", data.join("shards").to_str().unwrap(), shards.to_str().unwrap()])
+        .status();
+    assert!(copied.unwrap().success());
+    let c = copy.path().to_str().unwrap();
+    let r = json(&["index", "rebuild", "--data", c, "--format", "json"]);
+    assert_eq!(r["episodes"].as_i64().unwrap(), got.len() as i64, "{r}");
+    let rows2 = json(&["index", "query", "--data", c, "--format", "json"]);
+    let mut got2: Vec<i64> = rows2.as_array().unwrap().iter().map(|r| r["seed"].as_i64().unwrap()).collect();
+    got2.sort_unstable();
+    assert_eq!(got, got2);
+    // A coordinator on the rebuilt directory knows every unit is done: nothing to lease.
+    let token = copy.path().join("token");
+    std::fs::write(&token, "t\n").unwrap();
+    let (_c, addr) = coordinator(copy.path(), "127.0.0.1:0", &token);
+    let s = status(&addr, &token);
+    for c in s["campaigns"].as_array().unwrap() {
+        assert_eq!(c["seeds"]["done"], c["seeds"]["total"], "{c}");
+    }
+}
+
+/// Starts `h2r` with its standard error going to `log` (to read what it reported).
+pub fn spawn_logged(args: &[&str], log: &Path) -> Proc {
+    let err = std::fs::File::create(log).expect("a log file");
+    Proc(
+        Command::new(env!("CARGO_BIN_EXE_h2r"))
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(err)
+            .spawn()
+            .expect("start h2r"),
+    )
+}
+
+/// Creates a campaign of the `scripted` planner (fast episodes) through the CLI.
+pub fn create_campaign(addr: &str, token: &Path, name: &str, seeds: &str, unit: u64, planner: &str) {
+    let r = json(&[
+        "campaign",
+        "create",
+        "--coordinator",
+        addr,
+        "--token-file",
+        token.to_str().unwrap(),
+        "--name",
+        name,
+        "--seeds",
+        seeds,
+        "--planner",
+        planner,
+        "--unit-size",
+        &unit.to_string(),
+        "--format",
+        "json",
+    ]);
+    assert_eq!(r["created"], true, "{r}");
+}
+
+/// Waits for a process to exit by itself and returns whether it succeeded.
+pub fn wait_exit(p: &mut Proc, timeout: Duration) -> bool {
+    let t = Instant::now();
+    loop {
+        if let Some(s) = p.0.try_wait().expect("wait") {
+            return s.success();
+        }
+        assert!(t.elapsed() < timeout, "timed out waiting for a process to exit");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
