@@ -37,7 +37,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t)]
     policy: Which,
     /// Far edge (hand-frame z, metres) of the grasp trigger's box; the paper's is 0.11, which
-    /// in this simulator closes about 2.5 cm short of the expert's grasps (README, "Trainer").
+    /// in this simulator closes about 2.5 cm short of the expert's grasps (`docs/training.md`).
     #[arg(long, default_value_t = CAGE_FAR)]
     cage_far: f32,
     #[command(flatten)]

@@ -1,4 +1,5 @@
-//! The expert's parameters and their defaults, each with the measurement that chose it.
+//! The expert's parameters and their defaults (the measurements behind each default are in
+//! `docs/experiments/2026-12-20-expert-parameters.md`).
 
 use serde::{Deserialize, Serialize};
 
@@ -121,77 +122,26 @@ impl Default for ExpertParams {
             grasp_tolerance: (0.006, 0.1),
             retreat_preference: 0.1,
             max_com_distance: 0.02,
-            // With 0.1, a third of the remaining human contacts came further along the
-            // retreat (S 50.6 -> 53.8 % on 500 t0 test scenes with 0.2; 0.3 and 0.5 no better).
             retreat_check: 0.2,
             retreat_margin: 0.0,
-            // S 54.2 -> 58.8 % on 500 t0 test scenes (0.06: 58.4 %, 0.15 lower on 200).
             keep_away: 0.1,
             step_back: 0.03,
-            // S 62.8 -> 65.0 % on 500 t0 test scenes (1: 64.6 %; 4 lower on 200). With the
-            // synchronised arm controller (session 15), 3 instead of 2: 354 -> 359 successes on
-            // those scenes and 321 -> 329 on 500 val scenes (4: 353 on test).
             window_margin: 3,
             keep_plan: 0.01,
-            // Session 19, on 500 t0 test / val scenes: T 7.74 -> 7.29 s / 7.92 -> 7.42 s (mean
-            // action steps x 0.13 s), successes 375 -> 377 / 354 -> 357.
             stop_refinements: 2,
             keep_meeting: 0.04,
-            // Session 20, on 500 t0 test / val scenes: successes 377 -> 382 / 357 -> 360, T
-            // 7.29 -> 7.10 s / 7.42 -> 7.29 s (mean action steps x 0.13 s); 0.3: 383 / 352, 0.7
-            // and 1: 375 and 364 on test.
             reach_ahead: 0.5,
-            // Session 20, with reach_ahead: successes 382 -> 381 / 360 -> 363 on the 500 test /
-            // val scenes, T 7.10 -> 6.94 s / 7.29 -> 7.17 s (aiming at 0.7 / 1.3 times the
-            // plan's length: 377 / 380 on test).
             refine_to_arrival: true,
-            // Session 22, on 500 t0 test / val scenes: successes 383 -> 391 / 364 -> 374, T 6.95
-            // -> 6.38 s / 7.18 -> 6.59 s (mean action steps x 0.13 s); 0.55 / 0.85: 391 / 384
-            // on test; after the clear-window aim instead of before it: 388, T 6.71 s; no
-            // later than the next landmark: 382, T 6.59 s.
             intercept: 0.7,
-            // Session 22, with the intercept: successes 391 -> 394 / 374 -> 378 on the 500 t0
-            // test / val scenes, T 6.38 -> 6.39 s / 6.59 -> 6.62 s (10 and unbounded: 393 and
-            // 392 on test).
             near_miss: 3.0,
             lunge_steps: 30,
-            // Session 25, with the robust margin below, on 500 t0 test / val scenes: successes
-            // 427 -> 431 / 414 -> 415, T 6.10 -> 6.13 s / 6.38 -> 6.33 s; 0.45 / 0.6: 433 / 430
-            // on test, 417 / 416 on val (session 24, without it: 0.3-0.5 within noise).
-            // Session 27, with the timed obstacles, on 500 t0 test / val / train-split scenes:
-            // 0.5 -> 0.45: successes 438 -> 441 / 417 -> 420 / 409 -> 411, T 6.189 -> 6.216 s /
-            // 6.260 -> 6.298 s / 6.165 -> 6.179 s; 0.4: 436 / 416; 0.55: 437 / 417.
             lunge_reach: 0.45,
-            // Session 25, on 500 t0 test / val scenes: successes 417 -> 427 / 410 -> 414
-            // (contacts 44 -> 35 / 48 -> 44), T 6.03 -> 6.10 s / 6.29 -> 6.38 s; also at rest:
-            // 429 / 416, T 6.19 / 6.44 s; 3 / 7.5 / 10 mm (also at rest): 425 / 430 / 422 on
-            // test, 412 / 413 / 420 on val, T rising with the margin.
             robust_margin: 0.005,
-            // Session 26, on 500 t0 test / val scenes: one scene changes (test 73, where each
-            // approach pushed the object 1 cm ahead and a new 33-step plan followed: 100 -> 65
-            // action steps), T 6.131 -> 6.120 s on test; val unchanged.
             stall_close: 0.015,
-            // Session 26, on 500 t0 test / val scenes: 80 test successes one action step
-            // shorter and none longer, T 6.142 -> 6.111 s / 6.335 -> 6.317 s; successes 433 ->
-            // 432 / 417 -> 417 (one drop more on test; on val one each way); the whole
-            // tolerance: 428 on test, 6 drops more (the arm still moving as the fingers close).
             early_close: 0.5,
-            // Session 27, on 500 t0 test / val / train-split scenes: successes 432 -> 438 /
-            // 417 -> 417 / 412 -> 409, human contacts 29 -> 23 / 43 -> 38 / 29 -> 30, T 6.112
-            // -> 6.189 s / 6.317 -> 6.260 s / 6.207 -> 6.165 s (the time estimate 0.7 / 1.5
-            // times as long: 432 / 434 on test).
             timed_obstacles: true,
-            // Session 28, on 500 t0 test / val / train-split scenes: successes 441 -> 442 /
-            // 420 -> 418 / 411 -> 413, T 6.216 -> 5.959 s / 6.298 -> 5.974 s / 6.179 -> 5.974
-            // s; 0.1 / 0.2 / 0.3: 441 / 438 / 434 on test, 420 / 420 / 415 on val, T 6.03 /
-            // 5.90 / 5.85 s on test; 0.3 until the tip is 0.2 m beyond: 437 / 410.
             lunge_turn: 0.15,
             lunge_turn_until: 0.1,
-            // Session 32, on 500 t0 test / val scenes and on test scenes 500..1000: successes
-            // 448 -> 450 / 420 -> 423 / 428 -> 430 (timeouts 17 -> 15 / 20 -> 20 / 11 -> 8: the
-            // rescued scenes are stalls at the edge of reach, 12-13 s long), T 5.952 -> 5.993 s /
-            // 5.982 -> 6.006 s / 5.892 -> 5.909 s. (The grasp's IK in one jump from the
-            // stand-off instead: the same successes, T 5.999 s on test.)
             reach_check: true,
             hold_off: 0.12,
             hold_off_steps: 3,

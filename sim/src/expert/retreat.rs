@@ -12,9 +12,7 @@ impl Expert {
     /// `clear_at` over the whole scripted motion. Where no candidate's retreat clears at any
     /// step and some reserve grasp's does, the reserve joins the candidates from the start, as
     /// it would once the human came to rest (`draw_on_reserve`): the foresight then has its
-    /// clear windows to aim at, rather than none. (Session 26, on 500 t0 test / val scenes:
-    /// successes 431 -> 433 / 415 -> 417, contacts 31 -> 29 / 44 -> 43, T 6.12 -> 6.14 s /
-    /// 6.33 -> 6.34 s; every scene that changes is one where no candidate ever clears.)
+    /// clear windows to aim at, rather than none.
     pub(super) fn foresee_clear_windows(&mut self, p: &Privileged) {
         let tr = &p.scene.trajectory;
         let n = (tr.duration() / STEP_DT).ceil() as usize + 1;

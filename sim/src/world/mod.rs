@@ -390,7 +390,7 @@ impl World {
     /// model (its stiffness is per unit of the finger's effective mass), so against the soft
     /// contacts the grip stays under 10 N, below the finger force: a force-based motor of
     /// 5000 N/m held no better on 500 t0 test scenes, and stiffer ones squeezed objects out
-    /// (README, known limitations).
+    /// (`docs/experiments/2026-12-20-landmark-expert.md`).
     fn drive_fingers(&mut self) {
         const SQUEEZE: f64 = 0.004;
         const STIFFNESS: f32 = 8000.0;
