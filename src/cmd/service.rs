@@ -264,127 +264,133 @@ fn rpc(s: tonic::Status) -> anyhow::Error {
 pub fn campaign(c: Campaign) -> anyhow::Result<()> {
     super::block_on(async move {
         match c {
-            Campaign::Create(a) => {
-                let range = crate::seeds::parse_range(&a.seeds)?;
-                h2r_sim::scene::Preset::by_name(&a.benchmark)
-                    .with_context(|| format!("--benchmark {}", a.benchmark))?;
-                h2r_worker::policies::make_policy(&a.planner, &a.planner_params).map_err(|e| {
-                    anyhow::anyhow!("--planner {} --planner-params {}: {e}", a.planner, a.planner_params)
-                })?;
-                // The check the coordinator applies: refused here with the same words.
-                h2r_storage::campaign::CampaignSpec {
-                    name: a.name.clone(),
-                    preset: a.benchmark.clone(),
-                    planner: a.planner.clone(),
-                    planner_params: a.planner_params.clone(),
-                    seed_start: range.start,
-                    seed_end: range.end,
-                    unit_size: a.unit_size,
-                }
-                .validate()
-                .map_err(|e| anyhow::anyhow!("--name {}: {e}", a.name))?;
-                let spec = pb::CampaignSpec {
-                    name: a.name.clone(),
-                    preset: a.benchmark,
-                    planner: a.planner,
-                    planner_params: a.planner_params,
-                    seed_start: range.start,
-                    seed_end: range.end,
-                    unit_size: a.unit_size,
-                };
-                let r = admin(&a.client)
-                    .await?
-                    .create_campaign(pb::CreateCampaignRequest { spec: Some(spec) })
-                    .await
-                    .map_err(rpc)?;
-                let created = r.into_inner().created;
-                if a.client.format == Format::Json {
-                    print_json(&serde_json::json!({ "name": a.name, "created": created }))
-                } else {
-                    println!("campaign {}: {}", a.name, if created { "created" } else { "already queued" });
-                    Ok(())
-                }
-            }
-            Campaign::List(a) => {
-                let mut c = admin(&a).await?;
-                let (mut campaigns, mut states) = (Vec::new(), Vec::new());
-                let mut page_token = String::new();
-                loop {
-                    let r = c
-                        .list_campaigns(pb::ListCampaignsRequest { page_size: 0, page_token })
-                        .await
-                        .map_err(rpc)?
-                        .into_inner();
-                    campaigns.extend(r.campaigns);
-                    states.extend(r.states);
-                    if r.next_page_token.is_empty() {
-                        break;
-                    }
-                    page_token = r.next_page_token;
-                }
-                let list: Vec<serde_json::Value> = campaigns
-                    .iter()
-                    .zip(&states)
-                    .map(|(c, s)| {
-                        serde_json::json!({"name": c.name, "state": s, "benchmark": c.preset, "planner": c.planner,
-                            "planner_params": c.planner_params, "seeds": format!("{}..{}", c.seed_start, c.seed_end), "unit_size": c.unit_size})
-                    })
-                    .collect();
-                if a.format == Format::Json {
-                    return print_json(&serde_json::json!({ "campaigns": list }));
-                }
-                for c in &list {
-                    println!(
-                        "{} [{}] {} / {} seeds {} unit {}",
-                        c["name"], c["state"], c["benchmark"], c["planner"], c["seeds"], c["unit_size"]
-                    );
-                }
-                Ok(())
-            }
-            Campaign::Cancel(a) => {
-                admin(&a.client)
-                    .await?
-                    .cancel_campaign(pb::CancelCampaignRequest { name: a.name.clone() })
-                    .await
-                    .map_err(rpc)?;
-                println!("campaign {}: cancelled", a.name);
-                Ok(())
-            }
-            Campaign::Retry(a) => {
-                let r = admin(&a.client)
-                    .await?
-                    .retry_campaign(pb::RetryCampaignRequest { name: a.name.clone() })
-                    .await
-                    .map_err(rpc)?
-                    .into_inner();
-                if a.client.format == Format::Json {
-                    return print_json(
-                        &serde_json::json!({ "name": a.name, "units_requeued": r.units_requeued }),
-                    );
-                }
-                println!("campaign {}: {} parked units re-queued", a.name, r.units_requeued);
-                Ok(())
-            }
-            Campaign::Delete(a) => {
-                let r = admin(&a.client)
-                    .await?
-                    .delete_campaign(pb::DeleteCampaignRequest { name: a.name.clone(), purge: a.purge })
-                    .await
-                    .map_err(rpc)?
-                    .into_inner();
-                if a.client.format == Format::Json {
-                    return print_json(&serde_json::json!({
-                        "name": a.name, "shards_removed": r.shards_removed, "episodes_removed": r.episodes_removed
-                    }));
-                }
-                println!(
-                    "campaign {}: deleted ({} shards, {} episodes removed)",
-                    a.name, r.shards_removed, r.episodes_removed
-                );
-                Ok(())
-            }
+            Campaign::Create(a) => campaign_create(a).await,
+            Campaign::List(a) => campaign_list(a).await,
+            Campaign::Cancel(a) => campaign_cancel(a).await,
+            Campaign::Retry(a) => campaign_retry(a).await,
+            Campaign::Delete(a) => campaign_delete(a).await,
         }
     })
+}
+
+async fn campaign_create(a: CreateArgs) -> anyhow::Result<()> {
+    let range = crate::seeds::parse_range(&a.seeds)?;
+    h2r_sim::scene::Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
+    h2r_worker::policies::make_policy(&a.planner, &a.planner_params)
+        .map_err(|e| anyhow::anyhow!("--planner {} --planner-params {}: {e}", a.planner, a.planner_params))?;
+    // The check the coordinator applies: refused here with the same words.
+    h2r_storage::campaign::CampaignSpec {
+        name: a.name.clone(),
+        preset: a.benchmark.clone(),
+        planner: a.planner.clone(),
+        planner_params: a.planner_params.clone(),
+        seed_start: range.start,
+        seed_end: range.end,
+        unit_size: a.unit_size,
+    }
+    .validate()
+    .map_err(|e| anyhow::anyhow!("--name {}: {e}", a.name))?;
+    let spec = pb::CampaignSpec {
+        name: a.name.clone(),
+        preset: a.benchmark,
+        planner: a.planner,
+        planner_params: a.planner_params,
+        seed_start: range.start,
+        seed_end: range.end,
+        unit_size: a.unit_size,
+    };
+    let r = admin(&a.client)
+        .await?
+        .create_campaign(pb::CreateCampaignRequest { spec: Some(spec) })
+        .await
+        .map_err(rpc)?;
+    let created = r.into_inner().created;
+    if a.client.format == Format::Json {
+        print_json(&serde_json::json!({ "name": a.name, "created": created }))
+    } else {
+        println!("campaign {}: {}", a.name, if created { "created" } else { "already queued" });
+        Ok(())
+    }
+}
+
+async fn campaign_list(a: ClientArgs) -> anyhow::Result<()> {
+    let mut c = admin(&a).await?;
+    let (mut campaigns, mut states) = (Vec::new(), Vec::new());
+    let mut page_token = String::new();
+    loop {
+        let r = c
+            .list_campaigns(pb::ListCampaignsRequest { page_size: 0, page_token })
+            .await
+            .map_err(rpc)?
+            .into_inner();
+        campaigns.extend(r.campaigns);
+        states.extend(r.states);
+        if r.next_page_token.is_empty() {
+            break;
+        }
+        page_token = r.next_page_token;
+    }
+    let list: Vec<serde_json::Value> = campaigns
+            .iter()
+            .zip(&states)
+            .map(|(c, s)| {
+                serde_json::json!({"name": c.name, "state": s, "benchmark": c.preset, "planner": c.planner,
+                    "planner_params": c.planner_params, "seeds": format!("{}..{}", c.seed_start, c.seed_end), "unit_size": c.unit_size})
+            })
+            .collect();
+    if a.format == Format::Json {
+        return print_json(&serde_json::json!({ "campaigns": list }));
+    }
+    for c in &list {
+        println!(
+            "{} [{}] {} / {} seeds {} unit {}",
+            c["name"], c["state"], c["benchmark"], c["planner"], c["seeds"], c["unit_size"]
+        );
+    }
+    Ok(())
+}
+
+async fn campaign_cancel(a: CancelArgs) -> anyhow::Result<()> {
+    admin(&a.client)
+        .await?
+        .cancel_campaign(pb::CancelCampaignRequest { name: a.name.clone() })
+        .await
+        .map_err(rpc)?;
+    println!("campaign {}: cancelled", a.name);
+    Ok(())
+}
+
+async fn campaign_retry(a: CancelArgs) -> anyhow::Result<()> {
+    let r = admin(&a.client)
+        .await?
+        .retry_campaign(pb::RetryCampaignRequest { name: a.name.clone() })
+        .await
+        .map_err(rpc)?
+        .into_inner();
+    if a.client.format == Format::Json {
+        return print_json(&serde_json::json!({ "name": a.name, "units_requeued": r.units_requeued }));
+    }
+    println!("campaign {}: {} parked units re-queued", a.name, r.units_requeued);
+    Ok(())
+}
+
+async fn campaign_delete(a: DeleteArgs) -> anyhow::Result<()> {
+    let r = admin(&a.client)
+        .await?
+        .delete_campaign(pb::DeleteCampaignRequest { name: a.name.clone(), purge: a.purge })
+        .await
+        .map_err(rpc)?
+        .into_inner();
+    if a.client.format == Format::Json {
+        return print_json(&serde_json::json!({
+            "name": a.name, "shards_removed": r.shards_removed, "episodes_removed": r.episodes_removed
+        }));
+    }
+    println!(
+        "campaign {}: deleted ({} shards, {} episodes removed)",
+        a.name, r.shards_removed, r.episodes_removed
+    );
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]

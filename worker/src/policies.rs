@@ -6,19 +6,17 @@ use h2r_sim::scripted::ScriptedGrasp;
 
 /// The policy called `name`, configured by `params` (a JSON object: the expert's parameters,
 /// missing ones at their defaults), and the parameters as recorded.
-pub fn make_policy(name: &str, params: &str) -> Result<(Box<dyn Policy>, String), String> {
+pub fn make_policy(name: &str, params: &str) -> Result<(Box<dyn Policy>, String), CampaignError> {
     if let Some(variant) = Variant::parse(name) {
         let params = expert_params(variant, params)?;
-        let json = serde_json::to_string(&params).map_err(|e| e.to_string())?;
+        let json = serde_json::to_string(&params).map_err(|e| CampaignError::Params(e.to_string()))?;
         return Ok((Box::new(Expert::new(params)), json));
     }
     match name {
         "scripted" => Ok((Box::new(ScriptedGrasp::default()), "{}".into())),
         "idle" => Ok((Box::new(Idle), "{}".into())),
-        other => {
-            Err(format!("unknown planner '{other}' (known: {})", h2r_storage::campaign::PLANNERS.join(", ")))
-        }
+        other => Err(CampaignError::UnknownPlanner(other.into())),
     }
 }
 
-pub use h2r_storage::campaign::expert_params;
+pub use h2r_storage::campaign::{CampaignError, expert_params};

@@ -380,7 +380,7 @@ fn produce(
     done: &AtomicU32,
 ) -> Result<(String, u64), String> {
     let preset = Preset::by_name(&lease.preset).map_err(|e| e.to_string())?;
-    make_policy(&lease.planner, &lease.planner_params)?;
+    make_policy(&lease.planner, &lease.planner_params).map_err(|e| e.to_string())?;
     let seeds: Vec<u64> = (lease.seed_start..lease.seed_end).collect();
     let episodes = h2r_sim::batch::par_try_map(&seeds, threads, &|&seed| {
         let r = std::panic::catch_unwind(AssertUnwindSafe(|| episode(&SCENES, &preset, lease, seed)))
@@ -410,7 +410,8 @@ fn produce(
 
 fn episode(scenes: &SceneCache, preset: &Preset, lease: &pb::Lease, seed: u64) -> Result<Episode, String> {
     let scene = Arc::new(scenes.scene(preset, seed).map_err(|e| format!("seed {seed}: {e}"))?);
-    let (mut policy, params) = make_policy(&lease.planner, &lease.planner_params)?;
+    let (mut policy, params) =
+        make_policy(&lease.planner, &lease.planner_params).map_err(|e| e.to_string())?;
     let opts = EpisodeOptions::default();
     let t = Instant::now();
     let r = run_episode(scene.clone(), policy.as_mut(), &opts);

@@ -189,7 +189,7 @@ impl Book {
 
     /// Creates a campaign; an existing one of the same name must have the same spec.
     pub async fn create_campaign(&self, spec: &CampaignSpec) -> Result<bool> {
-        spec.validate().map_err(BookError::Invalid)?;
+        spec.validate().map_err(|e| BookError::Invalid(e.to_string()))?;
         let _w = self.write.lock().await;
         if let Some(c) = lock(&self.ledger).campaign_by_name(&spec.name) {
             let old = &c.spec;

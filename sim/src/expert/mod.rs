@@ -344,6 +344,8 @@ impl Policy for Expert {
         robot::sphere_model();
     }
 
+    /// The first of these that applies acts: close on the grasp, lunge, keep away, then
+    /// replan if due and follow the plan.
     fn act(&mut self, obs: &Observation) -> Action {
         let Some(p) = &obs.privileged else { return Action::hold() };
         if self.clear_at.is_empty() && self.params.variant.foresight() {
@@ -351,62 +353,88 @@ impl Policy for Expert {
         }
         let q: Joints = obs.joints[..7].try_into().expect("7 arm joints");
         let exhausted = self.cursor + 1 >= self.plan.len();
-        // At the end of the path: close if the gripper is on the grasp of the object as it is now.
-        // (Before the plan's end too: the last waypoints of a final approach that is already on
-        // the grasp only wait for the arm to settle.)
-        if let Some(g) = self.grasp.filter(|_| exhausted || self.params.early_close > 0.0) {
-            // The hand in the frame of the grasp on the object as it is now: close only with
-            // the contacts between the pads (tight along the approach axis).
-            let grasp = p.object_pose * self.candidates[g].pose;
-            let e = grasp.inverse() * nalgebra::Point3::from(obs.ee_pose.translation.vector);
-            let lateral = (e.x * e.x + e.y * e.y).sqrt();
-            let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
-            let (mut tp, tr) = self.params.grasp_tolerance;
-            if !exhausted {
-                tp *= self.params.early_close;
-            }
-            // A gripper that ends short of the grasp again, no nearer (by 2 mm) than at the last
-            // plan's end, is pushing the object ahead of it: closing there holds it nearer the
-            // fingertips (the pads are 5.5 cm long), where another plan would go round (test
-            // scene 73: a new 33-step plan from 1 cm short).
-            let stalled = self.params.stall_close > 0.0
-                && exhausted
-                && e.z < 0.0
-                && e.z > -self.params.stall_close
-                && self.short_of.is_some_and(|(s, z)| s == g && e.z < z + 0.002);
-            if exhausted {
-                self.short_of = Some((g, e.z));
-            }
-            if (lateral < tp && dr < tr && (e.z.abs() < tp || stalled))
-                || (exhausted && self.params.variant == Variant::Destination)
-            {
-                self.closing_clearance =
-                    Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
-                return Action { motion: Motion::Hold, close_gripper: true };
-            }
+        if let Some(close) = self.close_on_grasp(obs, p, exhausted) {
+            return close;
         }
         if let Some(m) = self.lunge(&q, obs, p) {
             self.replan_next();
             return Action { motion: m, close_gripper: false };
         }
-        if self.params.keep_away > 0.0 && self.holding_off(p) {
-            let tip = tip_in_world(&q, p);
-            let near = p.scene.preset.stop_distance + self.params.keep_away;
-            if self.surface.within(&p.object_pose, &tip, near) {
-                self.replan_next();
-                let back = [0.0, 0.0, -self.params.step_back];
-                let back = Motion::Delta { translation: back, rotation: [0.0; 3] };
-                return Action { motion: back, close_gripper: false };
-            }
+        if let Some(back) = self.keep_away(&q, p) {
+            return back;
+        }
+        if self.replan_due(obs, p, exhausted) {
+            self.replan(&q, obs, p);
+        }
+        self.follow()
+    }
+}
+
+impl Expert {
+    /// At the end of the path: close if the gripper is on the grasp of the object as it is now.
+    /// (Before the plan's end too: the last waypoints of a final approach that is already on
+    /// the grasp only wait for the arm to settle.)
+    fn close_on_grasp(&mut self, obs: &Observation, p: &Privileged, exhausted: bool) -> Option<Action> {
+        let g = self.grasp.filter(|_| exhausted || self.params.early_close > 0.0)?;
+        // The hand in the frame of the grasp on the object as it is now: close only with
+        // the contacts between the pads (tight along the approach axis).
+        let grasp = p.object_pose * self.candidates[g].pose;
+        let e = grasp.inverse() * nalgebra::Point3::from(obs.ee_pose.translation.vector);
+        let lateral = (e.x * e.x + e.y * e.y).sqrt();
+        let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
+        let (mut tp, tr) = self.params.grasp_tolerance;
+        if !exhausted {
+            tp *= self.params.early_close;
+        }
+        // A gripper that ends short of the grasp again, no nearer (by 2 mm) than at the last
+        // plan's end, is pushing the object ahead of it: closing there holds it nearer the
+        // fingertips (the pads are 5.5 cm long), where another plan would go round.
+        let stalled = self.params.stall_close > 0.0
+            && exhausted
+            && e.z < 0.0
+            && e.z > -self.params.stall_close
+            && self.short_of.is_some_and(|(s, z)| s == g && e.z < z + 0.002);
+        if exhausted {
+            self.short_of = Some((g, e.z));
+        }
+        let on_grasp = lateral < tp && dr < tr && (e.z.abs() < tp || stalled);
+        // (`destination` closes where its one plan ends.)
+        let plan_over = exhausted && self.params.variant == Variant::Destination;
+        if !(on_grasp || plan_over) {
+            return None;
+        }
+        self.closing_clearance = Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
+        Some(Action { motion: Motion::Hold, close_gripper: true })
+    }
+
+    /// While holding off: a step back along the approach axis where the tip comes within the
+    /// stop distance plus `keep_away` of the object.
+    fn keep_away(&mut self, q: &Joints, p: &Privileged) -> Option<Action> {
+        if self.params.keep_away <= 0.0 || !self.holding_off(p) {
+            return None;
+        }
+        let tip = tip_in_world(q, p);
+        let near = p.scene.preset.stop_distance + self.params.keep_away;
+        if !self.surface.within(&p.object_pose, &tip, near) {
+            return None;
+        }
+        self.replan_next();
+        let back = [0.0, 0.0, -self.params.step_back];
+        Some(Action { motion: Motion::Delta { translation: back, rotation: [0.0; 3] }, close_gripper: false })
+    }
+
+    /// Whether to plan now: the first time, at the end of a plan, and every period, unless the
+    /// current plan still holds (the human at rest and the object where it expects it) or,
+    /// while the human moves, still meets the object where it was made for.
+    fn replan_due(&self, obs: &Observation, p: &Privileged, exhausted: bool) -> bool {
+        if self.params.variant == Variant::Destination && self.planned_once {
+            return false;
         }
         let period = self.params.variant.period(self.params.period);
-        // The human at rest and the object where the plan expects it: the plan still holds,
-        // and a new one (a fresh optimisation from wherever the arm is) would take another way.
+        // A fresh optimisation from wherever the arm is would take another way.
         let holds = at_rest(p)
             && !exhausted
             && self.planned_for.is_some_and(|f| near_pose(&f, &p.object_pose, self.params.keep_plan));
-        // The human moving and the plan still meeting the object where it was made for: a
-        // periodic replan would only take another way to the same place.
         // (Evaluated only when a periodic replan is due: it follows the whole plan.)
         let meets = || {
             self.params.keep_meeting > 0.0
@@ -420,43 +448,50 @@ impl Policy for Expert {
                     })
                 })
         };
-        let due = match self.last_plan_step {
+        match self.last_plan_step {
             None => true,
             Some(_) if holds => false,
             Some(s) => {
                 (exhausted && self.params.variant != Variant::Destination)
                     || ((obs.step - s) as usize >= period && !meets())
             }
-        };
-        if due && !(self.params.variant == Variant::Destination && self.planned_once) {
-            // (The target's intercept search is part of the plan's time.)
-            let t = Instant::now();
-            let (mut target, aimed) = self.target(&q, p);
-            // (`clear_at` is only computed for the foresighted variants.)
-            let hold_off = self.holding_off(p);
-            let mut planned = self.plan(&q, p, &target, hold_off);
-            if self.params.variant.foresight()
-                && planned == Planned::Optimised
-                && !hold_off
-                && !at_rest(p)
-                && let Some(aimed) = aimed
-            {
-                (planned, target) = self.refine_towards_stop(&q, p, (planned, target), aimed);
-            }
-            self.planned_for = (planned != Planned::Failed && !hold_off).then_some(target);
-            if planned == Planned::Optimised {
-                self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
-            }
-            self.last_plan_step = Some(obs.step);
-            self.planned_once |= planned != Planned::Failed;
-            self.failed_plans += usize::from(planned == Planned::Failed);
         }
-        if self.cursor + 1 < self.plan.len() {
-            self.cursor += 1;
-            let next: Joints = self.plan[self.cursor][..7].try_into().expect("9-D waypoint");
-            return Action { motion: Motion::Joints(next), close_gripper: false };
+    }
+
+    /// Plans towards where the object will be (`target`), refined towards where the plan
+    /// would make the human stop, and records the plan's time and outcome.
+    fn replan(&mut self, q: &Joints, obs: &Observation, p: &Privileged) {
+        // (The target's intercept search is part of the plan's time.)
+        let t = Instant::now();
+        let (mut target, aimed) = self.target(q, p);
+        // (`clear_at` is only computed for the foresighted variants.)
+        let hold_off = self.holding_off(p);
+        let mut planned = self.plan(q, p, &target, hold_off);
+        if self.params.variant.foresight()
+            && planned == Planned::Optimised
+            && !hold_off
+            && !at_rest(p)
+            && let Some(aimed) = aimed
+        {
+            (planned, target) = self.refine_towards_stop(q, p, (planned, target), aimed);
         }
-        Action::hold()
+        self.planned_for = (planned != Planned::Failed && !hold_off).then_some(target);
+        if planned == Planned::Optimised {
+            self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+        self.last_plan_step = Some(obs.step);
+        self.planned_once |= planned != Planned::Failed;
+        self.failed_plans += usize::from(planned == Planned::Failed);
+    }
+
+    /// The plan's next waypoint, or hold at its end.
+    fn follow(&mut self) -> Action {
+        if self.cursor + 1 >= self.plan.len() {
+            return Action::hold();
+        }
+        self.cursor += 1;
+        let next: Joints = self.plan[self.cursor][..7].try_into().expect("9-D waypoint");
+        Action { motion: Motion::Joints(next), close_gripper: false }
     }
 }
 

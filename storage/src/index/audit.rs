@@ -59,57 +59,38 @@ pub fn file_sha256(path: &Path) -> std::io::Result<String> {
     Ok(hex::encode(h.finalize()))
 }
 
-/// Every complete shard file under `DIR/shards` and its subdirectories (the coordinator files
-/// shards by campaign), sorted; hidden files (`.NAME.partial` while written) excluded.
-pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
+/// Every `.mcap` file under `root`, sorted, not following symlinks; hidden files and
+/// directories (`.NAME.partial` while written, a worker's scratch) excluded. A missing `root`
+/// holds none.
+fn mcap_files(root: &Path) -> Result<Vec<PathBuf>> {
+    if !root.exists() {
+        return Ok(Vec::new());
+    }
+    let hidden = |e: &walkdir::DirEntry| e.depth() > 0 && e.file_name().to_string_lossy().starts_with('.');
     let mut files = Vec::new();
-    let mut dirs = vec![data.join(SHARD_DIR)];
-    while let Some(dir) = dirs.pop() {
-        if !dir.exists() {
-            continue;
-        }
-        let io = |source| IndexError::Io { path: dir.clone(), source };
-        for e in std::fs::read_dir(&dir).map_err(io)? {
-            let p = e.map_err(io)?.path();
-            if p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')) {
-                continue;
-            }
-            if p.is_dir() {
-                dirs.push(p);
-            } else if p.extension().is_some_and(|x| x == "mcap") {
-                files.push(p);
-            }
+    for e in walkdir::WalkDir::new(root).sort_by_file_name().into_iter().filter_entry(|e| !hidden(e)) {
+        let e = e.map_err(|e| {
+            let path = e.path().unwrap_or(root).to_path_buf();
+            IndexError::Io { path, source: e.into() }
+        })?;
+        if e.file_type().is_file() && e.path().extension().is_some_and(|x| x == "mcap") {
+            files.push(e.into_path());
         }
     }
     files.sort();
     Ok(files)
 }
 
-/// Every `.mcap` file anywhere under the data directory, and apart those under
-/// `DIR/damaged/`; hidden files and directories (shards being written, a worker's scratch)
-/// excluded, symlinks not followed.
+/// Every complete shard file under `DIR/shards` and its subdirectories (the coordinator files
+/// shards by campaign), sorted.
+pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
+    mcap_files(&data.join(SHARD_DIR))
+}
+
+/// Every shard file anywhere under the data directory, and apart those under `DIR/damaged/`.
 fn mcap_files_under(data: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
-    let (mut files, mut damaged) = (Vec::new(), Vec::new());
-    let mut dirs = vec![data.to_path_buf()];
-    while let Some(dir) = dirs.pop() {
-        let io = |source| IndexError::Io { path: dir.clone(), source };
-        for e in std::fs::read_dir(&dir).map_err(io)? {
-            let e = e.map_err(io)?;
-            let p = e.path();
-            if e.file_name().to_string_lossy().starts_with('.') {
-                continue;
-            }
-            let t = e.file_type().map_err(io)?;
-            if t.is_dir() {
-                dirs.push(p);
-            } else if t.is_file() && p.extension().is_some_and(|x| x == "mcap") {
-                if p.starts_with(data.join(DAMAGED_DIR)) { damaged.push(p) } else { files.push(p) }
-            }
-        }
-    }
-    files.sort();
-    damaged.sort();
-    Ok((files, damaged))
+    let damaged = data.join(DAMAGED_DIR);
+    Ok(mcap_files(data)?.into_iter().partition(|p| !p.starts_with(&damaged)))
 }
 
 impl Index {
