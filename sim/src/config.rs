@@ -5,35 +5,45 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SimConfig {
-    /// Physics step, seconds.
+    /// Physics step, seconds. Default 0.001 (HandoverSim's 1 kHz). Larger is faster and lets
+    /// contacts sink and jitter.
     pub physics_dt: f64,
-    /// Physics steps per policy action (0.13 s at 1 ms).
+    /// Physics steps per policy action. Default 130 (0.13 s at 1 ms, HandoverSim's).
     pub steps_per_action: u32,
-    /// How long the gripper takes to close, seconds.
+    /// How long the gripper takes to close before the retreat starts, seconds. Default 0.5.
     pub close_time: f64,
-    /// Episode limit, seconds.
+    /// Episode limit (the timeout outcome), seconds. Default 13.
     pub time_limit: f64,
-    /// The fingers' closing force, newtons.
+    /// Each finger's closing force, newtons. Default 20 (franka_description's). Harder
+    /// squeezes push objects out of rapier's soft fingertip contacts.
     pub finger_force: f64,
-    /// Rubber pads on the fingers' inner faces, modelled as a patch of contacts (see
-    /// `world::pads`); off, each finger is its bare convex hull.
+    /// Rubber pads on the fingers' inner faces, modelled as a 2 x 2 patch of contacts (see
+    /// `world::pads`). Default true; false leaves each finger its bare convex hull, about whose
+    /// single contact point a curved object turns freely.
     #[serde(default = "pads_on")]
     pub finger_pads: bool,
     /// The pads' torsional friction coefficient, metres: the most torque about the closing
-    /// axis per newton of squeeze (see `world::twist`); 0 leaves only rapier's contacts.
+    /// axis per newton of squeeze (see `world::twist`). Default 0.005 (a 5 mm patch; MuJoCo's
+    /// default). 0 leaves only rapier's contacts, and objects held off their centre of mass
+    /// turn out of the grip.
     #[serde(default = "pad_torsion")]
     pub finger_torsion: f64,
-    /// How long a release or success condition must hold, seconds.
+    /// How long a release or success condition must hold, seconds. Default 0.1 (HandoverSim's).
     pub hold_time: f64,
-    /// GenH2R's release on drift: the object this far from its scripted pose is let go.
+    /// GenH2R's release on drift: the object this far from its scripted pose is let go,
+    /// metres. Default 0.03.
     pub drift_release: f64,
-    /// Where the handed-over object goes, and how close `panda_hand` must come.
+    /// Where the handed-over object goes (world frame, metres). Default (0.61, -0.20, 1.25).
     pub goal: Point3<f64>,
+    /// How close `panda_hand` must come to `goal` for success, metres. Default 0.15.
     pub goal_radius: f64,
-    /// The standard retreat's world-frame step per action.
+    /// The standard retreat's world-frame step towards the goal per action, metres. Default
+    /// 0.03.
     pub retreat_step: f64,
-    /// Contacts count when the gap is at most this (metres).
+    /// Contacts count when the gap is at most this, metres. Default 5e-4. Larger counts
+    /// near-misses as touches (more human contacts, earlier releases).
     pub contact_tolerance: f64,
+    /// The wrist camera.
     pub camera: CameraConfig,
 }
 
@@ -82,15 +92,19 @@ impl SimConfig {
 /// The egocentric wrist camera (HandoverSim / GenH2R values).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CameraConfig {
+    /// Image size, pixels. Default 224 x 224.
     pub width: u32,
     pub height: u32,
+    /// Focal lengths, pixels. Default 112 (a 90 degree field of view).
     pub fx: f64,
     pub fy: f64,
+    /// Principal point, pixels. Default the image centre (112, 112).
     pub cx: f64,
     pub cy: f64,
+    /// Depth range kept, metres. Default 0.035 to 2.
     pub near: f64,
     pub far: f64,
-    /// Points per observation after resampling.
+    /// Points per observation after resampling. Default 1,024.
     pub points: usize,
 }
 

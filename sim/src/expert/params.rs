@@ -5,105 +5,121 @@ use serde::{Deserialize, Serialize};
 
 use super::{ChompParams, LandmarkParams, Variant};
 
-/// The expert's parameters (defaults from the facts file).
+/// The expert's parameters. Each field gives its meaning, unit and default, and what moving
+/// it does; `--planner-params` overrides any of them by name. A value of 0 (or `false`) that
+/// turns a mechanism off is kept for ablations.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ExpertParams {
+    /// Which planner: `landmark` (default), `dense`, `destination`, `dense-foresight`, `sparse`
+    /// (the paper's variants and baselines).
     pub variant: Variant,
-    /// Replanning period P in action steps.
+    /// Replanning period P, in action steps (0.13 s each). Default 5. Smaller replans more
+    /// often (slower, follows the object more closely).
     pub period: usize,
-    /// Eq. 3's step length over the 9-D joint vector.
+    /// Eq. 3's constant step length L over the 9-D joint vector, radians. Default 0.08. Larger
+    /// moves the arm faster along each plan (and makes the resampled path coarser).
     pub step_length: f64,
-    /// Candidate grasps considered per plan (nearest first) and IK goals kept.
+    /// Candidate grasps considered per plan, nearest first. Default 100.
     pub max_grasps: usize,
+    /// IK goals kept per plan for goal-set CHOMP. Default 12. More goals find more ways in, at
+    /// the cost of IK solves per plan.
     pub max_goals: usize,
-    /// Stand-off distance along the approach axis, and the approach waypoints after it.
+    /// Stand-off before the grasp along its approach axis, metres. Default 0.08.
     pub standoff: f64,
+    /// Straight waypoints of the final approach from the stand-off onto the grasp. Default 5.
     pub approach_steps: usize,
-    /// Margin by which grasps must clear the human hand.
+    /// How far grasps must clear the human hand's capsules, metres. Default 0.01. Larger leaves
+    /// fewer grasps and fewer human contacts.
     pub hand_margin: f64,
-    /// Closing trigger: the hand within this of the grasp (metres, radians).
+    /// The closing trigger: the hand within (metres, radians) of the grasp. Default
+    /// (0.006, 0.1). Looser closes earlier and off the pads.
     pub grasp_tolerance: (f64, f64),
-    /// Weight of approaching from the goal's side in the grasp order (0: distance only).
+    /// Weight of approaching from the goal's side in the grasp order. Default 0.1 (0: distance
+    /// only).
     pub retreat_preference: f64,
-    /// Grasps whose closing line passes farther than this from the centre of mass are left out.
+    /// Grasps whose closing line passes farther than this from the object's centre of mass are
+    /// left out (they join only as a reserve), metres. Default 0.02. Larger admits grasps that
+    /// let heavy objects turn.
     pub max_com_distance: f64,
-    /// How far along the standard retreat the gripper must stay clear of the hand (0: off).
+    /// How far along the standard retreat the closed gripper must stay clear of the hand,
+    /// metres. Default 0.2 (0: no check). Longer prefers grasps whose retreat goes nowhere
+    /// near the hand.
     pub retreat_check: f64,
-    /// Extra stand-off while no grasp would have a clear retreat for the next
-    /// `hold_off_steps` action steps (0: never hold off).
+    /// Extra stand-off, metres, kept while no grasp would have a clear retreat for the next
+    /// `hold_off_steps` action steps. Default 0.12 (0: never hold off).
     pub hold_off: f64,
+    /// Action steps of clear retreat looked ahead for the hold-off. Default 3.
     pub hold_off_steps: usize,
-    /// Margin by which the closed gripper must clear the hand along the retreat check.
+    /// Margin by which the closed gripper must clear the hand along the retreat check, metres.
+    /// Default 0.
     pub retreat_margin: f64,
-    /// While holding off: when the gripper tip comes within the human's stop distance plus
-    /// this of the object, step back along the approach axis rather than make the human stop
-    /// where no retreat is clear (0: off).
+    /// While holding off: when the tip comes within the human's stop distance plus this of the
+    /// object, step back rather than make the human stop where no retreat is clear, metres.
+    /// Default 0.1 (0: off).
     pub keep_away: f64,
-    /// How far the gripper steps back along its approach axis when it keeps away (metres).
+    /// How far a keep-away steps back along the approach axis, metres. Default 0.03.
     pub step_back: f64,
-    /// Steps before the end of a clear window to aim at when the object's resting pose has
-    /// no clear retreat (0: aim at the landmark target as everywhere else).
+    /// Where the object's resting pose has no clear retreat: aim this many action steps before
+    /// the end of the clear window. Default 3 (0: aim at the landmark target as elsewhere).
     pub window_margin: usize,
-    /// Once the human is at rest (stopped, or their motion over), the plan is followed to its
-    /// end while the object stays within this (metres) and 0.1 rad of the pose it was made for
-    /// (negative: replan every period).
+    /// Once the human is at rest, a plan is followed to its end while the object stays within
+    /// this (metres) and 0.1 rad of the pose it was made for. Default 0.01 (negative: replan
+    /// every period).
     pub keep_plan: f64,
-    /// While the human moves, a new plan is simulated step by step to find where it would
-    /// make the human stop; when that is more than a step from the moment aimed at, the plan
-    /// is remade towards the stopping pose, at most this many times (0: off).
+    /// While the human moves: times a new plan is remade towards where following it would
+    /// make the human stop. Default 2 (0: off).
     pub stop_refinements: usize,
-    /// While the human moves: no periodic replan while following the plan would still make
-    /// the human stop within this (metres) and 0.1 rad of the pose it was made for (0: off).
+    /// While the human moves: no periodic replan while following the plan would still stop the
+    /// human within this (metres) and 0.1 rad of the pose it was made for. Default 0.04 (0:
+    /// off).
     pub keep_meeting: f64,
     /// The foresighted variants aim at least P steps ahead, and further by this share of the
-    /// action steps left on the current plan (0: P steps, as the paper states).
+    /// action steps left on the current plan. Default 0.5 (0: P steps, as the paper states).
     pub reach_ahead: f64,
-    /// Within the `stop_refinements`: a plan that would stop nobody on its way is remade
-    /// towards the object's pose where it ends (false: left as it is).
+    /// Within the stop refinements: a plan that would stop nobody is remade towards the
+    /// object's pose where it ends. Default true.
     pub refine_to_arrival: bool,
-    /// The foresighted variants aim at the earliest moment ahead where some retreat clears the
-    /// hand and the arm can reach the stand-off of a grasp near the end effector by then:
-    /// this many times the straight joint-space distance, in steps of L (0: off). Below 1:
-    /// the human stops before the arm reaches the stand-off.
+    /// The foresighted variants aim at the earliest moment where some retreat clears the hand
+    /// and the arm can reach a nearby grasp's stand-off by then: this many times the straight
+    /// joint-space distance, in steps of L. Default 0.7 (0: off; below 1 the human stops
+    /// before the arm arrives).
     pub intercept: f64,
-    /// Where the arm can make no such moment, the one it misses by the fewest steps, if by no
-    /// more than this: the object running away from an arm nearly on it is chased there, not
-    /// given up for a later window (negative: never).
+    /// Where no such moment exists, the one missed by the fewest steps, if by no more than
+    /// this many, is chased rather than given up for a later window. Default 3 (negative:
+    /// never).
     pub near_miss: f64,
-    /// While the human moves with the object where some grasp's standard retreat clears the
-    /// hand, in a clear window that ends within this many action steps, and the plan would
-    /// stop nobody inside it: the gripper steps straight towards the object (at most 0.06 m a
-    /// step) to stop the human there, rather than let the object move on to where no retreat
-    /// may clear or the arm must chase it (0: off).
+    /// The lunge: while the human moves in a clear window ending within this many action steps
+    /// that the plan would not stop them in, the gripper steps straight at the object (at most
+    /// 0.06 m a step) to stop them there. Default 30 (0: off).
     pub lunge_steps: usize,
-    /// How far beyond the human's stop distance the gripper tip may be for a lunge (metres).
+    /// How far beyond the human's stop distance the tip may be for a lunge, metres. Default
+    /// 0.45. Larger lunges from further away.
     pub lunge_reach: f64,
-    /// While the human moves, grasps whose standard retreat clears the hand by this much more
-    /// than `retreat_margin` come first among those whose retreat clears (0: off).
+    /// While the human moves, grasps whose retreat clears the hand by this much more than
+    /// `retreat_margin` come first, metres. Default 0.005 (0: off).
     pub robust_margin: f64,
-    /// At the end of a final approach that brought the gripper no nearer the grasp than the
-    /// last one (it pushes the object ahead of it), close where the gripper is within this
-    /// (metres) behind the grasp and otherwise within the tolerance (0: never).
+    /// A final approach that ends no nearer the grasp than the last one (pushing the object
+    /// ahead) closes where it is if within this behind the grasp, metres. Default 0.015 (0:
+    /// never).
     pub stall_close: f64,
     /// Before the plan's end, close where the gripper is within this share of the grasp
-    /// tolerance (0: only at the plan's end).
+    /// tolerance. Default 0.5 (0: only at the plan's end).
     pub early_close: f64,
-    /// While the human moves (foresighted variants), the optimiser keeps each waypoint off the
-    /// hand and object where they will be when the arm passes it, not only where they will be
-    /// at the moment aimed at (false: the latter throughout).
+    /// While the human moves, CHOMP keeps each waypoint off the hand and object where they will
+    /// be as the arm passes it, not only at the moment aimed at. Default true.
     pub timed_obstacles: bool,
-    /// While it lunges, the gripper turns about its tip towards the grasp it will likely take
-    /// once the human stops, by at most this per step (radians; 0: the lunge only translates),
-    /// and only while the tip is more than `lunge_turn_until` (metres) beyond the stop
-    /// distance: a lunge that keeps the gripper's orientation leaves it to turn after the stop.
+    /// While lunging, the gripper turns about its tip towards the likely grasp by at most this
+    /// per step, radians. Default 0.15 (0: the lunge only translates).
     pub lunge_turn: f64,
-    /// Metres beyond the stop distance where the lunge's turn ends (see `lunge_turn`).
+    /// Metres beyond the stop distance where the lunge's turn ends. Default 0.1.
     pub lunge_turn_until: f64,
-    /// A grasp's stand-off is a goal only where the straight final approach from it onto the
-    /// grasp can be followed (false: the stand-off's IK alone).
+    /// A stand-off is a goal only where the straight final approach from it onto the grasp can
+    /// be followed (stepwise IK). Default true (false: the stand-off's IK alone).
     pub reach_check: bool,
+    /// The optimiser's settings (not overridable by `--planner-params`).
     #[serde(skip)]
     pub chomp: ChompParams,
+    /// The landmark detector's settings (not overridable by `--planner-params`).
     #[serde(skip)]
     pub landmarks: LandmarkParams,
 }
