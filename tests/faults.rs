@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use common::procs::{
     assert_complete, coordinator, create_campaign, spawn_logged, status, wait_exit, wait_for, worker,
+    worker_args,
 };
 use common::{fails, h2r, json};
 
@@ -166,24 +167,9 @@ fn a_worker_stopped_past_its_lease_gets_its_late_upload_answered_duplicate() {
     let (_c, addr) = coordinator(&data, "127.0.0.1:0", &token);
     // One unit of 8 expert episodes: a few seconds on one thread, time to stop its worker.
     create_campaign(&addr, &token, "late", "0..8", 8, "landmark");
-    let args = |scratch: &str| {
-        [
-            "worker",
-            "--coordinator",
-            &addr,
-            "--threads",
-            "1",
-            "--exit-when-drained",
-            "--token-file",
-            token.to_str().unwrap(),
-            "--scratch",
-            scratch,
-        ]
-        .map(String::from)
-    };
-    let a1 = args(dir.path().join("s1").to_str().unwrap());
+    let s1 = dir.path().join("s1");
     let log = dir.path().join("w1.log");
-    let mut w1 = spawn_logged(&a1.iter().map(String::as_str).collect::<Vec<_>>(), &log);
+    let mut w1 = spawn_logged(&worker_args(&addr, &token, &s1), &log);
     wait_for("a lease", Duration::from_secs(30), || {
         status(&addr, &token)["campaigns"][0]["units"]["leased"].as_u64().unwrap() > 0
     });

@@ -51,8 +51,9 @@ pub fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
     (p, addr)
 }
 
-pub fn worker(addr: &str, token: &Path, scratch: &Path) -> Proc {
-    spawn(&[
+/// The arguments of a one-thread worker that leaves once the coordinator runs dry.
+pub fn worker_args<'a>(addr: &'a str, token: &'a Path, scratch: &'a Path) -> [&'a str; 10] {
+    [
         "worker",
         "--coordinator",
         addr,
@@ -63,7 +64,11 @@ pub fn worker(addr: &str, token: &Path, scratch: &Path) -> Proc {
         token.to_str().unwrap(),
         "--scratch",
         scratch.to_str().unwrap(),
-    ])
+    ]
+}
+
+pub fn worker(addr: &str, token: &Path, scratch: &Path) -> Proc {
+    spawn(&worker_args(addr, token, scratch))
 }
 
 pub fn status(addr: &str, token: &Path) -> serde_json::Value {
