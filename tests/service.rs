@@ -381,5 +381,9 @@ fn tls_coordinator_talks_only_tls() {
     assert!(s["campaigns"].as_array().unwrap().is_empty());
     let err = fails(&["status", "--coordinator", &https]);
     assert!(err.contains("--tls-ca"), "{err}");
-    fails(&["status", "--coordinator", &format!("http://127.0.0.1:{port}")]);
+    // A plain-HTTP client is told what is likely wrong; a worker without the CA fails at once.
+    let err = fails(&["status", "--coordinator", &format!("http://127.0.0.1:{port}")]);
+    assert!(err.contains("serving TLS"), "{err}");
+    let err = fails(&["worker", "--coordinator", &https, "--threads", "1"]);
+    assert!(err.contains("https needs --tls-ca"), "{err}");
 }

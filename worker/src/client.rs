@@ -67,15 +67,23 @@ impl Target {
     }
 }
 
-/// A gRPC error's message, with a hint where it is the sign of a protocol mismatch: a plain
-/// `http://` client talking to a TLS coordinator sees only "h2 protocol error".
+/// A gRPC error's message with its causes, and a hint where they are the sign of a protocol
+/// mismatch: a plain `http://` client talking to a TLS coordinator sees only a transport error
+/// ("h2 protocol error" underneath).
 pub fn explain(s: &Status) -> String {
-    let m = s.message();
-    if m.contains("h2 protocol error") || m.contains("frame with invalid size") {
-        format!("{m} (is the coordinator serving TLS? then use https://HOST:PORT with --tls-ca)")
-    } else {
-        m.to_string()
+    let mut m = s.message().to_string();
+    let mut cause = std::error::Error::source(s);
+    while let Some(c) = cause {
+        let c_text = c.to_string();
+        if !m.ends_with(&c_text) {
+            m = format!("{m}: {c_text}");
+        }
+        cause = c.source();
     }
+    if m.starts_with("transport error") || m.contains("h2 protocol error") {
+        m.push_str(" (is the coordinator serving TLS? then use https://HOST:PORT with --tls-ca)");
+    }
+    m
 }
 
 async fn channel(t: &Target) -> Result<Channel, String> {
