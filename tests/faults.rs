@@ -10,8 +10,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use common::procs::{
-    assert_complete, coordinator, create_campaign, spawn_logged, status, wait_exit, wait_for, worker,
-    worker_args,
+    assert_complete, coordinator, coordinator_with_lease, create_campaign, spawn_logged, status, wait_exit,
+    wait_for, worker, worker_args,
 };
 use common::{fails, h2r, json};
 
@@ -231,7 +231,9 @@ fn a_full_data_disk_parks_no_unit_and_the_campaign_finishes_once_space_is_freed(
         return;
     };
     let (data, token) = (fs.0.join("data"), token(dir.path()));
-    let (_c, addr) = coordinator(&data, "127.0.0.1:0", &token);
+    // 8 s leases, heartbeaten every 2 s: a lease expires only where heartbeats stopped, not
+    // because a loaded machine delayed one.
+    let (_c, addr) = coordinator_with_lease(&data, "127.0.0.1:0", &token, 8);
     create_campaign(&addr, &token, "full", "0..8", 2, "scripted");
     let filler = fill(&fs.0);
     // Three workers for four units: two end up holding a shard in upload and the next one
@@ -246,7 +248,8 @@ fn a_full_data_disk_parks_no_unit_and_the_campaign_finishes_once_space_is_freed(
             w.contains("ENOSPC") && w.contains("receiving the shard")
         })
     });
-    std::thread::sleep(Duration::from_secs(5));
+    // Longer than a lease: an unheartbeaten unit would have expired by now.
+    std::thread::sleep(Duration::from_secs(12));
     let s = status(&addr, &token);
     let c0 = &s["campaigns"][0];
     assert_eq!(c0["seeds"]["parked"], 0, "{s}");

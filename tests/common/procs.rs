@@ -28,8 +28,15 @@ pub fn spawn(args: &[&str]) -> Proc {
     )
 }
 
-/// Starts a coordinator on `listen` and returns it with the address it printed.
+/// Starts a coordinator on `listen` with 2 s leases (expiries come fast) and returns it with
+/// the address it printed.
 pub fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
+    coordinator_with_lease(data, listen, token, 2)
+}
+
+/// `coordinator` with leases of `seconds`.
+pub fn coordinator_with_lease(data: &Path, listen: &str, token: &Path, seconds: u32) -> (Proc, String) {
+    let seconds = seconds.to_string();
     let mut p = spawn(&[
         "coordinator",
         "--listen",
@@ -37,7 +44,7 @@ pub fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
         "--data",
         data.to_str().unwrap(),
         "--lease-seconds",
-        "2",
+        &seconds,
         "--token-file",
         token.to_str().unwrap(),
     ]);
