@@ -172,10 +172,6 @@ impl Worker for Service {
         // The file name is the coordinator's own; nothing from the client becomes a path.
         let path = incoming.join(format!("{}-{:016x}.partial", h.lease_id, rand::random::<u64>()));
         let result = self.receive(&mut stream, &h, &path).await;
-        if let Err(e) = &result {
-            self.book.storage_failed(e);
-        }
-        let result = result.map_err(status_of);
         let out = match result {
             Ok(kept) => {
                 self.book.complete_received(&h.lease_id, &path, &h.sha256, kept).await.map_err(status_of)
@@ -228,12 +224,14 @@ impl Service {
         stream: &mut Streaming<pb::CompleteChunk>,
         h: &pb::CompleteHeader,
         path: &std::path::Path,
-    ) -> Result<Option<Vec<u8>>, BookError> {
+    ) -> Result<Option<Vec<u8>>, Status> {
+        // Not the sender's fault: RESOURCE_EXHAUSTED (ENOSPC) or UNAVAILABLE, and in `status`.
         let io = |e: std::io::Error| {
             let full = crate::book::is_disk_full(&e);
-            BookError::storage(&format!("receiving the shard into {}", path.display()), &e, full)
+            let e = BookError::storage(&format!("receiving the shard into {}", path.display()), &e, full);
+            self.book.storage_failed(&e);
+            status_of(e)
         };
-        let invalid = |m: String| BookError::Invalid(m);
         let file = std::fs::File::create(path).or_else(|e| {
             // `incoming/` removed under a running coordinator: made again.
             if e.kind() != std::io::ErrorKind::NotFound {
@@ -247,32 +245,25 @@ impl Service {
         let mut n = 0u64;
         let mut kept = (h.bytes < SMALL_SHARD_BYTES).then(|| Vec::with_capacity(h.bytes as usize));
         while let Some(chunk) = stream.next().await {
-            let chunk = chunk.map_err(|s| invalid(format!("the upload broke off: {}", s.message())))?;
-            match chunk.part {
+            match chunk?.part {
                 Some(pb::complete_chunk::Part::Data(d)) => {
                     n += d.len() as u64;
-                    if n > h.bytes {
-                        return Err(invalid(format!("more than the announced {} bytes", h.bytes)));
-                    }
+                    require(n <= h.bytes, format!("more than the announced {} bytes", h.bytes))?;
                     hasher.update(&d);
                     f.write_all(&d).map_err(io)?;
                     if let Some(k) = kept.as_mut() {
                         k.extend_from_slice(&d);
                     }
                 }
-                _ => return Err(invalid("only data chunks may follow the header".into())),
+                _ => return Err(Status::invalid_argument("only data chunks may follow the header")),
             }
         }
-        if n != h.bytes {
-            return Err(invalid(format!("received {n} bytes, the header announced {}", h.bytes)));
-        }
+        require(n == h.bytes, format!("received {n} bytes, the header announced {}", h.bytes))?;
         let got = hex::encode(hasher.finalize());
-        if got != h.sha256 {
-            return Err(invalid(format!(
-                "checksum mismatch: header {}, received bytes hash to {got}",
-                h.sha256
-            )));
-        }
+        require(
+            got == h.sha256,
+            format!("checksum mismatch: header {}, received bytes hash to {got}", h.sha256),
+        )?;
         // The book syncs it to disk, once it has checked what it holds.
         f.into_inner().map_err(|e| io(e.into_error()))?;
         Ok(kept)

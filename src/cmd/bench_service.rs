@@ -97,7 +97,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         let local = super::service::LocalCoordinator::start(dir.path().join("data"), false).await?;
         let url = local.url.clone();
         let mut admin = local.admin.clone();
-        let spec = |name: &str, end: u64, unit: u64| pb::CampaignSpec {
+        let spec = |name: &str, end: u64, unit: u64| h2r_storage::campaign::CampaignSpec {
             name: name.into(),
             preset: "t0".into(),
             planner: "idle".into(),
@@ -106,20 +106,12 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             seed_end: end,
             unit_size: unit,
         };
-        admin.create_campaign(pb::CreateCampaignRequest { spec: Some(spec("lease", a.units, 1)) }).await?;
+        let create = |s| pb::CreateCampaignRequest { spec: Some(h2r_coordinator::service::spec_to(&s)) };
+        let lease_spec = spec("lease", a.units, 1);
+        admin.create_campaign(create(lease_spec.clone())).await?;
         let scratch = dir.path().join("scratch");
         std::fs::create_dir_all(&scratch)?;
         // The workers' shards are made before the clock starts: this measures the coordinator.
-        let p = spec("lease", a.units, 1);
-        let lease_spec = h2r_storage::campaign::CampaignSpec {
-            name: p.name,
-            preset: p.preset,
-            planner: p.planner,
-            planner_params: p.planner_params,
-            seed_start: p.seed_start,
-            seed_end: p.seed_end,
-            unit_size: p.unit_size,
-        };
         let shards: Arc<Vec<(h2r_proto::Bytes, String)>> = Arc::new(
             (0..a.units).map(|s| tiny_shard(&scratch, &lease_spec, s)).collect::<anyhow::Result<_>>()?,
         );
@@ -174,9 +166,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         let cpu_ms_per_cycle = (cpu_seconds() - cpu_start) * 1e3 / a.units as f64;
         anyhow::ensure!(done.load(Ordering::Relaxed) == a.units, "every unit completed once");
         let t = Instant::now();
-        admin
-            .create_campaign(pb::CreateCampaignRequest { spec: Some(spec("million", 1_000_000, 32)) })
-            .await?;
+        admin.create_campaign(create(spec("million", 1_000_000, 32))).await?;
         let create_1m_campaign_ms = t.elapsed().as_secs_f64() * 1e3;
         let rep = LeaseBench {
             units: a.units,

@@ -275,22 +275,7 @@ pub fn campaign(c: Campaign) -> anyhow::Result<()> {
 
 async fn campaign_create(a: CreateArgs) -> anyhow::Result<()> {
     let range = crate::seeds::parse_range(&a.seeds)?;
-    h2r_sim::scene::Preset::by_name(&a.benchmark).with_context(|| format!("--benchmark {}", a.benchmark))?;
-    h2r_worker::policies::make_policy(&a.planner, &a.planner_params)
-        .map_err(|e| anyhow::anyhow!("--planner {} --planner-params {}: {e}", a.planner, a.planner_params))?;
-    // The check the coordinator applies: refused here with the same words.
-    h2r_storage::campaign::CampaignSpec {
-        name: a.name.clone(),
-        preset: a.benchmark.clone(),
-        planner: a.planner.clone(),
-        planner_params: a.planner_params.clone(),
-        seed_start: range.start,
-        seed_end: range.end,
-        unit_size: a.unit_size,
-    }
-    .validate()
-    .map_err(|e| anyhow::anyhow!("--name {}: {e}", a.name))?;
-    let spec = pb::CampaignSpec {
+    let spec = h2r_storage::campaign::CampaignSpec {
         name: a.name.clone(),
         preset: a.benchmark,
         planner: a.planner,
@@ -299,6 +284,10 @@ async fn campaign_create(a: CreateArgs) -> anyhow::Result<()> {
         seed_end: range.end,
         unit_size: a.unit_size,
     };
+    // The coordinator's own check (preset, seeds, planner and its parameters), refused here in
+    // its words before anything is sent.
+    spec.validate().map_err(|e| anyhow::anyhow!("campaign create {}: {e}", a.name))?;
+    let spec = h2r_coordinator::service::spec_to(&spec);
     let r = admin(&a.client)
         .await?
         .create_campaign(pb::CreateCampaignRequest { spec: Some(spec) })

@@ -44,29 +44,22 @@ pub struct WorkerReport {
 pub async fn run(cfg: WorkerConfig, stop: Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {
     // A configuration that cannot work is an error now, not a reason to retry forever.
     cfg.target.check().map_err(anyhow::Error::msg)?;
-    let made_scratch = !cfg.scratch.exists();
-    let own = cfg.scratch.join(format!("h2r-worker-{}-{:08x}", std::process::id(), rand_u32()));
-    std::fs::create_dir_all(&own).map_err(|e| anyhow::anyhow!("--scratch {}: {e}", own.display()))?;
+    let scratch = cfg.scratch.clone();
+    let made_scratch = !scratch.exists();
+    let bad = |e: std::io::Error| anyhow::anyhow!("--scratch {}: {e}", scratch.display());
+    std::fs::create_dir_all(&scratch).map_err(bad)?;
+    // A directory no one else has (`keep`: not removed recursively when dropped).
+    let own = tempfile::Builder::new().prefix("h2r-worker-").tempdir_in(&scratch).map_err(bad)?.keep();
     let cfg = WorkerConfig { scratch: own.clone(), ..cfg };
     let r = pull(&cfg, &stop).await;
-    let scratch = own.parent().unwrap_or(&own);
     // Only what this worker made goes: its own directory once empty (a shard that was never
     // accepted stays there, and is named), then the scratch directory if it made that too.
     if let Err(e) = std::fs::remove_dir(&own) {
         tracing::warn!("{}: not removed ({e}): it holds shards that were not accepted", own.display());
     } else if made_scratch {
-        let _ = std::fs::remove_dir(scratch);
+        let _ = std::fs::remove_dir(&scratch);
     }
     r
-}
-
-fn rand_u32() -> u32 {
-    use std::hash::{BuildHasher, Hasher};
-    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-    h.write_u128(
-        std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default().as_nanos(),
-    );
-    h.finish() as u32
 }
 
 async fn pull(cfg: &WorkerConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {

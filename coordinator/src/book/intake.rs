@@ -106,10 +106,7 @@ impl Committer {
                     lock(&self.ledger).restore_dirty(dirty);
                 }
                 for f in flushes {
-                    let _ = f.send(r.as_ref().map(|_| ()).map_err(|e| BookError::Storage {
-                        message: e.to_string(),
-                        full: matches!(e, BookError::Storage { full: true, .. }),
-                    }));
+                    let _ = f.send(r.as_ref().map(|_| ()).map_err(BookError::again));
                 }
                 for job in shards {
                     let mut one = vec![job];
@@ -118,10 +115,8 @@ impl Committer {
                         Err(e) => {
                             let e = self.stored_not(e, "the shard");
                             tracing::error!("intake commit failed: {e}");
-                            let full = matches!(e, BookError::Storage { full: true, .. });
                             for job in one {
-                                let message = e.to_string();
-                                let _ = job.reply.send(Err(BookError::Storage { message, full }));
+                                let _ = job.reply.send(Err(e.again()));
                             }
                         }
                     }
@@ -161,9 +156,7 @@ impl Committer {
             BookError::Db(d) => BookError::from_db(&format!("committing {what} to the index"), d),
             other => other,
         };
-        if let BookError::Storage { message, .. } = &e {
-            lock(&self.ledger).storage_error = Some((now_ms(), message.clone()));
-        }
+        super::note_storage_failure(&self.ledger, &e);
         e
     }
 

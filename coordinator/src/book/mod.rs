@@ -68,6 +68,13 @@ impl BookError {
         BookError::Storage { message, full }
     }
 
+    /// The same failure, as a storage failure, for one more receiver (`BookError` holds errors
+    /// that do not clone).
+    fn again(&self) -> BookError {
+        let full = matches!(self, BookError::Storage { full: true, .. });
+        BookError::Storage { message: self.to_string(), full }
+    }
+
     /// A database error, as a storage failure where SQLite says its disk is full.
     pub fn from_db(what: &str, e: sqlx::Error) -> BookError {
         let full = match &e {
@@ -217,15 +224,14 @@ impl Book {
         max_bytes: usize,
     ) -> Result<(Vec<(CampaignSpec, String)>, Option<i64>)> {
         let l = lock(&self.ledger);
-        let mut out = Vec::new();
-        let mut bytes = 0;
+        let (mut out, mut bytes, mut last) = (Vec::new(), 0, after);
         for (&id, c) in l.campaigns.range(after + 1..) {
             let size = c.spec.planner_params.len() + c.spec.name.len() + 64;
             if out.len() >= max || (!out.is_empty() && bytes + size > max_bytes) {
-                let last = l.campaigns.range(..id).next_back().map(|(&i, _)| i).unwrap_or(after);
                 return Ok((out, Some(last)));
             }
             bytes += size;
+            last = id;
             out.push((c.spec.clone(), state_name(c).into()));
         }
         Ok((out, None))
@@ -458,9 +464,7 @@ impl Book {
 
     /// Records a storage failure for `status`.
     pub fn storage_failed(&self, e: &BookError) {
-        if let BookError::Storage { message, .. } = e {
-            lock(&self.ledger).storage_error = Some((now_ms(), message.clone()));
-        }
+        note_storage_failure(&self.ledger, e);
     }
 
     pub async fn status(&self, campaign: Option<&str>) -> Result<Vec<CampaignStatus>> {
@@ -478,6 +482,13 @@ impl Book {
             return Err(BookError::NotFound(format!("no campaign named '{c}'")));
         }
         Ok(out)
+    }
+}
+
+/// Keeps a storage failure in the ledger, for `status` to report until a shard is stored.
+fn note_storage_failure(ledger: &Mutex<Ledger>, e: &BookError) {
+    if let BookError::Storage { message, .. } = e {
+        lock(ledger).storage_error = Some((now_ms(), message.clone()));
     }
 }
 

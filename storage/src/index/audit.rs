@@ -77,7 +77,7 @@ fn mcap_files(root: &Path) -> Result<Vec<PathBuf>> {
             files.push(e.into_path());
         }
     }
-    files.sort();
+    // (Depth first with each directory sorted by name: the paths come sorted.)
     Ok(files)
 }
 

@@ -5,7 +5,7 @@
 
 use std::fs::{File, TryLockError};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use super::{IndexError, Result};
 
@@ -16,7 +16,6 @@ pub const OWNER_FILE: &str = ".owner";
 #[derive(Debug)]
 pub struct DataLock {
     _dir: File,
-    path: PathBuf,
 }
 
 impl DataLock {
@@ -56,11 +55,7 @@ impl DataLock {
         if let Ok(mut f) = File::create(&owner) {
             let _ = writeln!(f, "{who}");
         }
-        Ok(DataLock { _dir: dir, path: data.to_path_buf() })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
+        Ok(DataLock { _dir: dir })
     }
 }
 
