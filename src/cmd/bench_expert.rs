@@ -191,7 +191,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         threads,
         &opts,
         &|| Expert::new(params.clone()),
-        &|e: &Expert, _| (e.plan_ms.clone(), e.closing_clearance),
+        &|e: &Expert, _| (e.diag.plan_ms.clone(), e.diag.closing_clearance),
         &|| {
             if let Some(b) = &bar {
                 b.inc(1);

@@ -35,7 +35,7 @@ impl Expert {
                     w
                 } else {
                     let k = step_at(t);
-                    match self.clear_at.get(k..).and_then(|rest| rest.iter().position(|c| *c)) {
+                    match self.state.clear_at.get(k..).and_then(|rest| rest.iter().position(|c| *c)) {
                         Some(0) | None => t,
                         Some(d) => (k + d) as f64 * STEP_DT,
                     }
@@ -62,15 +62,15 @@ impl Expert {
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         let ik = IkOptions { restarts: 0, ..Default::default() };
         let mut closest: Option<(f64, f64)> = None;
-        let found = (now + self.params.period..self.clear_at.len())
+        let found = (now + self.params.period..self.state.clear_at.len())
             .step_by(2)
-            .filter(|k| self.clear_at[*k])
+            .filter(|k| self.state.clear_at[*k])
             .find_map(|k| {
                 let t = k as f64 * STEP_DT;
                 let object = self.scripted_ahead(p, t);
-                let mut near: Vec<(f64, usize)> = (0..self.candidates.len())
-                    .filter(|i| !self.blocked.contains(i))
-                    .map(|i| (task_distance(&(object * self.candidates[i].pose), &ee), i))
+                let mut near: Vec<(f64, usize)> = (0..self.grasps.candidates.len())
+                    .filter(|i| !self.state.blocked.contains(i))
+                    .map(|i| (task_distance(&(object * self.grasps.candidates[i].pose), &ee), i))
                     .collect();
                 near.sort_by(|a, b| a.0.total_cmp(&b.0));
                 let reach = near
@@ -107,23 +107,23 @@ impl Expert {
         let end = p.scene.trajectory.duration();
         let stop = p.scene.preset.stop_distance;
         let offset = script_offset(p);
-        self.plan.iter().skip(self.cursor + 1).enumerate().find_map(|(k, w)| {
+        self.state.plan.iter().skip(self.state.cursor + 1).enumerate().find_map(|(k, w)| {
             let tau = (p.motion_time + (k + 1) as f64 * STEP_DT).min(end);
             let q: Joints = w[..7].try_into().expect("9-D waypoint");
             let mut object = p.scene.object_pose(tau);
             object.translation.vector += offset;
-            self.surface.within(&object, &tip_in_world(&q, p), stop).then_some(tau)
+            self.shapes.surface.within(&object, &tip_in_world(&q, p), stop).then_some(tau)
         })
     }
 
     /// Action steps left on the current plan after its cursor.
     pub(super) fn steps_left(&self) -> usize {
-        self.plan.len().saturating_sub(self.cursor + 1)
+        self.state.plan.len().saturating_sub(self.state.cursor + 1)
     }
 
     /// Motion time `t`, but no later than the first landmark after motion time `tau`.
     pub(super) fn capped_by_landmark(&self, tau: f64, t: f64) -> f64 {
-        next_after(&self.landmarks, tau).map_or(t, |l| l.min(t))
+        next_after(&self.state.landmarks, tau).map_or(t, |l| l.min(t))
     }
 
     /// The motion time at which following the current plan from its cursor ends, capped by the
@@ -151,13 +151,13 @@ impl Expert {
         for _ in 0..self.params.stop_refinements {
             let ts = match self.predicted_stop(p) {
                 Some(ts) => ts,
-                None if self.params.refine_to_arrival => match self.plan_end(p) {
+                None if self.params.ablations.refine_to_arrival => match self.plan_end(p) {
                     t if t > aimed + STEP_DT => t,
                     _ => break,
                 },
                 None => break,
             };
-            let unclear = self.clear_at.get(step_at(ts)).is_some_and(|c| !c);
+            let unclear = self.state.clear_at.get(step_at(ts)).is_some_and(|c| !c);
             if (ts - aimed).abs() <= STEP_DT || unclear {
                 break;
             }
@@ -178,11 +178,11 @@ impl Expert {
     /// holds motion time `tau` or comes next. Meeting it there stops the human inside the
     /// window; the object comes towards the waiting gripper.
     pub(super) fn window_end(&self, tau: f64) -> Option<f64> {
-        if self.params.window_margin == 0 || self.clear_at.last().is_none_or(|c| *c) {
+        if self.params.window_margin == 0 || self.state.clear_at.last().is_none_or(|c| *c) {
             return None;
         }
         let now = step_at(tau);
-        let a = now + self.clear_at.get(now..)?.iter().position(|c| *c)?;
+        let a = now + self.state.clear_at.get(now..)?.iter().position(|c| *c)?;
         let b = a + self.clear_run(a) - 1;
         Some(b.saturating_sub(self.params.window_margin).max(a).max(now) as f64 * STEP_DT)
     }
@@ -190,6 +190,6 @@ impl Expert {
     /// How many action steps of the scripted motion, from step `k` on, are clear (some
     /// candidate's standard retreat clears the hand there).
     pub(super) fn clear_run(&self, k: usize) -> usize {
-        self.clear_at.get(k..).map_or(0, |c| c.iter().take_while(|c| **c).count())
+        self.state.clear_at.get(k..).map_or(0, |c| c.iter().take_while(|c| **c).count())
     }
 }

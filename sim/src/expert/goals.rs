@@ -17,8 +17,8 @@ impl Expert {
     /// Already on the approach of the current grasp (between the stand-off and the grasp,
     /// aligned with it): only the straight final approach is left to plan.
     pub(super) fn on_approach(&self, ee: &Pose, target: &Pose) -> Option<usize> {
-        let g = self.grasp.filter(|g| !self.blocked.contains(g))?;
-        let grasp = target * self.candidates[g].pose;
+        let g = self.state.grasp.filter(|g| !self.state.blocked.contains(g))?;
+        let grasp = target * self.grasps.candidates[g].pose;
         let local = grasp.inverse() * nalgebra::Point3::from(ee.translation.vector);
         let lateral = (local.x * local.x + local.y * local.y).sqrt();
         let aligned = grasp.rotation.angle_to(&ee.rotation) < 0.3;
@@ -28,7 +28,7 @@ impl Expert {
     /// `panda_hand` in the robot base frame `back` metres behind candidate `i` along its
     /// approach axis, with the object at `object` (0: the grasp itself).
     pub(super) fn behind_grasp(&self, p: &Privileged, object: &Pose, i: usize, back: f64) -> Pose {
-        p.base.inverse() * (object * self.candidates[i].pose * Pose::translation(0.0, 0.0, -back))
+        p.base.inverse() * (object * self.grasps.candidates[i].pose * Pose::translation(0.0, 0.0, -back))
     }
 
     /// The straight approach from the current configuration onto grasp `g`.
@@ -65,16 +65,16 @@ impl Expert {
                 v
             })
             .collect();
-        self.plan = resample(&full, self.params.step_length);
-        self.cursor = 0;
-        self.grasp = Some(grasp);
+        self.state.plan = resample(&full, self.params.step_length);
+        self.state.cursor = 0;
+        self.state.grasp = Some(grasp);
     }
 
     pub(super) fn plan(&mut self, q: &Joints, p: &Privileged, target: &Pose, hold_off: bool) -> Planned {
         self.draw_on_reserve(p, target);
         let ee = p.base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
         if !hold_off && let Some(g) = self.on_approach(&ee, target) {
-            let grasp = target * self.candidates[g].pose;
+            let grasp = target * self.grasps.candidates[g].pose;
             let back = -(grasp.inverse() * nalgebra::Point3::from(ee.translation.vector)).z;
             let path = self.approach_path(q, p, target, g, back.max(0.0));
             if path.len() > 1 {
@@ -83,17 +83,17 @@ impl Expert {
             }
             // Not one step of the approach is reachable: without this, the arm would stand
             // here, replanning the same approach, until the episode times out.
-            self.blocked.push(g);
+            self.state.blocked.push(g);
         }
         let back = self.params.standoff + if hold_off { self.params.hold_off } else { 0.0 };
         // Grasps nearest the end effector first (translation + 0.25 x rotation angle), with a
         // small preference for approaching from the goal's side, so that the standard retreat
         // pulls the object out along the approach rather than across the human hand.
         let to_goal = (p.goal.coords - target.translation.vector).normalize();
-        let mut order: Vec<(f64, usize)> = (0..self.candidates.len())
-            .filter(|i| !self.blocked.contains(i))
+        let mut order: Vec<(f64, usize)> = (0..self.grasps.candidates.len())
+            .filter(|i| !self.state.blocked.contains(i))
             .map(|i| {
-                let g = target * self.candidates[i].pose;
+                let g = target * self.grasps.candidates[i].pose;
                 let approach = g.rotation * nalgebra::Vector3::z();
                 let d =
                     task_distance(&g, &ee) + self.params.retreat_preference * (1.0 + approach.dot(&to_goal));
@@ -109,16 +109,21 @@ impl Expert {
         // object turns in the fingers); if none does, those that stay off it longest.
         // Clearances and IK are computed on demand and kept across the passes; the two
         // orientations of a grasp (candidates 2k and 2k + 1) share their clearance.
-        let mut clearance: Vec<Option<f64>> = vec![None; self.candidates.len() / 2];
+        let mut clearance: Vec<Option<f64>> = vec![None; self.grasps.candidates.len() / 2];
         let mut clear_of = |i: usize| {
             *clearance[i / 2]
-                .get_or_insert_with(|| self.retreat_clearance(&self.candidates[i], target, &p.goal))
+                .get_or_insert_with(|| self.retreat_clearance(&self.grasps.candidates[i], target, &p.goal))
         };
-        let mut robust: Vec<Option<bool>> = vec![None; self.candidates.len() / 2];
+        let mut robust: Vec<Option<bool>> = vec![None; self.grasps.candidates.len() / 2];
         let check = self.params.retreat_check;
         let mut robust_of = |i: usize| {
             *robust[i / 2].get_or_insert_with(|| {
-                self.retreat_clearance_of(&self.candidates[i], target, &p.goal, &self.robust_caps) >= check
+                self.retreat_clearance_of(
+                    &self.grasps.candidates[i],
+                    target,
+                    &p.goal,
+                    &self.shapes.robust_caps,
+                ) >= check
             })
         };
         let mut ik: Vec<Option<Option<(Joints, f64)>>> = vec![None; order.len()];
@@ -166,7 +171,7 @@ impl Expert {
         let obstacles = self.timed_obstacles(q, &configs[0], p, target);
         let r = optimise_among(q, &configs, 0, &obstacles, &self.params.chomp);
         let grasp = goals[r.goal].1;
-        self.goal_q = Some(goals[r.goal].0);
+        self.state.goal_q = Some(goals[r.goal].0);
         // The stand-off approach: straight along the approach axis onto the grasp (not while
         // holding off: the path ends further back).
         let mut path = r.path;
@@ -195,14 +200,14 @@ impl Expert {
         back: f64,
         hold_off: bool,
     ) -> Option<(Joints, f64)> {
-        let current = self.grasp == Some(i);
+        let current = self.state.grasp == Some(i);
         let solve = |back: f64, seed: &Joints, restarts: usize| {
             let pre = self.behind_grasp(p, target, i, back);
             let s = robot::solve_ik(&pre, seed, &IkOptions { restarts, ..Default::default() });
             (s.converged && self.table_clear(&s.q, p) && self.approach_reaches(&s.q, p, target, i, back))
                 .then_some((s.q, back))
         };
-        let previous = self.goal_q.filter(|_| current);
+        let previous = self.state.goal_q.filter(|_| current);
         previous.and_then(|g| solve(back, &g, 0)).or_else(|| solve(back, q, 2)).or_else(|| {
             (current && !hold_off).then(|| solve(back / 2.0, &previous.unwrap_or(*q), 0)).flatten()
         })
@@ -213,7 +218,7 @@ impl Expert {
     /// stand-off in reach whose grasp is not is a dead end: the arm gets there, finds the
     /// approach blocked and plans again from there, at the edge of its reach.
     fn approach_reaches(&self, q: &Joints, p: &Privileged, target: &Pose, i: usize, back: f64) -> bool {
-        !self.params.reach_check
+        !self.params.ablations.reach_check
             || back <= 0.0
             || self.approach_path(q, p, target, i, back).len() == self.params.approach_steps.max(1) + 1
     }
@@ -239,7 +244,7 @@ impl Expert {
     ) -> Vec<Obstacles> {
         let shapes = ObstacleShapes::of(p);
         let at_target = self.obstacles(p, &shapes, target);
-        if !self.params.timed_obstacles || !self.params.variant.foresight() || at_rest(p) {
+        if !self.params.ablations.timed_obstacles || !self.params.variant.foresight() || at_rest(p) {
             return vec![at_target];
         }
         // The moment aimed at: where the script comes nearest the target.

@@ -27,7 +27,7 @@ impl Expert {
         }
         let tip = tip_in_world(q, p);
         let object = self.scripted_ahead(p, p.motion_time + STEP_DT);
-        let (nearest, d) = self.surface.nearest(&object, &tip)?;
+        let (nearest, d) = self.shapes.surface.nearest(&object, &tip)?;
         let stop = p.scene.preset.stop_distance;
         if d > stop + self.params.lunge_reach || d < 1e-6 {
             return None;
@@ -55,7 +55,7 @@ impl Expert {
         if let Some(t) = turned {
             hand = t;
         }
-        if grasps::touches(&self.open, &(object.inverse() * hand), &self.lunge_caps) {
+        if grasps::touches(&self.shapes.open, &(object.inverse() * hand), &self.shapes.lunge_caps) {
             return None;
         }
         // Last, as the dearest test (it follows the whole plan): no lunge where the plan
@@ -87,22 +87,24 @@ impl Expert {
     /// grasp has an IK.
     pub(super) fn lunge_turned(&self, q: &Joints, p: &Privileged, hand: &Pose, steps: usize) -> Option<Pose> {
         let object = self.scripted_ahead(p, p.motion_time + (steps + 1) as f64 * STEP_DT);
-        let mut near: Vec<(f64, usize)> = (0..self.candidates.len())
-            .filter(|i| !self.blocked.contains(i))
-            .map(|i| (task_distance(&(object * self.candidates[i].pose), hand), i))
+        let mut near: Vec<(f64, usize)> = (0..self.grasps.candidates.len())
+            .filter(|i| !self.state.blocked.contains(i))
+            .map(|i| (task_distance(&(object * self.grasps.candidates[i].pose), hand), i))
             .collect();
         near.sort_by(|a, b| a.0.total_cmp(&b.0));
         let check = self.params.retreat_check;
         let clearing = |caps: &[parry3d::shape::Capsule]| -> Vec<usize> {
             near.iter()
                 .map(|(_, i)| *i)
-                .filter(|i| self.retreat_clearance_of(&self.candidates[*i], &object, &p.goal, caps) >= check)
+                .filter(|i| {
+                    self.retreat_clearance_of(&self.grasps.candidates[*i], &object, &p.goal, caps) >= check
+                })
                 .take(6)
                 .collect()
         };
-        let mut pool = clearing(&self.robust_caps);
+        let mut pool = clearing(&self.shapes.robust_caps);
         if pool.is_empty() {
-            pool = clearing(&self.hand_caps);
+            pool = clearing(&self.shapes.hand_caps);
         }
         let ik = IkOptions { restarts: 0, ..Default::default() };
         let (_, g) = pool
@@ -112,7 +114,7 @@ impl Expert {
                 s.converged.then(|| (robot::joint_distance(q, &s.q), *i))
             })
             .min_by(|a, b| a.0.total_cmp(&b.0))?;
-        let want = (object * self.candidates[g].pose).rotation;
+        let want = (object * self.grasps.candidates[g].pose).rotation;
         let angle = hand.rotation.angle_to(&want);
         if angle < 1e-6 {
             return None;

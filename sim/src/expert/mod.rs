@@ -6,7 +6,7 @@
 //! Here: the expert's state and its `act` (close, lunge, keep away, replan, follow). Where
 //! a plan aims is in `aim`, the plan itself (grasp order, IK goals, obstacles, the final
 //! approach) in `goals`, whether a grasp's standard retreat clears the hand in `retreat`,
-//! the lunge in `lunge`, the parameters with their measured defaults in `params`.
+//! the lunge in `lunge`, the parameters in `params`, the state's parts in `state`.
 
 mod aim;
 mod chomp;
@@ -16,24 +16,25 @@ mod lunge;
 mod params;
 mod resample;
 mod retreat;
+mod state;
 
 pub use chomp::{ChompParams, ChompResult, Obstacles, optimise, optimise_among};
 pub use landmarks::{LandmarkParams, landmarks, next_after};
-pub use params::ExpertParams;
+pub use params::{Ablations, ExpertParams};
 pub use resample::resample;
+pub use state::Diagnostics;
+use state::{Candidate, GraspPool, HandShapes, PlanState};
 
-use std::sync::Arc;
 use std::time::Instant;
 
-use nalgebra::{Point3, Translation3, UnitQuaternion};
+use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
-use crate::grasps;
 use crate::hand::HandCapsule;
 use crate::math::Pose;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged};
 use crate::robot::{self, FINGER_MAX, Joints};
-use crate::scene::{Scene, SurfaceProximity};
+use crate::scene::Scene;
 
 /// The action period (HandoverSim holds each action for 0.13 s).
 const STEP_DT: f64 = 0.13;
@@ -132,16 +133,6 @@ fn near_pose(a: &Pose, b: &Pose, metres: f64) -> bool {
     (a.translation.vector - b.translation.vector).norm() <= metres && a.rotation.angle_to(&b.rotation) <= 0.1
 }
 
-/// A grasp the expert may aim at: a grasp of the set, or the same grasp turned half a turn
-/// about the approach axis (the parallel jaw is symmetric, the set keeps one of the two).
-#[derive(Clone)]
-struct Candidate {
-    /// `panda_hand` in the object frame.
-    pose: Pose,
-    /// The gripper closed on the object at this grasp (shared by the two orientations).
-    closed: Arc<parry3d::shape::Compound>,
-}
-
 /// The human hand's capsules (hand frame) and the object's surface points (object frame) that
 /// the optimiser's obstacles place.
 struct ObstacleShapes {
@@ -158,108 +149,43 @@ impl ObstacleShapes {
 /// The optimisation-based expert as a [`Policy`].
 pub struct Expert {
     pub params: ExpertParams,
-    /// Grasps clear of the human hand, each in both of its symmetric orientations; the hand
-    /// is rigid in the object frame, so this holds for the whole episode.
-    candidates: Vec<Candidate>,
-    /// The grasps clear of the hand that the quality and centre-of-mass filters left out (in
-    /// both orientations): drawn on once the human is at rest where no candidate's retreat
-    /// clears, or from the start where none clears anywhere along the motion
-    /// (`foresee_clear_windows`): a grasp that may twist out beats one whose retreat runs into
-    /// the hand.
-    reserve: Vec<Candidate>,
-    /// The reserve grasps whose retreat did not clear the hand either, once the human came to
-    /// rest: drawn on only where no candidate can be reached at all.
-    leftover: Vec<Candidate>,
-    /// The human hand's capsules in the object frame (rigid there), `retreat_margin` fatter.
-    hand_caps: Vec<parry3d::shape::Capsule>,
-    /// The same, `LUNGE_HAND_MARGIN` fatter again: what the open gripper keeps off in a lunge.
-    lunge_caps: Vec<parry3d::shape::Capsule>,
-    /// The hand's capsules `robust_margin` fatter than `hand_caps`: what the preferred
-    /// retreats clear.
-    robust_caps: Vec<parry3d::shape::Capsule>,
-    /// The open gripper (the lunge moves it).
-    open: parry3d::shape::Compound,
-    /// The object's surface as the human's stop rule measures it.
-    surface: SurfaceProximity,
-    /// Per action step of the scripted motion: whether some candidate's standard retreat
-    /// would clear the hand if the object were grasped there.
-    clear_at: Vec<bool>,
-    landmarks: Vec<f64>,
-    /// The resampled path being followed, and where along it the arm was last sent.
-    plan: Vec<[f64; 9]>,
-    cursor: usize,
-    grasp: Option<usize>,
-    /// The object pose the current plan was made for.
-    planned_for: Option<Pose>,
-    /// The configuration the last optimised plan was made towards (its grasp's stand-off).
-    goal_q: Option<Joints>,
-    /// Grasps whose straight final approach could not be followed from where the arm stood
-    /// (IK fails along it): the optimisation leaves them out for the rest of the episode.
-    blocked: Vec<usize>,
-    last_plan_step: Option<u32>,
-    planned_once: bool,
-    /// Wall time of every optimised plan (the target's intercept search, goal-set CHOMP and
-    /// its refinements towards the predicted stop), milliseconds.
-    pub plan_ms: Vec<f64>,
-    /// Where the gripper stood behind the grasp along its approach axis when the last plan
-    /// ran out short of it (the grasp, metres).
-    short_of: Option<(usize, f64)>,
-    /// Plans that found no reachable goal (diagnostics).
-    pub failed_plans: usize,
-    /// At the close: how far the chosen grasp's standard retreat clears the hand, with the
-    /// object where it is (diagnostics; `retreat_check` means all the way).
-    pub closing_clearance: Option<f64>,
+    grasps: GraspPool,
+    shapes: HandShapes,
+    state: PlanState,
+    pub diag: Diagnostics,
 }
 
 impl Expert {
     pub fn new(params: ExpertParams) -> Expert {
         Expert {
             params,
-            candidates: Vec::new(),
-            reserve: Vec::new(),
-            leftover: Vec::new(),
-            hand_caps: Vec::new(),
-            lunge_caps: Vec::new(),
-            robust_caps: Vec::new(),
-            open: robot::gripper_compound(FINGER_MAX),
-            surface: SurfaceProximity::default(),
-            clear_at: Vec::new(),
-            landmarks: Vec::new(),
-            plan: Vec::new(),
-            cursor: 0,
-            grasp: None,
-            planned_for: None,
-            goal_q: None,
-            blocked: Vec::new(),
-            last_plan_step: None,
-            planned_once: false,
-            short_of: None,
-            plan_ms: Vec::new(),
-            failed_plans: 0,
-            closing_clearance: None,
+            grasps: GraspPool::default(),
+            shapes: HandShapes::empty(),
+            state: PlanState::default(),
+            diag: Diagnostics::default(),
         }
     }
 
     /// Plans afresh at the next `act`, from wherever the robot then is: a teacher labelling the
     /// states another policy drives into (DAgger) must not follow a plan made from elsewhere.
     pub fn replan_next(&mut self) {
-        self.last_plan_step = None;
+        self.state.last_plan_step = None;
     }
 
     /// The resampled path being followed (9-D waypoints).
     pub fn current_plan(&self) -> &[[f64; 9]] {
-        &self.plan
+        &self.state.plan
     }
 
     /// Per action step of the scripted motion: whether some candidate's standard retreat
     /// would clear the hand there (diagnostics; empty before the first `act`).
     pub fn clear_windows(&self) -> &[bool] {
-        &self.clear_at
+        &self.state.clear_at
     }
 
     /// The grasp the current plan ends on (`panda_hand` in the object frame).
     pub fn current_grasp(&self) -> Option<Pose> {
-        self.grasp.map(|g| self.candidates[g].pose)
+        self.state.grasp.map(|g| self.grasps.candidates[g].pose)
     }
 
     /// Whether to keep the gripper back from the object: the human stops for good where the
@@ -267,12 +193,12 @@ impl Expert {
     /// the hand there.
     fn holding_off(&self, p: &Privileged) -> bool {
         // Once the human is at rest the object stays where it is: waiting cannot help.
-        if at_rest(p) || self.params.hold_off <= 0.0 || self.clear_at.is_empty() {
+        if at_rest(p) || self.params.hold_off <= 0.0 || self.state.clear_at.is_empty() {
             return false;
         }
         let k = step_at(p.motion_time);
-        let end = (k + self.params.hold_off_steps + 1).min(self.clear_at.len());
-        k < end && !self.clear_at[k..end].iter().any(|c| *c)
+        let end = (k + self.params.hold_off_steps + 1).min(self.state.clear_at.len());
+        k < end && !self.state.clear_at[k..end].iter().any(|c| *c)
     }
 }
 
@@ -286,60 +212,10 @@ impl Policy for Expert {
     }
 
     fn reset(&mut self, scene: &Scene) {
-        let grasps = &scene.grasps;
-        // Grasps clear of the hand (with the margin if any are, else touching-clear), and of
-        // those the better half by quality: a grasp far from the centre of mass of a long
-        // object twists out of the fingers.
-        let hand = scene.hand.capsules_in_object();
-        let mut clear = grasps.clear_of_hand(&hand, self.params.hand_margin);
-        if clear.is_empty() {
-            clear = grasps.clear_of_hand(&hand, 0.0);
-        }
-        let all_clear = clear.clone();
-        let keep = clear.len().div_ceil(2).max(clear.len().min(10));
-        clear.truncate(keep);
-        // A long object held far from its centre of mass twists out of the pads: keep the
-        // grasps whose closing line passes near it (at least the ten nearest).
-        let com = |i: &usize| grasps.grasps[*i].com_distance();
-        let near: Vec<usize> =
-            clear.iter().copied().filter(|i| com(i) <= self.params.max_com_distance).collect();
-        let chosen = if near.len() >= 10 {
-            near
-        } else {
-            clear.sort_by(|a, b| com(a).total_cmp(&com(b)));
-            clear.truncate(10);
-            clear
-        };
-        let flip = Pose::from_parts(
-            Translation3::identity(),
-            UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI),
-        );
-        let both_ways = |i: &usize| {
-            let g = &grasps.grasps[*i];
-            let closed = Arc::new(robot::gripper_compound((g.width / 2.0).min(FINGER_MAX)));
-            [Candidate { pose: g.pose, closed: closed.clone() }, Candidate { pose: g.pose * flip, closed }]
-        };
-        self.candidates = chosen.iter().flat_map(both_ways).collect();
-        self.reserve = all_clear.iter().filter(|i| !chosen.contains(i)).flat_map(both_ways).collect();
-        self.leftover.clear();
-        self.hand_caps = grasps::inflated(&hand, self.params.retreat_margin);
-        self.lunge_caps = grasps::inflated(&hand, self.params.retreat_margin + LUNGE_HAND_MARGIN);
-        self.robust_caps = grasps::inflated(&hand, self.params.retreat_margin + self.params.robust_margin);
-        self.surface = SurfaceProximity::new(&scene.object);
-        self.clear_at.clear();
-        self.landmarks = landmarks(&scene.trajectory, &self.params.landmarks);
-        self.plan.clear();
-        self.cursor = 0;
-        self.grasp = None;
-        self.planned_for = None;
-        self.goal_q = None;
-        self.blocked.clear();
-        self.last_plan_step = None;
-        self.planned_once = false;
-        self.short_of = None;
-        self.plan_ms.clear();
-        self.failed_plans = 0;
-        self.closing_clearance = None;
+        self.grasps = GraspPool::for_scene(scene, &self.params);
+        self.shapes = HandShapes::for_scene(scene, &self.params);
+        self.state = PlanState::for_scene(scene, &self.params);
+        self.diag = Diagnostics::default();
         // Fit the robot's sphere model now (once per process) rather than inside a plan.
         robot::sphere_model();
     }
@@ -348,11 +224,11 @@ impl Policy for Expert {
     /// replan if due and follow the plan.
     fn act(&mut self, obs: &Observation) -> Action {
         let Some(p) = &obs.privileged else { return Action::hold() };
-        if self.clear_at.is_empty() && self.params.variant.foresight() {
+        if self.state.clear_at.is_empty() && self.params.variant.foresight() {
             self.foresee_clear_windows(p);
         }
         let q: Joints = obs.joints[..7].try_into().expect("7 arm joints");
-        let exhausted = self.cursor + 1 >= self.plan.len();
+        let exhausted = self.state.cursor + 1 >= self.state.plan.len();
         if let Some(close) = self.close_on_grasp(obs, p, exhausted) {
             return close;
         }
@@ -375,10 +251,10 @@ impl Expert {
     /// (Before the plan's end too: the last waypoints of a final approach that is already on
     /// the grasp only wait for the arm to settle.)
     fn close_on_grasp(&mut self, obs: &Observation, p: &Privileged, exhausted: bool) -> Option<Action> {
-        let g = self.grasp.filter(|_| exhausted || self.params.early_close > 0.0)?;
+        let g = self.state.grasp.filter(|_| exhausted || self.params.early_close > 0.0)?;
         // The hand in the frame of the grasp on the object as it is now: close only with
         // the contacts between the pads (tight along the approach axis).
-        let grasp = p.object_pose * self.candidates[g].pose;
+        let grasp = p.object_pose * self.grasps.candidates[g].pose;
         let e = grasp.inverse() * nalgebra::Point3::from(obs.ee_pose.translation.vector);
         let lateral = (e.x * e.x + e.y * e.y).sqrt();
         let dr = grasp.rotation.angle_to(&obs.ee_pose.rotation);
@@ -393,9 +269,9 @@ impl Expert {
             && exhausted
             && e.z < 0.0
             && e.z > -self.params.stall_close
-            && self.short_of.is_some_and(|(s, z)| s == g && e.z < z + 0.002);
+            && self.state.short_of.is_some_and(|(s, z)| s == g && e.z < z + 0.002);
         if exhausted {
-            self.short_of = Some((g, e.z));
+            self.state.short_of = Some((g, e.z));
         }
         let on_grasp = lateral < tp && dr < tr && (e.z.abs() < tp || stalled);
         // (`destination` closes where its one plan ends.)
@@ -403,7 +279,8 @@ impl Expert {
         if !(on_grasp || plan_over) {
             return None;
         }
-        self.closing_clearance = Some(self.retreat_clearance(&self.candidates[g], &p.object_pose, &p.goal));
+        self.diag.closing_clearance =
+            Some(self.retreat_clearance(&self.grasps.candidates[g], &p.object_pose, &p.goal));
         Some(Action { motion: Motion::Hold, close_gripper: true })
     }
 
@@ -415,7 +292,7 @@ impl Expert {
         }
         let tip = tip_in_world(q, p);
         let near = p.scene.preset.stop_distance + self.params.keep_away;
-        if !self.surface.within(&p.object_pose, &tip, near) {
+        if !self.shapes.surface.within(&p.object_pose, &tip, near) {
             return None;
         }
         self.replan_next();
@@ -427,14 +304,14 @@ impl Expert {
     /// current plan still holds (the human at rest and the object where it expects it) or,
     /// while the human moves, still meets the object where it was made for.
     fn replan_due(&self, obs: &Observation, p: &Privileged, exhausted: bool) -> bool {
-        if self.params.variant == Variant::Destination && self.planned_once {
+        if self.params.variant == Variant::Destination && self.state.planned_once {
             return false;
         }
         let period = self.params.variant.period(self.params.period);
         // A fresh optimisation from wherever the arm is would take another way.
         let holds = at_rest(p)
             && !exhausted
-            && self.planned_for.is_some_and(|f| near_pose(&f, &p.object_pose, self.params.keep_plan));
+            && self.state.planned_for.is_some_and(|f| near_pose(&f, &p.object_pose, self.params.keep_plan));
         // (Evaluated only when a periodic replan is due: it follows the whole plan.)
         let meets = || {
             self.params.keep_meeting > 0.0
@@ -442,13 +319,13 @@ impl Expert {
                 && !at_rest(p)
                 && !exhausted
                 && !self.holding_off(p)
-                && self.planned_for.is_some_and(|f| {
+                && self.state.planned_for.is_some_and(|f| {
                     self.predicted_stop(p).is_some_and(|ts| {
                         near_pose(&f, &self.scripted_ahead(p, ts), self.params.keep_meeting)
                     })
                 })
         };
-        match self.last_plan_step {
+        match self.state.last_plan_step {
             None => true,
             Some(_) if holds => false,
             Some(s) => {
@@ -475,22 +352,22 @@ impl Expert {
         {
             (planned, target) = self.refine_towards_stop(q, p, (planned, target), aimed);
         }
-        self.planned_for = (planned != Planned::Failed && !hold_off).then_some(target);
+        self.state.planned_for = (planned != Planned::Failed && !hold_off).then_some(target);
         if planned == Planned::Optimised {
-            self.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            self.diag.plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        self.last_plan_step = Some(obs.step);
-        self.planned_once |= planned != Planned::Failed;
-        self.failed_plans += usize::from(planned == Planned::Failed);
+        self.state.last_plan_step = Some(obs.step);
+        self.state.planned_once |= planned != Planned::Failed;
+        self.diag.failed_plans += usize::from(planned == Planned::Failed);
     }
 
     /// The plan's next waypoint, or hold at its end.
     fn follow(&mut self) -> Action {
-        if self.cursor + 1 >= self.plan.len() {
+        if self.state.cursor + 1 >= self.state.plan.len() {
             return Action::hold();
         }
-        self.cursor += 1;
-        let next: Joints = self.plan[self.cursor][..7].try_into().expect("9-D waypoint");
+        self.state.cursor += 1;
+        let next: Joints = self.state.plan[self.state.cursor][..7].try_into().expect("9-D waypoint");
         Action { motion: Motion::Joints(next), close_gripper: false }
     }
 }

@@ -6,8 +6,9 @@ use serde::{Deserialize, Serialize};
 use super::{ChompParams, LandmarkParams, Variant};
 
 /// The expert's parameters. Each field gives its meaning, unit and default, and what moving
-/// it does; `--planner-params` overrides any of them by name. A value of 0 (or `false`) that
-/// turns a mechanism off is kept for ablations.
+/// it does; `--planner-params` overrides any of them by name. Where a magnitude of 0 means
+/// "none" (no hold-off, no keep-away, no lunge), that is the mechanism's natural limit; the
+/// mechanisms that are only on or off are in [`Ablations`].
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct ExpertParams {
     /// Which planner: `landmark` (default), `dense`, `destination`, `dense-foresight`, `sparse`
@@ -76,9 +77,6 @@ pub struct ExpertParams {
     /// The foresighted variants aim at least P steps ahead, and further by this share of the
     /// action steps left on the current plan. Default 0.5 (0: P steps, as the paper states).
     pub reach_ahead: f64,
-    /// Within the stop refinements: a plan that would stop nobody is remade towards the
-    /// object's pose where it ends. Default true.
-    pub refine_to_arrival: bool,
     /// The foresighted variants aim at the earliest moment where some retreat clears the hand
     /// and the arm can reach a nearby grasp's stand-off by then: this many times the straight
     /// joint-space distance, in steps of L. Default 0.7 (0: off; below 1 the human stops
@@ -105,17 +103,15 @@ pub struct ExpertParams {
     /// Before the plan's end, close where the gripper is within this share of the grasp
     /// tolerance. Default 0.5 (0: only at the plan's end).
     pub early_close: f64,
-    /// While the human moves, CHOMP keeps each waypoint off the hand and object where they will
-    /// be as the arm passes it, not only at the moment aimed at. Default true.
-    pub timed_obstacles: bool,
     /// While lunging, the gripper turns about its tip towards the likely grasp by at most this
     /// per step, radians. Default 0.15 (0: the lunge only translates).
     pub lunge_turn: f64,
     /// Metres beyond the stop distance where the lunge's turn ends. Default 0.1.
     pub lunge_turn_until: f64,
-    /// A stand-off is a goal only where the straight final approach from it onto the grasp can
-    /// be followed (stepwise IK). Default true (false: the stand-off's IK alone).
-    pub reach_check: bool,
+    /// Mechanisms that can be switched off to measure what each one brings (by name in
+    /// `--planner-params` like the rest, e.g. `{"reach_check": false}`).
+    #[serde(flatten)]
+    pub ablations: Ablations,
     /// The optimiser's settings (not overridable by `--planner-params`).
     #[serde(skip)]
     pub chomp: ChompParams,
@@ -147,7 +143,6 @@ impl Default for ExpertParams {
             stop_refinements: 2,
             keep_meeting: 0.04,
             reach_ahead: 0.5,
-            refine_to_arrival: true,
             intercept: 0.7,
             near_miss: 3.0,
             lunge_steps: 30,
@@ -155,14 +150,36 @@ impl Default for ExpertParams {
             robust_margin: 0.005,
             stall_close: 0.015,
             early_close: 0.5,
-            timed_obstacles: true,
             lunge_turn: 0.15,
             lunge_turn_until: 0.1,
-            reach_check: true,
             hold_off: 0.12,
             hold_off_steps: 3,
+            ablations: Ablations::default(),
             chomp: ChompParams::default(),
             landmarks: LandmarkParams::default(),
         }
+    }
+}
+
+/// The expert's mechanisms that are either on or off. All are on by default; switching one
+/// off measures what it brings (the expert's tests do, one by one).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Ablations {
+    /// Within the stop refinements, a plan that would stop nobody is remade towards the
+    /// object's pose where it ends. Default true; off, such a plan is kept as it is.
+    pub refine_to_arrival: bool,
+    /// While the human moves, CHOMP keeps each waypoint off the hand and object where they
+    /// will be as the arm passes it. Default true; off, only where they are at the moment
+    /// aimed at.
+    pub timed_obstacles: bool,
+    /// A stand-off is a goal only where the straight final approach from it onto the grasp
+    /// can be followed (stepwise IK). Default true; off, the stand-off's IK alone decides, and
+    /// the arm may reach a stand-off whose approach it cannot follow.
+    pub reach_check: bool,
+}
+
+impl Default for Ablations {
+    fn default() -> Self {
+        Ablations { refine_to_arrival: true, timed_obstacles: true, reach_check: true }
     }
 }

@@ -19,19 +19,19 @@ impl Expert {
         let clear = |set: &[Candidate]| -> Vec<bool> {
             (0..n).map(|k| self.any_clear_in(set, &tr.object_pose(k as f64 * STEP_DT), &p.goal)).collect()
         };
-        let clear_at = clear(&self.candidates);
+        let clear_at = clear(&self.grasps.candidates);
         // (The candidates clear nowhere, so the reserve's steps are the union's. A reserve that
         // clears nowhere either waits for the human to come to rest.)
-        let reserve_clear = (!clear_at.iter().any(|c| *c) && !self.reserve.is_empty())
-            .then(|| clear(&self.reserve))
+        let reserve_clear = (!clear_at.iter().any(|c| *c) && !self.grasps.reserve.is_empty())
+            .then(|| clear(&self.grasps.reserve))
             .filter(|r| r.iter().any(|c| *c));
         match reserve_clear {
             Some(r) => {
-                self.clear_at = r;
-                let reserve = std::mem::take(&mut self.reserve);
-                self.candidates.extend(reserve);
+                self.state.clear_at = r;
+                let reserve = std::mem::take(&mut self.grasps.reserve);
+                self.grasps.candidates.extend(reserve);
             }
-            None => self.clear_at = clear_at,
+            None => self.state.clear_at = clear_at,
         }
     }
 
@@ -39,17 +39,17 @@ impl Expert {
     /// reserve grasps whose retreat does join the candidates (once: the object stays put); the
     /// others are kept aside for `draw_on_leftover`.
     pub(super) fn draw_on_reserve(&mut self, p: &Privileged, target: &Pose) {
-        if !at_rest(p) || self.reserve.is_empty() || self.any_retreat_clear(target, &p.goal) {
+        if !at_rest(p) || self.grasps.reserve.is_empty() || self.any_retreat_clear(target, &p.goal) {
             return;
         }
         let check = self.params.retreat_check;
-        let reserve = std::mem::take(&mut self.reserve);
+        let reserve = std::mem::take(&mut self.grasps.reserve);
         // Pairs of orientations stay together: candidates 2k and 2k + 1 share a grasp.
         for pair in reserve.chunks(2) {
             if self.retreat_clearance(&pair[0], target, &p.goal) >= check {
-                self.candidates.extend_from_slice(pair);
+                self.grasps.candidates.extend_from_slice(pair);
             } else {
-                self.leftover.extend_from_slice(pair);
+                self.grasps.leftover.extend_from_slice(pair);
             }
         }
     }
@@ -59,11 +59,12 @@ impl Expert {
     /// and a grasp that may twist out, or whose retreat may touch the hand, is still a chance.
     /// Returns whether any joined.
     pub(super) fn draw_on_leftover(&mut self, p: &Privileged) -> bool {
-        if !at_rest(p) || (self.reserve.is_empty() && self.leftover.is_empty()) {
+        if !at_rest(p) || (self.grasps.reserve.is_empty() && self.grasps.leftover.is_empty()) {
             return false;
         }
-        let (reserve, leftover) = (std::mem::take(&mut self.reserve), std::mem::take(&mut self.leftover));
-        self.candidates.extend(reserve.into_iter().chain(leftover));
+        let (reserve, leftover) =
+            (std::mem::take(&mut self.grasps.reserve), std::mem::take(&mut self.grasps.leftover));
+        self.grasps.candidates.extend(reserve.into_iter().chain(leftover));
         true
     }
 
@@ -71,7 +72,7 @@ impl Expert {
     /// carried towards the goal, goes before it touches the hand (`retreat_check` if it does
     /// not within that). Tested in the object frame, where the hand is rigid.
     pub(super) fn retreat_clearance(&self, c: &Candidate, object: &Pose, goal: &Point3<f64>) -> f64 {
-        self.retreat_clearance_of(c, object, goal, &self.hand_caps)
+        self.retreat_clearance_of(c, object, goal, &self.shapes.hand_caps)
     }
 
     /// `retreat_clearance` against the hand's capsules `caps`.
@@ -104,7 +105,7 @@ impl Expert {
 
     /// Whether any candidate's retreat clears the hand with the object at `object`.
     pub(super) fn any_retreat_clear(&self, object: &Pose, goal: &Point3<f64>) -> bool {
-        self.any_clear_in(&self.candidates, object, goal)
+        self.any_clear_in(&self.grasps.candidates, object, goal)
     }
 
     /// `any_retreat_clear` over the grasps `set` (pairs of orientations, as the candidates).

@@ -1,24 +1,26 @@
 //! The expert's tests: situations with a known right answer on synthesised scenes.
 
+use std::sync::Arc;
+
 use super::*;
 use crate::objects::ObjectSource;
 use crate::robot::{IkOptions, READY};
 use crate::scene::{Preset, synthesize};
-use nalgebra::Vector3;
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
 /// An expert aiming at one grasp (the hand frame at the object origin, fingers closed to
 /// 2 cm) with a human finger across the retreat `behind` metres behind the palm.
 fn clearance_with_finger_at(behind: f64) -> f64 {
     let mut e = Expert::new(ExpertParams::default());
     let c = Candidate { pose: Pose::identity(), closed: Arc::new(robot::gripper_compound(0.01)) };
-    e.candidates = vec![c.clone(), c];
+    e.grasps.candidates = vec![c.clone(), c];
     // A capsule along x, crossing the approach axis behind the hand.
     let a = Point3::new(-0.1, 0.0, -behind);
     let b = Point3::new(0.1, 0.0, -behind);
-    e.hand_caps =
+    e.shapes.hand_caps =
         vec![parry3d::shape::Capsule::new(crate::geometry::point(&a), crate::geometry::point(&b), 0.005)];
     // The goal straight behind: the retreat pulls the gripper along its -z.
-    e.retreat_clearance(&e.candidates[0], &Pose::identity(), &Point3::new(0.0, 0.0, -1.0))
+    e.retreat_clearance(&e.grasps.candidates[0], &Pose::identity(), &Point3::new(0.0, 0.0, -1.0))
 }
 
 #[test]
@@ -43,26 +45,26 @@ fn a_grasp_whose_approach_cannot_be_followed_is_given_up() {
     let q = robot::READY;
     let ee = robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
     let grasp = ee * Pose::translation(0.0, 0.0, 10.0);
-    let target = grasp * e.candidates[0].pose.inverse();
-    e.grasp = Some(0);
+    let target = grasp * e.grasps.candidates[0].pose.inverse();
+    e.state.grasp = Some(0);
     let p = privileged(&scene, 0.0, true);
     assert_eq!(e.approach_path(&q, &p, &target, 0, 10.0).len(), 1, "the approach is out of reach");
     // Without giving it up, every plan would be this same one-point approach.
     let first = e.plan(&q, &p, &target, false);
     assert_ne!(first, Planned::Approach);
-    assert_eq!(e.blocked, vec![0]);
+    assert_eq!(e.state.blocked, vec![0]);
     assert_ne!(e.plan(&q, &p, &target, false), Planned::Approach);
-    assert_eq!(e.blocked, vec![0], "blocked once");
+    assert_eq!(e.state.blocked, vec![0], "blocked once");
     // A new episode starts with every grasp available again.
     e.reset(&scene);
-    assert!(e.blocked.is_empty());
+    assert!(e.state.blocked.is_empty());
 }
 
 #[test]
 fn each_grasp_is_a_candidate_in_both_orientations() {
     let (_, e) = expert_on_a_scene();
-    assert!(e.candidates.len() >= 2 && e.candidates.len().is_multiple_of(2));
-    for pair in e.candidates.chunks(2) {
+    assert!(e.grasps.candidates.len() >= 2 && e.grasps.candidates.len().is_multiple_of(2));
+    for pair in e.grasps.candidates.chunks(2) {
         let (a, b) = (&pair[0].pose, &pair[1].pose);
         assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
         // Half a turn about the approach axis: same z, opposite closing direction.
@@ -116,29 +118,29 @@ fn at_rest_with_no_clear_retreat_the_reserve_grasps_whose_retreat_clears_join() 
     // In reserve: B, 30 cm aside (its retreat misses the finger), and A again.
     let b_pose = Pose::translation(aside.x * 0.3, aside.y * 0.3, aside.z * 0.3);
     let setup = |e: &mut Expert| {
-        e.candidates = vec![at(Pose::identity()), at(Pose::identity())];
-        e.reserve = vec![at(b_pose), at(b_pose), at(Pose::identity()), at(Pose::identity())];
-        e.hand_caps = vec![finger];
+        e.grasps.candidates = vec![at(Pose::identity()), at(Pose::identity())];
+        e.grasps.reserve = vec![at(b_pose), at(b_pose), at(Pose::identity()), at(Pose::identity())];
+        e.shapes.hand_caps = vec![finger];
     };
     setup(&mut e);
     let check = e.params.retreat_check;
-    assert!(e.retreat_clearance(&e.candidates[0], &target, &p.goal) < check);
-    assert!(e.retreat_clearance(&e.reserve[0], &target, &p.goal) >= check);
+    assert!(e.retreat_clearance(&e.grasps.candidates[0], &target, &p.goal) < check);
+    assert!(e.retreat_clearance(&e.grasps.reserve[0], &target, &p.goal) >= check);
     // While the human still moves the object may yet come to a clear pose: nothing joins.
     e.draw_on_reserve(&privileged(&scene, 1.0, false), &target);
-    assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
+    assert_eq!((e.grasps.candidates.len(), e.grasps.reserve.len()), (2, 4));
     // At rest: B joins in both orientations, A's second copy does not (it is kept aside);
     // the reserve is spent.
     e.draw_on_reserve(&p, &target);
-    assert_eq!(e.candidates.len(), 4);
-    assert!(e.candidates[2..].iter().all(|c| c.pose == b_pose));
-    assert!(e.reserve.is_empty());
-    assert!(e.leftover.len() == 2 && e.leftover.iter().all(|c| c.pose == Pose::identity()));
+    assert_eq!(e.grasps.candidates.len(), 4);
+    assert!(e.grasps.candidates[2..].iter().all(|c| c.pose == b_pose));
+    assert!(e.grasps.reserve.is_empty());
+    assert!(e.grasps.leftover.len() == 2 && e.grasps.leftover.iter().all(|c| c.pose == Pose::identity()));
     // Where a candidate's retreat already clears, the reserve stays out.
     setup(&mut e);
-    e.hand_caps.clear();
+    e.shapes.hand_caps.clear();
     e.draw_on_reserve(&p, &target);
-    assert_eq!((e.candidates.len(), e.reserve.len()), (2, 4));
+    assert_eq!((e.grasps.candidates.len(), e.grasps.reserve.len()), (2, 4));
 }
 
 #[test]
@@ -152,28 +154,28 @@ fn where_no_candidate_ever_clears_the_reserve_joins_from_the_start() {
     let fist = parry3d::shape::Capsule::new(crate::geometry::point(&lo), crate::geometry::point(&hi), 0.2);
     let b_pose = Pose::translation(1.0, 0.0, 0.0);
     let setup = |e: &mut Expert, reserve: Vec<Candidate>| {
-        e.candidates = vec![at(Pose::identity()), at(Pose::identity())];
-        e.reserve = reserve;
-        e.hand_caps = vec![fist];
-        e.clear_at.clear();
+        e.grasps.candidates = vec![at(Pose::identity()), at(Pose::identity())];
+        e.grasps.reserve = reserve;
+        e.shapes.hand_caps = vec![fist];
+        e.state.clear_at.clear();
     };
     let p = privileged(&scene, 0.0, false);
     setup(&mut e, vec![at(b_pose), at(b_pose)]);
     e.foresee_clear_windows(&p);
-    assert_eq!(e.candidates.len(), 4, "B joins");
-    assert!(e.reserve.is_empty());
-    assert!(!e.clear_at.is_empty() && e.clear_at.iter().all(|c| *c), "B clears all along");
+    assert_eq!(e.grasps.candidates.len(), 4, "B joins");
+    assert!(e.grasps.reserve.is_empty());
+    assert!(!e.state.clear_at.is_empty() && e.state.clear_at.iter().all(|c| *c), "B clears all along");
     // A reserve that clears nowhere either stays in reserve, and nothing is clear.
     setup(&mut e, vec![at(Pose::identity()), at(Pose::identity())]);
     e.foresee_clear_windows(&p);
-    assert_eq!((e.candidates.len(), e.reserve.len()), (2, 2));
-    assert!(e.clear_at.iter().all(|c| !*c));
+    assert_eq!((e.grasps.candidates.len(), e.grasps.reserve.len()), (2, 2));
+    assert!(e.state.clear_at.iter().all(|c| !*c));
     // Where a candidate clears somewhere, the reserve stays out.
     setup(&mut e, vec![at(b_pose), at(b_pose)]);
-    e.hand_caps.clear();
+    e.shapes.hand_caps.clear();
     e.foresee_clear_windows(&p);
-    assert_eq!((e.candidates.len(), e.reserve.len()), (2, 2));
-    assert!(e.clear_at.iter().all(|c| *c));
+    assert_eq!((e.grasps.candidates.len(), e.grasps.reserve.len()), (2, 2));
+    assert!(e.state.clear_at.iter().all(|c| *c));
 }
 
 #[test]
@@ -185,27 +187,27 @@ fn at_rest_with_no_candidate_in_reach_the_grasps_held_back_join() {
     // The scene's candidates reach the object from the arm's start.
     assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
     // Now held back, with the only candidate a grasp 10 m off the object, out of reach.
-    let held = std::mem::take(&mut e.candidates);
+    let held = std::mem::take(&mut e.grasps.candidates);
     let (n, closed) = (held.len(), held[0].closed.clone());
     let far = Candidate { pose: Pose::translation(10.0, 0.0, 0.0), closed };
     let setup = |e: &mut Expert| {
-        e.candidates = vec![far.clone(), far.clone()];
-        (e.reserve, e.leftover) = (held[..n / 2].to_vec(), held[n / 2..].to_vec());
-        (e.grasp, e.blocked) = (None, Vec::new());
+        e.grasps.candidates = vec![far.clone(), far.clone()];
+        (e.grasps.reserve, e.grasps.leftover) = (held[..n / 2].to_vec(), held[n / 2..].to_vec());
+        (e.state.grasp, e.state.blocked) = (None, Vec::new());
     };
     // While the human moves, the object may yet come within reach: nothing joins.
     setup(&mut e);
     let moving = on_the_base(&scene, 1.0, false);
     assert_eq!(e.plan(&q, &moving, &target, false), Planned::Failed);
-    assert_eq!((e.candidates.len(), e.reserve.len() + e.leftover.len()), (2, n));
+    assert_eq!((e.grasps.candidates.len(), e.grasps.reserve.len() + e.grasps.leftover.len()), (2, n));
     // At rest: the reserve and the leftovers join, and the plan ends on one of them.
     assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
-    assert_eq!(e.candidates.len(), 2 + n);
-    assert!(e.reserve.is_empty() && e.leftover.is_empty());
-    assert!(e.grasp.is_some_and(|g| g >= 2), "{:?}", e.grasp);
+    assert_eq!(e.grasps.candidates.len(), 2 + n);
+    assert!(e.grasps.reserve.is_empty() && e.grasps.leftover.is_empty());
+    assert!(e.state.grasp.is_some_and(|g| g >= 2), "{:?}", e.state.grasp);
     // With nothing held back, a plan with no goal in reach still fails.
-    e.candidates.truncate(2);
-    e.grasp = None;
+    e.grasps.candidates.truncate(2);
+    e.state.grasp = None;
     assert_eq!(e.plan(&q, &p, &target, false), Planned::Failed);
 }
 
@@ -239,11 +241,11 @@ fn reach_along(base: &Pose, grasp_at: impl Fn(f64) -> Pose) -> f64 {
 /// back and no hand in the way.
 fn with_one_grasp(e: &mut Expert) {
     let c = Candidate { pose: Pose::identity(), closed: Arc::new(robot::gripper_compound(0.01)) };
-    (e.candidates, e.reserve, e.leftover) = (vec![c.clone(), c], Vec::new(), Vec::new());
-    e.hand_caps.clear();
-    e.lunge_caps.clear();
-    e.robust_caps.clear();
-    e.blocked.clear();
+    (e.grasps.candidates, e.grasps.reserve, e.grasps.leftover) = (vec![c.clone(), c], Vec::new(), Vec::new());
+    e.shapes.hand_caps.clear();
+    e.shapes.lunge_caps.clear();
+    e.shapes.robust_caps.clear();
+    e.state.blocked.clear();
 }
 
 #[test]
@@ -264,8 +266,8 @@ fn the_grasp_being_approached_is_kept_where_only_its_stand_off_has_moved_out_of_
     assert!(!reaches(&(target * Pose::translation(0.0, 0.0, -standoff))).converged);
     let setup = |e: &mut Expert, current: bool| {
         with_one_grasp(e);
-        e.grasp = current.then_some(0);
-        e.goal_q = Some(goal.q);
+        e.state.grasp = current.then_some(0);
+        e.state.goal_q = Some(goal.q);
     };
     // Not the grasp being approached: no goal in reach, no plan.
     setup(&mut e, false);
@@ -274,12 +276,12 @@ fn the_grasp_being_approached_is_kept_where_only_its_stand_off_has_moved_out_of_
     // the straight approach ends on the grasp.
     setup(&mut e, true);
     assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
-    assert_eq!(e.grasp, Some(0));
+    assert_eq!(e.state.grasp, Some(0));
     let at = |q: &Joints| base * robot::fk_link(q, robot::Link::Hand, FINGER_MAX);
-    let aimed = at(&e.goal_q.unwrap());
+    let aimed = at(&e.state.goal_q.unwrap());
     let half = target * Pose::translation(0.0, 0.0, -standoff / 2.0);
     assert!((aimed.translation.vector - half.translation.vector).norm() < 1e-4, "{aimed:?}");
-    let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
+    let last: Joints = e.state.plan.last().unwrap()[..7].try_into().unwrap();
     let end = at(&last);
     assert!((end.translation.vector - target.translation.vector).norm() < 1e-3, "{end:?}");
     assert!(end.rotation.angle_to(&target.rotation) < 1e-3);
@@ -305,7 +307,7 @@ fn a_stand_off_in_reach_is_no_goal_where_its_grasp_is_out_of_reach() {
     let reaches = |pose: &Pose| reach_from_ready(&base, pose).converged;
     // Where the plan's last waypoint puts the hand.
     let plan_end = |e: &Expert| {
-        let last: Joints = e.plan.last().unwrap()[..7].try_into().unwrap();
+        let last: Joints = e.state.plan.last().unwrap()[..7].try_into().unwrap();
         base * robot::fk_link(&last, robot::Link::Hand, FINGER_MAX)
     };
     let lo = reach_along(&base, grasp_at);
@@ -316,14 +318,14 @@ fn a_stand_off_in_reach_is_no_goal_where_its_grasp_is_out_of_reach() {
     assert!(reaches(&(target * Pose::translation(0.0, 0.0, -standoff))));
     // Without the check the stand-off is a goal, and the plan ends short of the grasp.
     with_one_grasp(&mut e);
-    e.params.reach_check = false;
+    e.params.ablations.reach_check = false;
     assert_eq!(e.plan(&READY, &p, &target, false), Planned::Optimised);
     let end = plan_end(&e);
     assert!((end.translation.vector - target.translation.vector).norm() > 0.01, "{end:?}");
     // With it the grasp is no goal: no plan rather than one onto a dead end.
     with_one_grasp(&mut e);
-    e.params.reach_check = true;
-    e.grasp = None;
+    e.params.ablations.reach_check = true;
+    e.state.grasp = None;
     assert_eq!(e.plan(&READY, &p, &target, false), Planned::Failed);
     // 10 cm further in, the same grasp plans with the check, and the plan ends on it.
     let inside = grasp_at(lo - 0.1);
@@ -355,17 +357,17 @@ fn grasps_whose_retreat_clears_the_hand_by_the_robust_margin_come_first() {
     let setup = |e: &mut Expert, g: usize, s: f64, margin: f64| {
         with_one_grasp(e);
         let pair = |x: &f64| [at(Pose::translation(*x, 0.0, 0.0)), at(Pose::translation(*x, 0.0, 0.0))];
-        e.candidates = xs.iter().flat_map(pair).collect();
+        e.grasps.candidates = xs.iter().flat_map(pair).collect();
         e.params.robust_margin = margin;
         let (f, mut fat) = (finger_at(beside(g, s)), finger_at(beside(g, s)));
         fat.radius += margin as f32;
-        (e.hand_caps, e.robust_caps) = (vec![f], vec![fat]);
+        (e.shapes.hand_caps, e.shapes.robust_caps) = (vec![f], vec![fat]);
     };
     // As near as the finger may be for A's retreat to clear it: bisected to a tenth of a
     // millimetre, then 2 mm further out.
     let clears = |e: &mut Expert, s: f64| {
         setup(e, 0, s, 0.0);
-        e.retreat_clearance(&e.candidates[0], &target, &p.goal) >= check
+        e.retreat_clearance(&e.grasps.candidates[0], &target, &p.goal) >= check
     };
     let (mut lo, mut hi) = (0.0, 0.2);
     assert!(!clears(&mut e, lo) && clears(&mut e, hi));
@@ -377,10 +379,10 @@ fn grasps_whose_retreat_clears_the_hand_by_the_robust_margin_come_first() {
     let chosen = |e: &mut Expert, p: &Privileged, g: usize, margin: f64| {
         setup(e, g, s, margin);
         for c in [0, 2] {
-            assert!(e.retreat_clearance(&e.candidates[c], &target, &p.goal) >= check, "{g} {c}");
+            assert!(e.retreat_clearance(&e.grasps.candidates[c], &target, &p.goal) >= check, "{g} {c}");
         }
         assert_eq!(e.plan(&READY, p, &target, false), Planned::Optimised);
-        e.grasp.map(|c| c / 2).expect("a grasp")
+        e.state.grasp.map(|c| c / 2).expect("a grasp")
     };
     // While the human moves: without the margin the finger changes nothing (both retreats
     // clear); with 5 mm the grasp away from it is taken, whichever side it is on; with 1 mm
@@ -415,14 +417,14 @@ fn the_grasp_being_approached_is_solved_from_the_goal_its_plan_was_made_towards(
     with_one_grasp(&mut e);
     // The last plan went towards the other branch; the object has moved a centimetre since.
     let (g, back) = (0, e.params.standoff);
-    e.goal_q = Some(other.q);
+    e.state.goal_q = Some(other.q);
     let moved = Pose::translation(0.0, 0.01, 0.0) * target;
-    e.grasp = Some(g);
+    e.state.grasp = Some(g);
     let (kept, b) = e.stand_off_ik(&READY, &p, &moved, g, back, false).unwrap();
     assert_eq!(b, back);
     assert!(robot::joint_distance(&kept, &other.q) < 0.3, "{kept:?}");
     // Another grasp is solved from the arm's configuration.
-    e.grasp = None;
+    e.state.grasp = None;
     let (fresh, _) = e.stand_off_ik(&READY, &p, &moved, g, back, false).unwrap();
     assert!(robot::joint_distance(&fresh, &other.q) > 1.0, "{fresh:?}");
 }
@@ -434,8 +436,8 @@ fn the_stop_is_predicted_where_the_plan_brings_the_tip_to_the_moving_object() {
     let nine = |q: Joints| std::array::from_fn(|i| if i < 7 { q[i] } else { FINGER_MAX });
     // The arm standing at its start: the object never comes near the tip.
     let k = 8;
-    e.plan = vec![nine(robot::READY); k + 4];
-    e.cursor = 0;
+    e.state.plan = vec![nine(robot::READY); k + 4];
+    e.state.cursor = 0;
     assert_eq!(e.predicted_stop(&p), None);
     // Waypoint k puts the tip on the object's centre as the script has it k steps ahead.
     let object = scene.object_pose(k as f64 * STEP_DT).translation.vector;
@@ -445,17 +447,17 @@ fn the_stop_is_predicted_where_the_plan_brings_the_tip_to_the_moving_object() {
         Pose::from_parts(Translation3::from(object - hand * Vector3::new(0.0, 0.0, robot::TIP_OFFSET)), hand);
     let s = robot::solve_ik(&(p.base.inverse() * hand), &robot::READY, &IkOptions::default());
     assert!(s.converged);
-    e.plan[k] = nine(s.q);
+    e.state.plan[k] = nine(s.q);
     assert_eq!(e.predicted_stop(&p), Some(k as f64 * STEP_DT));
     // Counted from the cursor: two waypoints further on, two steps sooner.
-    e.cursor = 2;
+    e.state.cursor = 2;
     assert_eq!(e.predicted_stop(&p), Some((k - 2) as f64 * STEP_DT));
 }
 
 #[test]
 fn a_plan_that_stops_nobody_is_remade_towards_where_it_ends() {
     let (scene, mut e) = expert_on_a_scene();
-    e.clear_at = vec![true; 200];
+    e.state.clear_at = vec![true; 200];
     e.params.stop_refinements = 1;
     let p = on_the_base(&scene, 0.0, false);
     let q = robot::READY;
@@ -464,15 +466,15 @@ fn a_plan_that_stops_nobody_is_remade_towards_where_it_ends() {
     let same = |a: &Pose, b: &Pose| (a.translation.vector - b.translation.vector).norm() < 1e-9;
     // A plan of `n` waypoints standing at the start: it stops nobody on its way.
     let refined = |e: &mut Expert, n: usize| {
-        e.plan = vec![std::array::from_fn(|i| if i < 7 { q[i] } else { FINGER_MAX }); n];
-        e.cursor = 0;
+        e.state.plan = vec![std::array::from_fn(|i| if i < 7 { q[i] } else { FINGER_MAX }); n];
+        e.state.cursor = 0;
         assert_eq!(e.predicted_stop(&p), None);
         let end = e.plan_end(&p);
         (end, e.refine_towards_stop(&q, &p, (Planned::Optimised, target), aimed))
     };
     // 20 steps long, so ending after the aim: remade towards the pose where it ends.
     let (end, (planned, t)) = refined(&mut e, 21);
-    let expected = next_after(&e.landmarks, 0.0).map_or(20.0 * STEP_DT, |l| l.min(20.0 * STEP_DT));
+    let expected = next_after(&e.state.landmarks, 0.0).map_or(20.0 * STEP_DT, |l| l.min(20.0 * STEP_DT));
     assert!((end - expected).abs() < 1e-9 && end > aimed + STEP_DT);
     assert_ne!(planned, Planned::Failed);
     assert!(same(&t, &e.scripted_ahead(&p, end)) && !same(&t, &target));
@@ -480,7 +482,7 @@ fn a_plan_that_stops_nobody_is_remade_towards_where_it_ends() {
     let (_, (_, t)) = refined(&mut e, 6);
     assert!(same(&t, &target));
     // Turned off.
-    e.params.refine_to_arrival = false;
+    e.params.ablations.refine_to_arrival = false;
     let (_, (_, t)) = refined(&mut e, 21);
     assert!(same(&t, &target));
 }
@@ -488,7 +490,7 @@ fn a_plan_that_stops_nobody_is_remade_towards_where_it_ends() {
 #[test]
 fn a_plan_with_far_to_go_aims_further_ahead_up_to_the_landmark() {
     let (scene, mut e) = expert_on_a_scene();
-    e.clear_at = vec![true; 200];
+    e.state.clear_at = vec![true; 200];
     // (The fallback when the intercept finds no moment.)
     e.params.intercept = 0.0;
     let aim = |e: &Expert, tau: f64| e.target(&READY, &privileged(&scene, tau, false)).1.expect("ahead");
@@ -496,20 +498,20 @@ fn a_plan_with_far_to_go_aims_further_ahead_up_to_the_landmark() {
     // A moment whose next landmark lies more than 20 steps ahead.
     let tau = (0..100)
         .map(|k| k as f64 * STEP_DT)
-        .find(|t| next_after(&e.landmarks, *t).is_none_or(|l| l > t + 21.0 * STEP_DT))
+        .find(|t| next_after(&e.state.landmarks, *t).is_none_or(|l| l > t + 21.0 * STEP_DT))
         .expect("a long segment");
-    let landmark = next_after(&e.landmarks, tau).unwrap_or(f64::INFINITY);
+    let landmark = next_after(&e.state.landmarks, tau).unwrap_or(f64::INFINITY);
     // No plan: P steps ahead, as the paper states.
     assert!((aim(&e, tau) - (tau + p)).abs() < 1e-9);
     // 40 steps left on the plan: half of them ahead (more than P).
-    e.plan = vec![[0.0; 9]; 41];
+    e.state.plan = vec![[0.0; 9]; 41];
     assert!((aim(&e, tau) - (tau + 20.0 * STEP_DT)).abs() < 1e-9);
     // Four steps left: P again.
-    e.cursor = 36;
+    e.state.cursor = 36;
     assert!((aim(&e, tau) - (tau + p)).abs() < 1e-9);
     // Never beyond the next landmark.
-    e.cursor = 0;
-    e.plan = vec![[0.0; 9]; 400];
+    e.state.cursor = 0;
+    e.state.plan = vec![[0.0; 9]; 400];
     assert!((aim(&e, tau) - landmark.min(scene.trajectory.duration())).abs() < 1e-9);
     // Turned off.
     e.params.reach_ahead = 0.0;
@@ -522,7 +524,7 @@ fn the_expert_aims_at_the_earliest_clear_moment_the_arm_can_reach() {
     let p = Privileged { base: robot::base_pose(), ..privileged(&scene, 0.0, false) };
     let n = (scene.trajectory.duration() / STEP_DT).ceil() as usize + 1;
     let ahead = e.params.period as f64 * STEP_DT;
-    e.clear_at = vec![true; n];
+    e.state.clear_at = vec![true; n];
     let soon = e.intercept(&READY, &p).expect("a moment the arm can make");
     assert!(soon >= ahead - 1e-9);
     // Counting the arm slower never brings the moment forward.
@@ -536,19 +538,19 @@ fn the_expert_aims_at_the_earliest_clear_moment_the_arm_can_reach() {
     e.params.near_miss = 3.0;
     // Only clear moments: nothing clear before step 30.
     e.params.intercept = 0.7;
-    e.clear_at = (0..n).map(|k| k >= 30).collect();
+    e.state.clear_at = (0..n).map(|k| k >= 30).collect();
     assert!(e.intercept(&READY, &p).is_some_and(|t| t >= 30.0 * STEP_DT - 1e-9));
     // The arm already at a grasp's stand-off where the object will be P steps ahead: then.
-    e.clear_at = vec![true; n];
+    e.state.clear_at = vec![true; n];
     let standoff = Pose::translation(0.0, 0.0, -e.params.standoff);
     let at_standoff = |c: &Candidate| {
         let pre = p.base.inverse() * (scene.object_pose(ahead) * c.pose * standoff);
         Some(robot::solve_ik(&pre, &READY, &IkOptions::default())).filter(|s| s.converged)
     };
-    let g = e.candidates.iter().position(|c| at_standoff(c).is_some()).expect("a reachable grasp");
-    let s = at_standoff(&e.candidates[g]).unwrap();
+    let g = e.grasps.candidates.iter().position(|c| at_standoff(c).is_some()).expect("a reachable grasp");
+    let s = at_standoff(&e.grasps.candidates[g]).unwrap();
     // (That grasp the only candidate, so the nearest.)
-    e.candidates = vec![e.candidates[g].clone()];
+    e.grasps.candidates = vec![e.grasps.candidates[g].clone()];
     assert!((e.intercept(&s.q, &p).expect("in reach") - ahead).abs() < 1e-9);
     // Turned off: the landmark target.
     e.params.intercept = 0.0;
@@ -561,18 +563,18 @@ fn the_foresighted_target_skips_moments_where_no_retreat_clears() {
     e.params.intercept = 0.0;
     let at = |pose: Pose, t: f64| (pose.translation.vector - scene.object_pose(t).translation.vector).norm();
     let ahead = e.params.period as f64 * STEP_DT;
-    let first = e.landmarks[0].min(ahead);
+    let first = e.state.landmarks[0].min(ahead);
     // Every moment clear: the landmark planner's own target.
-    e.clear_at = vec![true; 100];
+    e.state.clear_at = vec![true; 100];
     assert!(at(e.target(&READY, &privileged(&scene, 0.0, false)).0, first) < 1e-9);
     assert_eq!(e.target(&READY, &privileged(&scene, 0.0, false)).1, Some(first));
     // A stopped human: the pose where the object is, at no moment ahead.
     assert_eq!(e.target(&READY, &privileged(&scene, 1.0, true)).1, None);
     // Nothing clear before step 12: the first clear moment instead.
-    e.clear_at = (0..100).map(|k| k >= 12).collect();
+    e.state.clear_at = (0..100).map(|k| k >= 12).collect();
     assert!(at(e.target(&READY, &privileged(&scene, 0.0, false)).0, 12.0 * STEP_DT) < 1e-9);
     // Nothing clear at all: the landmark planner's target again.
-    e.clear_at = vec![false; 100];
+    e.state.clear_at = vec![false; 100];
     assert!(at(e.target(&READY, &privileged(&scene, 0.0, false)).0, first) < 1e-9);
 }
 
@@ -585,21 +587,21 @@ fn where_the_object_comes_to_rest_unclear_the_expert_meets_it_late_in_a_clear_wi
     let m = e.params.window_margin;
     assert!(m > 0);
     // Clear in steps 10..=30 only, so not where the motion ends.
-    e.clear_at = (0..100).map(|k| (10..=30).contains(&k)).collect();
+    e.state.clear_at = (0..100).map(|k| (10..=30).contains(&k)).collect();
     assert!(at(target(&e, 0), (30 - m) as f64 * STEP_DT) < 1e-9);
     assert!(at(target(&e, 20), (30 - m) as f64 * STEP_DT) < 1e-9);
     // Inside the margin: where the object is now.
     assert!(at(target(&e, 30), 30.0 * STEP_DT) < 1e-9);
     // Past the window: the landmark target as before.
     let t = e.params.period as f64 * STEP_DT + 40.0 * STEP_DT;
-    let first = next_after(&e.landmarks, 40.0 * STEP_DT).map_or(t, |l| l.min(t));
+    let first = next_after(&e.state.landmarks, 40.0 * STEP_DT).map_or(t, |l| l.min(t));
     assert!(at(target(&e, 40), first) < 1e-9);
     // Clear where it ends: the first clear moment, as before.
-    e.clear_at = (0..100).map(|k| k >= 10).collect();
+    e.state.clear_at = (0..100).map(|k| k >= 10).collect();
     assert!(at(target(&e, 0), 10.0 * STEP_DT) < 1e-9);
     // Turned off.
     e.params.window_margin = 0;
-    e.clear_at = (0..100).map(|k| (10..=30).contains(&k)).collect();
+    e.state.clear_at = (0..100).map(|k| (10..=30).contains(&k)).collect();
     assert!(at(target(&e, 0), 10.0 * STEP_DT) < 1e-9);
 }
 
@@ -627,7 +629,7 @@ fn lunge_from(
     tip: Vector3<f64>,
     clear: usize,
 ) -> Option<(Vector3<f64>, f64, f64, f64)> {
-    e.clear_at = (0..200).map(|k| k < clear).collect();
+    e.state.clear_at = (0..200).map(|k| k < clear).collect();
     let (p, q, ee) = lunge_setup(e, scene, (tau, stopped), tip);
     let cloud = crate::camera::PointCloud::default();
     let obs = observed(0, ee, &cloud, None);
@@ -696,7 +698,7 @@ fn while_the_human_moves_each_waypoint_keeps_off_the_hand_where_it_will_be() {
     e.params.variant = Variant::Dense;
     assert!(single(&e, &p));
     e.params.variant = Variant::Landmark;
-    e.params.timed_obstacles = false;
+    e.params.ablations.timed_obstacles = false;
     assert!(single(&e, &p));
 }
 
@@ -757,7 +759,7 @@ fn a_lunge_turns_the_gripper_about_its_tip_towards_a_grasp_it_can_take() {
     let (stop, radius) = (scene.preset.stop_distance, scene.object.bounding_radius());
     let (_, away) = away_from_hand(&scene, 1.0 + STEP_DT);
     let far = away * (radius + stop + 0.3);
-    e.clear_at = (0..200).map(|i| i < k + 12).collect();
+    e.state.clear_at = (0..200).map(|i| i < k + 12).collect();
     let (p, q, ee) = lunge_setup(&e, &scene, moving, far);
     // Turned by its share of the rotation, at most lunge_turn, about the tip, and towards
     // a grasp's orientation with the object where it will be after the steps.
@@ -768,7 +770,7 @@ fn a_lunge_turns_the_gripper_about_its_tip_towards_a_grasp_it_can_take() {
     let tip_of = |h: &Pose| (h * Point3::new(0.0, 0.0, robot::TIP_OFFSET)).coords;
     assert!((tip_of(&turned) - tip_of(&ee)).norm() < 1e-9, "about the tip");
     let later = e.scripted_ahead(&p, p.motion_time + (steps + 1) as f64 * STEP_DT);
-    let towards = e.candidates.iter().any(|c| {
+    let towards = e.grasps.candidates.iter().any(|c| {
         let want = (later * c.pose).rotation;
         let (from, to) = (ee.rotation.angle_to(&want), turned.rotation.angle_to(&want));
         (from - to - turn).abs() < 1e-6
@@ -786,7 +788,7 @@ fn a_lunge_turns_the_gripper_about_its_tip_towards_a_grasp_it_can_take() {
     let (.., turn) = lunge_from(&mut e, &scene, moving, near, k + 12).expect("a lunge");
     assert_eq!(turn, 0.0);
     // Without a grasp to take, nothing to turn towards.
-    e.blocked = (0..e.candidates.len()).collect();
+    e.state.blocked = (0..e.grasps.candidates.len()).collect();
     assert!(e.lunge_turned(&q, &p, &ee, steps).is_none());
 }
 
@@ -795,7 +797,7 @@ fn the_expert_holds_off_while_no_retreat_would_clear_the_hand() {
     let (scene, mut e) = expert_on_a_scene();
     let steps = e.params.hold_off_steps;
     // Clear from step 10 on.
-    e.clear_at = (0..100).map(|k| k >= 10).collect();
+    e.state.clear_at = (0..100).map(|k| k >= 10).collect();
     assert!(e.holding_off(&privileged(&scene, 0.0, false)));
     // Within hold_off_steps of the clear moment: go in.
     assert!(!e.holding_off(&privileged(&scene, (10 - steps) as f64 * STEP_DT, false)));
@@ -805,7 +807,7 @@ fn the_expert_holds_off_while_no_retreat_would_clear_the_hand() {
     // Nor once the motion is over, where no retreat clears either (the expert used to wait
     // there until the episode timed out).
     let end = scene.trajectory.duration();
-    e.clear_at = vec![false; (end / STEP_DT).ceil() as usize + 1];
+    e.state.clear_at = vec![false; (end / STEP_DT).ceil() as usize + 1];
     assert!(e.holding_off(&privileged(&scene, end - 2.0 * STEP_DT, false)));
     assert!(!e.holding_off(&privileged(&scene, end, false)));
     // Turned off.
@@ -821,7 +823,7 @@ fn the_plan_is_kept_while_the_object_stays_where_it_was_made_for() {
     // The arm does not move (its joints are given), so the plan is never used up.
     let plans = |e: &mut Expert, tau: f64, stopped: bool, nudge: f64| {
         e.reset(&scene);
-        e.clear_at = vec![true; 200];
+        e.state.clear_at = vec![true; 200];
         for step in 0..12 {
             let mut p = privileged(&scene, tau, stopped);
             // The base moves with the object, so that it is as reachable at any tau as at 1 s.
@@ -834,7 +836,7 @@ fn the_plan_is_kept_while_the_object_stays_where_it_was_made_for() {
             e.act(&observed(step, ee, &cloud, Some(p)));
         }
         // (Plans made, and tried where none was found.)
-        e.plan_ms.len() + e.failed_plans
+        e.diag.plan_ms.len() + e.diag.failed_plans
     };
     let end = scene.trajectory.duration();
     // (Aiming P steps ahead: the plan made at 1 s no longer meets the object a period on.)
@@ -869,7 +871,7 @@ fn a_gripper_that_stops_short_of_the_grasp_twice_closes_where_it_is() {
         with_one_grasp(e);
         let mut close = false;
         for (step, behind) in [(0, first), (1, second)] {
-            (e.grasp, e.plan) = (Some(0), Vec::new());
+            (e.state.grasp, e.state.plan) = (Some(0), Vec::new());
             let p = on_the_base(&scene, 1.0, true);
             let ee = p.object_pose * Pose::translation(0.0, 0.0, -behind);
             close = e.act(&observed(step, ee, &cloud, Some(p))).close_gripper;
@@ -897,7 +899,7 @@ fn a_gripper_already_on_the_grasp_closes_before_its_plan_ends() {
         with_one_grasp(e);
         let mut w = [FINGER_MAX; 9];
         w[..7].copy_from_slice(&robot::READY);
-        (e.grasp, e.plan, e.cursor) = (Some(0), vec![w; left + 1], 0);
+        (e.state.grasp, e.state.plan, e.state.cursor) = (Some(0), vec![w; left + 1], 0);
         let p = on_the_base(&scene, 1.0, true);
         let ee = p.object_pose * Pose::translation(0.0, 0.0, -behind);
         e.act(&observed(0, ee, &cloud, Some(p))).close_gripper
@@ -915,7 +917,7 @@ fn a_gripper_already_on_the_grasp_closes_before_its_plan_ends() {
 fn holding_off_the_expert_steps_back_before_the_human_would_stop() {
     let (scene, mut e) = expert_on_a_scene();
     // No retreat clears until step 10: the expert holds off at the start.
-    e.clear_at = (0..100).map(|k| k >= 10).collect();
+    e.state.clear_at = (0..100).map(|k| k >= 10).collect();
     let q = robot::READY;
     let cloud = crate::camera::PointCloud::default();
     let tip = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
