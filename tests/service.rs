@@ -10,7 +10,10 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::procs::{assert_complete, coordinator, spawn, status, wait_for, worker};
+use common::procs::{
+    assert_complete, coordinator, coordinator_with, create_campaign, free_port, http_get, spawn, status,
+    wait_exit, wait_for, worker,
+};
 use common::{fails, json};
 
 #[test]
@@ -386,4 +389,58 @@ fn tls_coordinator_talks_only_tls() {
     assert!(err.contains("serving TLS"), "{err}");
     let err = fails(&["worker", "--coordinator", &https, "--threads", "1"]);
     assert!(err.contains("https needs --tls-ca"), "{err}");
+}
+
+#[test]
+fn the_metrics_page_counts_what_a_campaign_did() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let token = dir.path().join("token");
+    std::fs::write(&token, "metrics-test-token").unwrap();
+    let metrics = format!("127.0.0.1:{}", free_port());
+    let (_c, addr) = coordinator_with(&data, "127.0.0.1:0", &token, 30, &["--metrics", &metrics]);
+    create_campaign(&addr, &token, "m", "0..4", 2, "landmark");
+    let mut w = worker(&addr, &token, &dir.path().join("scratch"));
+    assert!(wait_exit(&mut w, Duration::from_secs(300)), "the worker drains the campaign");
+
+    let (code, head, body) = http_get(&metrics, "/metrics");
+    assert_eq!(code, 200, "{head}");
+    assert!(head.to_ascii_lowercase().contains("content-type: application/openmetrics-text"), "{head}");
+    let value = |series: &str| -> f64 {
+        body.lines()
+            .find_map(|l| l.strip_prefix(series).and_then(|v| v.trim().parse().ok()))
+            .unwrap_or_else(|| panic!("no {series} in:\n{body}"))
+    };
+    assert_eq!(value(r#"h2r_units{campaign="m",state="done"} "#), 2.0);
+    assert_eq!(value(r#"h2r_units{campaign="m",state="pending"} "#), 0.0);
+    assert_eq!(value("h2r_completions_total "), 2.0);
+    assert_eq!(value("h2r_duplicate_completions_total "), 0.0);
+    assert!(value("h2r_intake_bytes_total ") > 0.0);
+    assert!(body.ends_with("# EOF\n"), "an OpenMetrics page ends with # EOF");
+    let (missing, _, _) = http_get(&metrics, "/nothing");
+    assert_eq!(missing, 404);
+
+    // Prometheus' own parser reads the page (its OpenMetrics parser is strict on the format).
+    if common::crosscheck_available("prometheus_client", "pip install prometheus-client") {
+        let out = Command::new("python3")
+            .args([
+                "-c",
+                "import sys\nfrom prometheus_client.openmetrics.parser import text_string_to_metric_families as p\n\
+                 fams = {f.name: f for f in p(sys.stdin.read())}\n\
+                 done = [s.value for s in fams['h2r_units'].samples if s.labels == {'campaign': 'm', 'state': 'done'}]\n\
+                 print(fams['h2r_completions'].type, float(done[0]))",
+            ])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .and_then(|mut p| {
+                use std::io::Write;
+                p.stdin.take().unwrap().write_all(body.as_bytes())?;
+                p.wait_with_output()
+            })
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "counter 2.0");
+    }
 }

@@ -21,7 +21,8 @@ pub use book::Book;
 
 /// Uploads in progress, under the data directory.
 pub const INCOMING_DIR: &str = "incoming";
-pub use service::{Metrics, Service};
+pub use metrics::Metrics;
+pub use service::Service;
 
 #[derive(Clone, Debug)]
 pub struct Config {

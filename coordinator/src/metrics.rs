@@ -1,19 +1,54 @@
-//! Prometheus text exposition on a plain TCP listener (one small page; no HTTP framework).
+//! The coordinator's Prometheus metrics (OpenMetrics text at `/metrics`), served by axum.
 
-use std::fmt::Write as _;
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::AtomicU64;
 
-use tokio::io::{AsyncReadExt, AsyncWriteExt};
+use axum::Router;
+use axum::extract::State;
+use axum::http::{StatusCode, header};
+use axum::response::IntoResponse;
+use axum::routing::get;
+use prometheus_client::encoding::EncodeLabelSet;
+use prometheus_client::encoding::text::encode;
+use prometheus_client::metrics::counter::Counter;
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::Gauge;
+use prometheus_client::registry::Registry;
 use tokio::net::TcpListener;
 
 use crate::book::Book;
-use crate::service::Metrics;
 
-async fn page(book: &Book, m: &Metrics) -> String {
-    let mut s = String::new();
+/// The service's own counters, kept across scrapes (the campaign gauges are read from the
+/// book at each scrape).
+#[derive(Default)]
+pub struct Metrics {
+    /// Shard bytes accepted.
+    pub intake_bytes: Counter,
+    /// Units completed.
+    pub completions: Counter,
+    /// Completions refused as duplicates of a finished unit.
+    pub duplicates: Counter,
+    /// Units reported failed by workers.
+    pub failures: Counter,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct CampaignLabel {
+    campaign: String,
+}
+
+#[derive(Clone, Debug, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct UnitLabels {
+    campaign: String,
+    state: &'static str,
+}
+
+/// The metrics page: the book's campaigns as they are now, and the service's counters.
+async fn page(book: &Book, m: &Metrics) -> Result<String, std::fmt::Error> {
     let status = book.status(None).await.unwrap_or_default();
-    let _ = writeln!(s, "# TYPE h2r_units gauge");
+    let units = Family::<UnitLabels, Gauge>::default();
+    let rate = Family::<CampaignLabel, Gauge<f64, AtomicU64>>::default();
+    let expiries = Family::<CampaignLabel, Counter>::default();
     for c in &status {
         for (state, n) in [
             ("pending", c.units.pending),
@@ -21,43 +56,42 @@ async fn page(book: &Book, m: &Metrics) -> String {
             ("done", c.units.done),
             ("parked", c.units.parked),
         ] {
-            let _ = writeln!(s, "h2r_units{{campaign=\"{}\",state=\"{state}\"}} {n}", c.name);
+            let n = i64::try_from(n).unwrap_or(i64::MAX);
+            units.get_or_create(&UnitLabels { campaign: c.name.clone(), state }).set(n);
         }
+        let campaign = CampaignLabel { campaign: c.name.clone() };
+        rate.get_or_create(&campaign).set(c.seeds_per_second);
+        expiries.get_or_create(&campaign).inc_by(c.lease_expiries);
     }
-    let _ = writeln!(s, "# TYPE h2r_seeds_per_second gauge");
-    for c in &status {
-        let _ = writeln!(s, "h2r_seeds_per_second{{campaign=\"{}\"}} {}", c.name, c.seeds_per_second);
-    }
-    let _ = writeln!(s, "# TYPE h2r_lease_expiries_total counter");
-    for c in &status {
-        let _ = writeln!(s, "h2r_lease_expiries_total{{campaign=\"{}\"}} {}", c.name, c.lease_expiries);
-    }
-    for (name, v) in [
-        ("h2r_intake_bytes_total", &m.intake_bytes),
-        ("h2r_completions_total", &m.completions),
-        ("h2r_duplicate_completions_total", &m.duplicates),
-        ("h2r_unit_failures_total", &m.failures),
-    ] {
-        let _ = writeln!(s, "# TYPE {name} counter\n{name} {}", v.load(Ordering::Relaxed));
-    }
-    s
+    let mut r = Registry::with_prefix("h2r");
+    r.register("units", "Work units of each campaign by state", units);
+    r.register("seeds_per_second", "Seeds completed per second, recent", rate);
+    r.register("lease_expiries", "Leases that expired before completion", expiries);
+    r.register("intake_bytes", "Shard bytes accepted", m.intake_bytes.clone());
+    r.register("completions", "Units completed", m.completions.clone());
+    r.register("duplicate_completions", "Completions of an already finished unit", m.duplicates.clone());
+    r.register("unit_failures", "Units reported failed by workers", m.failures.clone());
+    let mut s = String::new();
+    encode(&mut s, &r)?;
+    Ok(s)
 }
 
+async fn scrape(State((book, m)): State<(Arc<Book>, Arc<Metrics>)>) -> impl IntoResponse {
+    match page(&book, &m).await {
+        Ok(body) => (
+            StatusCode::OK,
+            [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
+            body,
+        )
+            .into_response(),
+        Err(_) => StatusCode::INTERNAL_SERVER_ERROR.into_response(),
+    }
+}
+
+/// Serves `/metrics` on `listener` until the process ends.
 pub async fn serve(listener: TcpListener, book: Arc<Book>, m: Arc<Metrics>) {
-    loop {
-        let Ok((mut sock, _)) = listener.accept().await else { continue };
-        let book = book.clone();
-        let m = m.clone();
-        tokio::spawn(async move {
-            let mut buf = [0u8; 1024];
-            let _ = sock.read(&mut buf).await;
-            let body = page(&book, &m).await;
-            let head = format!(
-                "HTTP/1.1 200 OK\r\ncontent-type: text/plain; version=0.0.4\r\ncontent-length: {}\r\nconnection: close\r\n\r\n",
-                body.len()
-            );
-            let _ = sock.write_all(head.as_bytes()).await;
-            let _ = sock.write_all(body.as_bytes()).await;
-        });
+    let app = Router::new().route("/metrics", get(scrape)).with_state((book, m));
+    if let Err(e) = axum::serve(listener, app).await {
+        tracing::error!("metrics server stopped: {e}");
     }
 }

@@ -2,7 +2,6 @@
 
 use std::io::Write;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use h2r_proto::v1 as pb;
 use h2r_proto::v1::admin_server::Admin;
@@ -14,19 +13,12 @@ use tokio_stream::StreamExt;
 use tonic::{Request, Response, Status, Streaming};
 
 use crate::book::{Book, BookError, Completion};
+use crate::metrics::Metrics;
 
 /// Most bytes of campaign specs in one `ListCampaigns` reply: far below any client's limit.
 const LIST_REPLY_BYTES: usize = 1 << 20;
 
-/// Counters for `/metrics`.
-#[derive(Default)]
-pub struct Metrics {
-    pub intake_bytes: AtomicU64,
-    pub completions: AtomicU64,
-    pub duplicates: AtomicU64,
-    pub failures: AtomicU64,
-}
-
+/// The coordinator's gRPC service over its book.
 pub struct Service {
     pub book: Arc<Book>,
     pub metrics: Arc<Metrics>,
@@ -191,13 +183,13 @@ impl Worker for Service {
         }
         match out? {
             Completion::Accepted { shard } => {
-                self.metrics.completions.fetch_add(1, Ordering::Relaxed);
-                self.metrics.intake_bytes.fetch_add(h.bytes, Ordering::Relaxed);
+                self.metrics.completions.inc();
+                self.metrics.intake_bytes.inc_by(h.bytes);
                 tracing::info!(lease = %h.lease_id, %shard, bytes = h.bytes, "unit done");
                 Ok(Response::new(pb::CompleteResponse { result: "accepted".into(), shard }))
             }
             Completion::Duplicate => {
-                self.metrics.duplicates.fetch_add(1, Ordering::Relaxed);
+                self.metrics.duplicates.inc();
                 tracing::info!(lease = %h.lease_id, "duplicate completion dropped");
                 Ok(Response::new(pb::CompleteResponse { result: "duplicate".into(), shard: String::new() }))
             }
@@ -209,7 +201,7 @@ impl Worker for Service {
         check_lease_id(&r.lease_id)?;
         let error: String = r.error.chars().take(4000).collect();
         let parked = self.book.fail(&r.lease_id, &error).await.map_err(status_of)?;
-        self.metrics.failures.fetch_add(1, Ordering::Relaxed);
+        self.metrics.failures.inc();
         tracing::warn!(lease = %r.lease_id, parked, error = %error, "unit failed");
         Ok(Response::new(pb::FailResponse { parked }))
     }

@@ -3,8 +3,9 @@
 //! the threads did, so reports over them are deterministic.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
+
+use rayon::prelude::*;
 
 use crate::episode::{EpisodeOptions, EpisodeResult, run_episode};
 use crate::objects::ObjectSource;
@@ -19,37 +20,21 @@ pub struct Finished<T> {
     pub wall_s: f64,
 }
 
-/// `f` over `items` on `threads` threads, the results in the items' order. After an error no
-/// further item is started, and the first error (in item order) is returned.
+/// `f` over `items` on a pool of `threads` threads, the results in the items' order. After
+/// an error no further item is started, and one of the errors is returned.
 pub fn par_try_map<I: Sync, T: Send, E: Send>(
     items: &[I],
     threads: usize,
     f: &(dyn Fn(&I) -> Result<T, E> + Sync),
 ) -> Result<Vec<T>, E> {
-    let next = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
-    let mut all: Vec<(usize, Result<T, E>)> = std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads.max(1))
-            .map(|_| {
-                s.spawn(|| {
-                    let mut out = Vec::new();
-                    while !stop.load(Ordering::Relaxed) {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(item) = items.get(i) else { break };
-                        let r = f(item);
-                        if r.is_err() {
-                            stop.store(true, Ordering::Relaxed);
-                        }
-                        out.push((i, r));
-                    }
-                    out
-                })
-            })
-            .collect();
-        handles.into_iter().flat_map(|h| h.join().expect("a parallel task panicked")).collect()
-    });
-    all.sort_by_key(|r| r.0);
-    all.into_iter().map(|(_, r)| r).collect()
+    // A pool of its own: the caller's thread count holds whatever else uses rayon's global
+    // pool. Failing to start threads is a broken machine, not bad input.
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .expect("the episode threads start");
+    // One item per task: an episode takes from 50 ms to several seconds.
+    pool.install(|| items.par_iter().with_max_len(1).map(f).collect())
 }
 
 /// Runs `make()`'s policy on each of `ids` (procedural objects) on `threads` threads; `tick`
@@ -79,7 +64,7 @@ pub fn run_scenes<P: Policy, T: Send>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::sync::atomic::AtomicU32;
+    use std::sync::atomic::{AtomicU32, Ordering};
 
     #[test]
     fn results_come_back_in_order_and_an_error_stops_new_work() {

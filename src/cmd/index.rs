@@ -166,29 +166,7 @@ async fn query(a: QueryArgs) -> anyhow::Result<()> {
     index.close().await;
     match a.format {
         QueryFormat::Json => print_json(&rows),
-        QueryFormat::Csv => {
-            println!(
-                "seed,campaign,split,planner,status,time_s,shard,preset,object_family,object_index,hand_side,steps"
-            );
-            for r in &rows {
-                println!(
-                    "{},{},{},{},{},{},{},{},{},{},{},{}",
-                    r.seed,
-                    csv(&r.campaign),
-                    r.split,
-                    csv(&r.planner),
-                    r.status,
-                    r.time_s,
-                    csv(&r.shard),
-                    csv(&r.preset),
-                    r.object_family,
-                    r.object_index,
-                    r.hand_side,
-                    r.steps
-                );
-            }
-            Ok(())
-        }
+        QueryFormat::Csv => write_csv(&rows),
         QueryFormat::Table => {
             print_table(&rows);
             Ok(())
@@ -196,22 +174,67 @@ async fn query(a: QueryArgs) -> anyhow::Result<()> {
     }
 }
 
-/// A CSV field, quoted when it needs to be.
-fn csv(s: &str) -> String {
-    if s.contains([',', '"', '\n']) { format!("\"{}\"", s.replace('"', "\"\"")) } else { s.to_string() }
+/// The query's CSV columns, in this order (a subset of [`IndexedEpisode`]).
+#[derive(serde::Serialize)]
+struct CsvRow<'a> {
+    seed: i64,
+    campaign: &'a str,
+    split: &'a str,
+    planner: &'a str,
+    status: &'a str,
+    time_s: f64,
+    shard: &'a str,
+    preset: &'a str,
+    object_family: &'a str,
+    object_index: i64,
+    hand_side: &'a str,
+    steps: i64,
+}
+
+fn write_csv(rows: &[IndexedEpisode]) -> anyhow::Result<()> {
+    let mut w = csv::Writer::from_writer(std::io::stdout().lock());
+    for r in rows {
+        w.serialize(CsvRow {
+            seed: r.seed,
+            campaign: &r.campaign,
+            split: &r.split,
+            planner: &r.planner,
+            status: &r.status,
+            time_s: r.time_s,
+            shard: &r.shard,
+            preset: &r.preset,
+            object_family: &r.object_family,
+            object_index: r.object_index,
+            hand_side: &r.hand_side,
+            steps: r.steps,
+        })?;
+    }
+    w.flush()?;
+    Ok(())
 }
 
 fn print_table(rows: &[IndexedEpisode]) {
-    println!(
-        "{:>8}  {:<12} {:<5}  {:<11} {:<13} {:>7}  {:<10} shard",
-        "seed", "campaign", "split", "planner", "status", "time_s", "family"
-    );
+    let mut table = comfy_table::Table::new();
+    table.load_style(comfy_table::presets::NOTHING);
+    table.set_header(["seed", "campaign", "split", "planner", "status", "time_s", "family", "shard"]);
     for r in rows {
-        println!(
-            "{:>8}  {:<12} {:<5}  {:<11} {:<13} {:>7.3}  {:<10} {}",
-            r.seed, r.campaign, r.split, r.planner, r.status, r.time_s, r.object_family, r.shard
-        );
+        table.add_row([
+            r.seed.to_string(),
+            r.campaign.clone(),
+            r.split.clone(),
+            r.planner.clone(),
+            r.status.clone(),
+            format!("{:.3}", r.time_s),
+            r.object_family.clone(),
+            r.shard.clone(),
+        ]);
     }
+    for c in [0, 5] {
+        if let Some(col) = table.column_mut(c) {
+            col.set_cell_alignment(comfy_table::CellAlignment::Right);
+        }
+    }
+    println!("{table}");
     println!("{} episodes", rows.len());
 }
 

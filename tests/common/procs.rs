@@ -36,8 +36,19 @@ pub fn coordinator(data: &Path, listen: &str, token: &Path) -> (Proc, String) {
 
 /// `coordinator` with leases of `seconds`.
 pub fn coordinator_with_lease(data: &Path, listen: &str, token: &Path, seconds: u32) -> (Proc, String) {
+    coordinator_with(data, listen, token, seconds, &[])
+}
+
+/// `coordinator_with_lease` with more arguments.
+pub fn coordinator_with(
+    data: &Path,
+    listen: &str,
+    token: &Path,
+    seconds: u32,
+    more: &[&str],
+) -> (Proc, String) {
     let seconds = seconds.to_string();
-    let mut p = spawn(&[
+    let mut args = vec![
         "coordinator",
         "--listen",
         listen,
@@ -47,7 +58,9 @@ pub fn coordinator_with_lease(data: &Path, listen: &str, token: &Path, seconds: 
         &seconds,
         "--token-file",
         token.to_str().unwrap(),
-    ]);
+    ];
+    args.extend_from_slice(more);
+    let mut p = spawn(&args);
     let mut line = String::new();
     BufReader::new(p.0.stdout.as_mut().unwrap()).read_line(&mut line).unwrap();
     let addr = line
@@ -157,6 +170,23 @@ pub fn create_campaign(addr: &str, token: &Path, name: &str, seeds: &str, unit: 
         "json",
     ]);
     assert_eq!(r["created"], true, "{r}");
+}
+
+/// A free loopback port (bound and released: a server started right after gets it).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// The body of an HTTP GET of `path` on `addr` (HTTP/1.1, the connection closed after it).
+pub fn http_get(addr: &str, path: &str) -> (u16, String, String) {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap_or_else(|e| panic!("connect {addr}: {e}"));
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").unwrap();
+    let mut raw = String::new();
+    s.read_to_string(&mut raw).unwrap();
+    let (head, body) = raw.split_once("\r\n\r\n").unwrap_or_else(|| panic!("no HTTP reply: {raw:?}"));
+    let code = head.split(' ').nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+    (code, head.to_string(), body.to_string())
 }
 
 /// Waits for a process to exit by itself and returns whether it succeeded.

@@ -5,27 +5,55 @@ use serde::{Deserialize, Serialize};
 
 use crate::flow::Features;
 
+/// A model configuration that cannot be built: the field and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{field} {what}")]
+pub struct ConfigError {
+    pub field: String,
+    pub what: &'static str,
+}
+
+fn invalid(field: impl Into<String>, what: &'static str) -> Result<(), ConfigError> {
+    Err(ConfigError { field: field.into(), what })
+}
+
 /// One PointNet++ set-abstraction level: farthest-point centres, a ball query, a shared MLP.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SetAbstraction {
+    /// Centres chosen by farthest-point sampling (at least 1, at most the level's input
+    /// points). More centres see finer detail, at a linear cost.
     pub centres: usize,
+    /// The ball query's radius around each centre, metres. Larger pools wider neighbourhoods
+    /// (smoother, less local detail).
     pub radius: f32,
+    /// Neighbours gathered per centre (at least 1; padded by repetition where fewer are in
+    /// the ball).
     pub samples: usize,
+    /// Widths of the shared MLP applied to each neighbour (non-empty, each at least 1); the
+    /// last is the level's feature width.
     pub mlp: Vec<usize>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
-    /// Points per observation fed to the network (a seeded subset of the 1,024).
+    /// Points per observation fed to the network (a seeded subset of the recorded 1,024).
+    /// Paper 1,024, small 512. Fewer train faster and see less of the object.
     pub points: usize,
+    /// What each point carries besides its position: `flow` (the paper's scene flow from the
+    /// previous frame) or a stack of past frames.
     pub features: Features,
+    /// The first set-abstraction level (over the input points).
     pub sa1: SetAbstraction,
+    /// The second level (over the first level's centres).
     pub sa2: SetAbstraction,
-    /// The global level's shared MLP (max-pooled over the second level's centres).
+    /// The global level's shared MLP widths (max-pooled over the second level's centres;
+    /// non-empty). Paper [256, 256, 512].
     pub global: Vec<usize>,
-    /// Fully connected layers after the global feature, before the heads.
+    /// Widths of the fully connected layers after the global feature, before the heads
+    /// (may be empty). Paper [512, 1024, 512].
     pub fc: Vec<usize>,
-    /// Future steps the prediction head forecasts the object's motion over; 0 disables it.
+    /// Future action steps (0.13 s each) the prediction head forecasts the object's motion
+    /// over. Paper 3; 0 disables the head and its loss.
     pub prediction_steps: usize,
     /// Feed the end effector's last 3 measured motions (what the robot's own joint encoders
     /// tell it) to the fully connected layers beside the global point feature. Not in the
@@ -104,31 +132,36 @@ impl ModelConfig {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks that the network can be built: every count and width at least 1, radii
+    /// positive, each level no wider than its input.
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let pos =
-            |v: usize, what: &str| if v == 0 { Err(format!("{what} must be at least 1")) } else { Ok(()) };
-        pos(self.points, "points")?;
+            |v: usize, field: String| if v == 0 { invalid(field, "must be at least 1") } else { Ok(()) };
+        pos(self.points, "points".into())?;
         for (name, sa) in [("sa1", &self.sa1), ("sa2", &self.sa2)] {
-            pos(sa.centres, &format!("{name}.centres"))?;
-            pos(sa.samples, &format!("{name}.samples"))?;
+            pos(sa.centres, format!("{name}.centres"))?;
+            pos(sa.samples, format!("{name}.samples"))?;
             if sa.mlp.is_empty() || sa.mlp.contains(&0) {
-                return Err(format!("{name}.mlp must be non-empty widths"));
+                invalid(format!("{name}.mlp"), "must be non-empty widths")?;
             }
             if !(sa.radius.is_finite() && sa.radius > 0.0) {
-                return Err(format!("{name}.radius must be positive"));
+                invalid(format!("{name}.radius"), "must be positive")?;
             }
         }
         if self.sa1.centres > self.points {
-            return Err("sa1.centres exceed the points".into());
+            invalid("sa1.centres", "exceed the points")?;
         }
         if self.sa2.centres > self.sa1.centres {
-            return Err("sa2.centres exceed sa1.centres".into());
+            invalid("sa2.centres", "exceed sa1.centres")?;
         }
-        if self.global.is_empty() || self.global.contains(&0) || self.fc.contains(&0) {
-            return Err("global and fc must be non-empty widths".into());
+        if self.global.is_empty() || self.global.contains(&0) {
+            invalid("global", "must be non-empty widths")?;
+        }
+        if self.fc.contains(&0) {
+            invalid("fc", "must be widths of at least 1")?;
         }
         if self.features == Features::FrameStack && !self.points.is_multiple_of(4) {
-            return Err("frame stacking needs points divisible by 4".into());
+            invalid("points", "must be divisible by 4 for frame stacking")?;
         }
         Ok(())
     }
@@ -160,25 +193,41 @@ impl LrSchedule {
     }
 }
 
+/// How a model is trained. Each field: meaning, unit, default, and what moving it does.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
+    /// Optimiser steps in the run. Default 80,000 (the paper's budget on a GPU).
     pub iterations: u64,
+    /// Samples per optimiser step (at least 1). Default 256. Larger averages noisier
+    /// gradients away at a linear cost per step.
     pub batch: usize,
+    /// Adam's step size at the start of the run. Default 0.001 (the paper's). Larger learns
+    /// faster and settles less.
     pub learning_rate: f64,
-    /// Checkpoints written before schedules existed trained at a constant rate.
+    /// How the rate moves over the run: `constant` (default) or `cosine` down to zero.
+    /// Checkpoints without the field trained at a constant rate.
     #[serde(default)]
     pub lr_schedule: LrSchedule,
     /// L2 weight decay added to the gradient (PyTorch Adam's `weight_decay`, as the paper).
+    /// Default 0.0001. Larger keeps weights small (less overfitting, slower fit).
     pub weight_decay: f64,
-    /// Weight of the prediction loss (the paper's lambda).
+    /// Weight of the prediction loss beside the action loss (the paper's lambda). Default
+    /// 0.1; 0 trains the action head alone.
     pub prediction_weight: f64,
-    /// With proprioception: the share of samples whose past motions are hidden in training.
+    /// With proprioception: the share of samples (0 to 1) whose past motions are hidden in
+    /// training, so that the policy does not lean on them alone. Default 0.
     #[serde(default)]
     pub proprio_dropout: f32,
+    /// Seeds the weights' initialisation, the sample order and the point subsets: the same
+    /// seed, data and configuration give the same weights. Default 0.
     pub seed: u64,
-    /// Loader threads assembling batches ahead of the optimiser.
+    /// Loader threads assembling batches ahead of the optimiser. Default 1. More help where
+    /// decoding shards, not the network, is the bottleneck.
     pub loader_threads: usize,
+    /// Optimiser steps between checkpoints (a resumed run continues from the last). Default
+    /// 1,000.
     pub checkpoint_every: u64,
+    /// Optimiser steps between rows of `losses.csv`. Default 10.
     pub log_every: u64,
 }
 

@@ -8,7 +8,6 @@
 //! previous checkpoint whole.
 
 use std::collections::HashMap;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -115,7 +114,7 @@ pub fn load(dir: &Path, device: &Device) -> Result<(Checkpoint, Params), TrainEr
             what: format!("format '{}', expected '{FORMAT}'", ck.format),
         });
     }
-    ck.model.validate().map_err(|what| TrainError::Invalid { path: cfg_path.clone(), what })?;
+    ck.model.validate().map_err(|e| TrainError::Invalid { path: cfg_path.clone(), what: e.to_string() })?;
     let wpath = dir.join(&ck.weights);
     let params: Params = candle_core::safetensors::load(&wpath, device)
         .map_err(|e| TrainError::Invalid { path: wpath.clone(), what: format!("unreadable weights: {e}") })?
@@ -134,24 +133,12 @@ fn save_tensors(path: &Path, map: impl IntoIterator<Item = (String, Tensor)>) ->
 }
 
 fn read_losses(path: &Path, upto: u64) -> Result<Vec<LossRow>, TrainError> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Ok(Vec::new()) };
+    let Ok(mut r) = csv::Reader::from_path(path) else { return Ok(Vec::new()) };
     let mut rows = Vec::new();
-    for (n, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<f64> = line.split(',').filter_map(|v| v.parse().ok()).collect();
-        if f.len() != 5 {
-            return Err(TrainError::Invalid {
-                path: path.to_path_buf(),
-                what: format!("line {} is not 5 numbers", n + 1),
-            });
-        }
-        if f[0] as u64 <= upto {
-            rows.push(LossRow {
-                iteration: f[0] as u64,
-                loss: f[1],
-                action_loss: f[2],
-                prediction_loss: f[3],
-                samples_per_second: f[4],
-            });
+    for row in r.deserialize::<LossRow>() {
+        let row = row.map_err(|e| TrainError::Invalid { path: path.to_path_buf(), what: e.to_string() })?;
+        if row.iteration <= upto {
+            rows.push(row);
         }
     }
     Ok(rows)
@@ -160,19 +147,12 @@ fn read_losses(path: &Path, upto: u64) -> Result<Vec<LossRow>, TrainError> {
 fn write_losses(dir: &Path, rows: &[LossRow]) -> Result<(), TrainError> {
     let path = dir.join("losses.csv");
     write_atomic(&path, |tmp| {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(tmp).map_err(io(tmp))?);
-        let mut w = || -> std::io::Result<()> {
-            writeln!(f, "iteration,loss,action_loss,prediction_loss,samples_per_second")?;
-            for r in rows {
-                writeln!(
-                    f,
-                    "{},{:.6e},{:.6e},{:.6e},{:.1}",
-                    r.iteration, r.loss, r.action_loss, r.prediction_loss, r.samples_per_second
-                )?;
-            }
-            f.flush()
-        };
-        w().map_err(io(tmp))
+        let bad = |e: csv::Error| TrainError::Invalid { path: tmp.to_path_buf(), what: e.to_string() };
+        let mut w = csv::Writer::from_path(tmp).map_err(bad)?;
+        for r in rows {
+            w.serialize(r).map_err(bad)?;
+        }
+        w.flush().map_err(io(tmp))
     })?;
     let png = dir.join("loss.png");
     plot::loss_curves(&png, rows).map_err(|what| TrainError::Invalid { path: png, what })
@@ -236,7 +216,7 @@ pub fn train(
                 out.display()
             )));
         }
-        req.model.validate().map_err(TrainError::Config)?;
+        req.model.validate().map_err(|e| TrainError::Config(e.to_string()))?;
         if req.train.batch == 0 {
             return Err(TrainError::Config("--batch must be at least 1".into()));
         }

@@ -7,6 +7,8 @@ use tonic::service::interceptor::InterceptedService;
 use tonic::transport::{Channel, Endpoint};
 use tonic::{Request, Status};
 
+use crate::WorkerError;
+
 #[derive(Clone)]
 pub struct Auth(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
 
@@ -22,11 +24,9 @@ impl tonic::service::Interceptor for Auth {
 pub type Worker = WorkerClient<InterceptedService<Channel, Auth>>;
 pub type Admin = AdminClient<InterceptedService<Channel, Auth>>;
 
-fn auth(token: Option<&str>) -> Result<Auth, String> {
-    token
-        .map(|t| format!("Bearer {t}").parse().map_err(|_| "the token must be printable ASCII".to_string()))
-        .transpose()
-        .map(Auth)
+fn auth(t: &Target) -> Result<Auth, WorkerError> {
+    let bad = || WorkerError::Target { url: t.url.clone(), what: "the token must be printable ASCII".into() };
+    t.token.as_deref().map(|v| format!("Bearer {v}").parse().map_err(|_| bad())).transpose().map(Auth)
 }
 
 /// How to reach the coordinator: its URL (`https://` for TLS), the CA certificate (PEM) that
@@ -40,29 +40,27 @@ pub struct Target {
 
 impl Target {
     /// The endpoint this target describes, or what is wrong with it: errors no retry can mend.
-    pub fn endpoint(&self) -> Result<Endpoint, String> {
+    pub fn endpoint(&self) -> Result<Endpoint, WorkerError> {
         let url = &self.url;
-        let mut ep =
-            Endpoint::from_shared(url.to_string()).map_err(|e| format!("--coordinator {url}: {e}"))?;
+        let bad = |what: String| WorkerError::Target { url: url.clone(), what };
+        let mut ep = Endpoint::from_shared(url.to_string()).map_err(|e| bad(e.to_string()))?;
         if url.starts_with("https://") {
             let Some(ca) = &self.ca else {
-                return Err(format!(
-                    "--coordinator {url}: https needs --tls-ca (the CA certificate that signed the coordinator's)"
+                return Err(bad(
+                    "https needs --tls-ca (the CA certificate that signed the coordinator's)".into()
                 ));
             };
             let tls = tonic::transport::ClientTlsConfig::new()
                 .ca_certificate(tonic::transport::Certificate::from_pem(ca));
-            ep = ep.tls_config(tls).map_err(|e| format!("--coordinator {url}: {e}"))?;
+            ep = ep.tls_config(tls).map_err(|e| bad(e.to_string()))?;
         } else if !url.starts_with("http://") {
-            return Err(format!(
-                "--coordinator {url}: expected http://HOST:PORT, https://HOST:PORT or HOST:PORT"
-            ));
+            return Err(bad("expected http://HOST:PORT, https://HOST:PORT or HOST:PORT".into()));
         }
         Ok(ep)
     }
 
     /// Checks the target without connecting.
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), WorkerError> {
         self.endpoint().map(|_| ())
     }
 }
@@ -86,21 +84,20 @@ pub fn explain(s: &Status) -> String {
     m
 }
 
-async fn channel(t: &Target) -> Result<Channel, String> {
-    let url = &t.url;
+async fn channel(t: &Target) -> Result<Channel, WorkerError> {
     let ep = t.endpoint()?;
     ep.connect_timeout(std::time::Duration::from_secs(5))
         .connect()
         .await
-        .map_err(|e| format!("--coordinator {url}: cannot connect: {e}"))
+        .map_err(|e| WorkerError::Connect { url: t.url.clone(), what: e.to_string() })
 }
 
-pub async fn worker(t: &Target) -> Result<Worker, String> {
-    let c = WorkerClient::with_interceptor(channel(t).await?, auth(t.token.as_deref())?);
+pub async fn worker(t: &Target) -> Result<Worker, WorkerError> {
+    let c = WorkerClient::with_interceptor(channel(t).await?, auth(t)?);
     Ok(c.max_decoding_message_size(MAX_MESSAGE_BYTES).max_encoding_message_size(MAX_MESSAGE_BYTES))
 }
 
-pub async fn admin(t: &Target) -> Result<Admin, String> {
-    let c = AdminClient::with_interceptor(channel(t).await?, auth(t.token.as_deref())?);
+pub async fn admin(t: &Target) -> Result<Admin, WorkerError> {
+    let c = AdminClient::with_interceptor(channel(t).await?, auth(t)?);
     Ok(c.max_decoding_message_size(MAX_MESSAGE_BYTES))
 }

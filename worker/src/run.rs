@@ -17,6 +17,7 @@ use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter, UnitRange};
 use tonic::Code;
 
 use crate::client;
+use crate::error::WorkerError;
 use crate::policies::make_policy;
 
 #[derive(Clone, Debug)]
@@ -41,12 +42,12 @@ pub struct WorkerReport {
 
 /// Runs until `stop` is set (the unit in hand is finished first) or, with
 /// `exit_when_drained`, until there is no work left. Reconnects with backoff.
-pub async fn run(cfg: WorkerConfig, stop: Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {
+pub async fn run(cfg: WorkerConfig, stop: Arc<AtomicBool>) -> Result<WorkerReport, WorkerError> {
     // A configuration that cannot work is an error now, not a reason to retry forever.
-    cfg.target.check().map_err(anyhow::Error::msg)?;
+    cfg.target.check()?;
     let scratch = cfg.scratch.clone();
     let made_scratch = !scratch.exists();
-    let bad = |e: std::io::Error| anyhow::anyhow!("--scratch {}: {e}", scratch.display());
+    let bad = |source| WorkerError::Scratch { path: scratch.clone(), source };
     std::fs::create_dir_all(&scratch).map_err(bad)?;
     // A directory no one else has (`keep`: not removed recursively when dropped).
     let own = tempfile::Builder::new().prefix("h2r-worker-").tempdir_in(&scratch).map_err(bad)?.keep();
@@ -62,7 +63,7 @@ pub async fn run(cfg: WorkerConfig, stop: Arc<AtomicBool>) -> anyhow::Result<Wor
     r
 }
 
-async fn pull(cfg: &WorkerConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<WorkerReport> {
+async fn pull(cfg: &WorkerConfig, stop: &Arc<AtomicBool>) -> Result<WorkerReport, WorkerError> {
     let mut report = WorkerReport::default();
     let mut backoff = Duration::from_millis(200);
     while !stop.load(Ordering::Relaxed) {
@@ -82,7 +83,7 @@ async fn pull(cfg: &WorkerConfig, stop: &Arc<AtomicBool>) -> anyhow::Result<Work
 enum SessionError {
     /// The coordinator is away: reconnect.
     Retry(String),
-    Fatal(anyhow::Error),
+    Fatal(WorkerError),
 }
 use SessionError::{Fatal, Retry};
 
@@ -96,7 +97,7 @@ fn classify(s: tonic::Status) -> SessionError {
         | Code::Internal
         // The coordinator could not store a shard (its disk is full): its trouble, not the unit's.
         | Code::ResourceExhausted => Retry(s.to_string()),
-        _ => Fatal(anyhow::anyhow!("coordinator refused: {}", s.message())),
+        _ => Fatal(WorkerError::Refused(s.message().to_string())),
     }
 }
 
@@ -106,7 +107,10 @@ async fn session(
     report: &mut WorkerReport,
 ) -> Result<(), SessionError> {
     let stop: &AtomicBool = stop_flag;
-    let mut c = client::worker(&cfg.target).await.map_err(Retry)?;
+    let mut c = client::worker(&cfg.target).await.map_err(|e| match e {
+        WorkerError::Connect { .. } => Retry(e.to_string()),
+        e => Fatal(e),
+    })?;
     let reg = c
         .register(pb::RegisterRequest {
             hostname: cfg.hostname.clone(),
@@ -183,7 +187,7 @@ async fn session(
 /// An upload that got an answer (or was refused for good).
 struct Uploaded {
     lease: pb::Lease,
-    outcome: Result<pb::CompleteResponse, anyhow::Error>,
+    outcome: Result<pb::CompleteResponse, WorkerError>,
     seconds: f64,
 }
 
@@ -192,7 +196,7 @@ fn finished(
     joined: Result<Result<Uploaded, SessionError>, tokio::task::JoinError>,
     report: &mut WorkerReport,
 ) -> Result<(), SessionError> {
-    let u = joined.map_err(|e| Fatal(anyhow::anyhow!("upload task: {e}")))??;
+    let u = joined.map_err(|e| Fatal(WorkerError::Task(e.to_string())))??;
     let lease = &u.lease;
     let r = match u.outcome {
         Ok(r) => r,
@@ -324,7 +328,8 @@ async fn upload(
     stop: &AtomicBool,
 ) -> Result<pb::CompleteResponse, SessionError> {
     let data = h2r_proto::Bytes::from(
-        std::fs::read(path).map_err(|e| Fatal(anyhow::anyhow!("{}: {e}", path.display())))?,
+        std::fs::read(path)
+            .map_err(|source| Fatal(WorkerError::Shard { path: path.to_path_buf(), source }))?,
     );
     let mut delay = Duration::from_millis(200);
     let mut after_stop = 0;

@@ -44,7 +44,8 @@ pub struct RebuildReport {
     pub damaged: Vec<Problem>,
 }
 
-/// Hex SHA-256 of a file, streamed.
+/// Hex SHA-256 of a file, streamed. (A read loop: sha2 0.11's hasher is no `io::Write` to
+/// `io::copy` into.)
 pub fn file_sha256(path: &Path) -> std::io::Result<String> {
     let mut f = std::fs::File::open(path)?;
     let mut h = Sha256::new();
