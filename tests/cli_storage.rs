@@ -17,8 +17,12 @@ fn recorded_episodes_are_read_by_official_mcap_tools_and_indexed() {
     for seed in ["4", "13"] {
         let path = data.join(format!("shards/e{seed}.mcap"));
         let p = path.to_str().unwrap();
-        let rep =
-            json(&["episode", "--seed", seed, "--planner", "scripted", "--record", p, "--format", "json"]);
+        let rep = json(
+            &["episode", "--seed", seed, "--planner", "scripted", "--record", p, "--observations", "full"]
+                .into_iter()
+                .chain(["--format", "json"])
+                .collect::<Vec<_>>(),
+        );
         assert_eq!(rep["record"]["bytes"].as_u64().unwrap(), fs::metadata(&path).unwrap().len());
         recorded.push((path, rep));
     }

@@ -213,12 +213,14 @@ fn duplicate_and_malformed_completions_are_fenced() {
                 seed_start: 5,
                 seed_end: 7,
                 unit_size: 2,
+                observations: Default::default(),
             };
             let meta = h2r_storage::shard::ShardMeta {
                 campaign: "dup".into(),
                 writer: "test".into(),
                 spec: Some(spec),
                 unit: Some(h2r_storage::shard::UnitRange { index: 0, seed_start: 5, seed_end: 7 }),
+                observations: Default::default(),
             };
             let mut w = h2r_storage::shard::ShardWriter::create(&path, meta, &Default::default()).unwrap();
             let preset = h2r_sim::scene::Preset::by_name("t0").unwrap();

@@ -7,6 +7,7 @@ use h2r_proto::v1 as pb;
 use h2r_proto::v1::admin_server::Admin;
 use h2r_proto::v1::worker_server::Worker;
 use h2r_storage::campaign::CampaignSpec;
+use h2r_storage::record::Observations;
 use h2r_storage::shard::SMALL_SHARD_BYTES;
 use sha2::{Digest, Sha256};
 use tokio_stream::StreamExt;
@@ -62,6 +63,12 @@ fn spec_from(p: Option<pb::CampaignSpec>) -> Result<CampaignSpec, Status> {
         seed_start: p.seed_start,
         seed_end: p.seed_end,
         unit_size: p.unit_size,
+        observations: match p.observations.as_str() {
+            "" => Observations::default(),
+            o => Observations::parse(o).ok_or_else(|| {
+                Status::invalid_argument(format!("spec.observations '{o}': expected compact or full"))
+            })?,
+        },
     };
     // The one check the CLI and `index rebuild` apply too.
     spec.validate().map_err(|m| Status::invalid_argument(format!("spec: {m}")))?;
@@ -77,6 +84,7 @@ pub fn spec_to(s: &CampaignSpec) -> pb::CampaignSpec {
         seed_start: s.seed_start,
         seed_end: s.seed_end,
         unit_size: s.unit_size,
+        observations: s.observations.name().into(),
     }
 }
 
@@ -121,6 +129,7 @@ impl Worker for Service {
                     campaign_seed_start: l.spec.seed_start,
                     campaign_seed_end: l.spec.seed_end,
                     unit_size: l.spec.unit_size,
+                    observations: l.spec.observations.name().into(),
                 }
             })
             .collect();

@@ -18,6 +18,7 @@ fn spec() -> CampaignSpec {
         seed_start: 10,
         seed_end: 16,
         unit_size: 2,
+        observations: Default::default(),
     }
 }
 
@@ -30,6 +31,7 @@ fn shard_of(spec: &CampaignSpec, path: &Path, unit: u64) -> String {
         writer: "tests".into(),
         spec: Some(spec.clone()),
         unit: Some(UnitRange { index: unit, seed_start: seeds.start, seed_end: seeds.end }),
+        observations: Default::default(),
     };
     let mut w = ShardWriter::create(path, meta, &Default::default()).unwrap();
     for seed in seeds {

@@ -6,12 +6,11 @@ use std::sync::Arc;
 use nalgebra::{Point3, Translation3};
 use serde::{Deserialize, Serialize};
 
-use crate::camera::{Camera, PointCloud, View};
+use crate::camera::PointCloud;
 use crate::config::SimConfig;
-use crate::geometry;
 use crate::math::Pose;
+use crate::observer::Observer;
 use crate::policy::{Action, Motion, Observation, Policy, Privileged, delta_pose};
-use crate::rng;
 use crate::robot::{self, Joints, Link};
 use crate::rules::Outcome;
 use crate::scene::Scene;
@@ -77,45 +76,10 @@ impl Default for EpisodeOptions {
     }
 }
 
-/// The wrist camera's view of a world, with the last non-empty cloud kept for empty views.
-pub struct Observer {
-    camera: Camera,
-    mesh: parry3d::shape::TriMesh,
-    bounds: (Point3<f64>, Point3<f64>),
-    last_world: Option<PointCloud>,
-    scene_id: u64,
-}
-
-impl Observer {
-    pub fn new(scene: &Scene, config: &SimConfig) -> Observer {
-        Observer {
-            camera: Camera::new(config.camera.clone()),
-            mesh: geometry::trimesh(&scene.object.mesh).expect("objects have triangles"),
-            bounds: scene.object.mesh.bounds(),
-            last_world: None,
-            scene_id: scene.index.scene_id,
-        }
-    }
-
-    /// The resampled cloud in the end-effector frame for this step.
-    pub fn observe(&mut self, world: &World, step: u32) -> PointCloud {
-        let ee = world.link_pose(Link::Hand);
-        let caps = world.hand_capsules_world();
-        let view = View {
-            object_mesh: &self.mesh,
-            object_bounds: self.bounds,
-            object_pose: world.object_pose(),
-            hand: &caps,
-        };
-        let mut r = rng::stream("camera", &[self.scene_id, u64::from(step)]);
-        let cloud = self.camera.capture_sample(&ee, &view, self.camera.config.points, &mut r);
-        if cloud.is_empty() {
-            // Nothing in view: the last cloud seen, moved into the current end-effector frame.
-            return self.last_world.as_ref().map(|w| w.transformed(&ee.inverse())).unwrap_or_default();
-        }
-        self.last_world = Some(cloud.transformed(&ee));
-        cloud
-    }
+/// The wrist camera's observer for `scene` (its object and hand).
+pub fn observer_for(scene: &Scene, config: &SimConfig) -> Observer {
+    Observer::new(&scene.object.mesh, scene.hand.capsules(), config.camera.clone(), scene.index.scene_id)
+        .expect("objects have triangles")
 }
 
 /// IK for a world-frame `panda_hand` target from the current joints, or `None` if unreachable.
@@ -148,7 +112,7 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
     let cfg = &opts.config;
     policy.reset(&scene);
     let mut world = World::new(scene.clone(), cfg.clone());
-    let mut observer = Observer::new(&scene, cfg);
+    let mut observer = observer_for(&scene, cfg);
     let close_frames = (cfg.close_time / cfg.physics_dt).round() as u64;
     let start_frame = (scene.robot_start_time() / cfg.physics_dt).round() as u64;
     let mut phase = if start_frame > 0 { Phase::Wait } else { Phase::Approach };
@@ -156,7 +120,8 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
     let mut records = Vec::new();
     let mut step = 0u32;
     while !world.done() {
-        let cloud = observer.observe(&world, step);
+        let cloud =
+            observer.observe(step, &world.link_pose(Link::Hand), &world.object_pose(), &world.hand_pose());
         if phase == Phase::Wait && world.frame >= start_frame {
             phase = Phase::Approach;
         }

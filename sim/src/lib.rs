@@ -14,6 +14,7 @@ pub mod import;
 pub mod math;
 pub mod mesh;
 pub mod objects;
+pub mod observer;
 pub mod policy;
 pub mod rng;
 pub mod robot;

@@ -3,7 +3,7 @@
 use std::sync::Arc;
 
 use h2r_sim::config::SimConfig;
-use h2r_sim::episode::{EpisodeOptions, Observer, run_episode};
+use h2r_sim::episode::{EpisodeOptions, observer_for, run_episode};
 use h2r_sim::math::Pose;
 use h2r_sim::objects::ObjectSource;
 use h2r_sim::policy::{Action, Idle, Motion, Observation, Policy};
@@ -96,11 +96,12 @@ fn opening_the_gripper_after_release_drops_the_object() {
     let mut world = World::new(scene.clone(), cfg.clone());
     let mut policy = ScriptedGrasp::default();
     policy.reset(&scene);
-    let mut observer = Observer::new(&scene, &cfg);
+    let mut observer = observer_for(&scene, &cfg);
     // Let the scripted policy grasp until the human lets go.
     let mut step = 0;
     while !world.human_released() && !world.done() && step < 100 {
-        let cloud = observer.observe(&world, step);
+        let cloud =
+            observer.observe(step, &world.link_pose(Link::Hand), &world.object_pose(), &world.hand_pose());
         let obs = Observation {
             time: world.time(),
             frame: world.frame,
@@ -158,8 +159,8 @@ fn the_cloud_of_a_known_object_lies_on_its_surface() {
     let at = cam * Point3::new(0.0, 0.0, 0.3);
     let scene = static_scene(3, [at.x, at.y, at.z]);
     let world = World::new(scene.clone(), SimConfig::default());
-    let mut observer = Observer::new(&scene, &SimConfig::default());
-    let cloud = observer.observe(&world, 0);
+    let mut observer = observer_for(&scene, &SimConfig::default());
+    let cloud = observer.observe(0, &world.link_pose(Link::Hand), &world.object_pose(), &world.hand_pose());
     assert_eq!(cloud.len(), 1024);
     let mesh = h2r_sim::geometry::trimesh(&scene.object.mesh).unwrap();
     let caps = world.hand_capsules_world();

@@ -56,7 +56,7 @@ struct SimBench {
 
 fn sim_bench(a: SimArgs) -> anyhow::Result<()> {
     use h2r_sim::config::SimConfig;
-    use h2r_sim::episode::{EpisodeOptions, Observer, run_episode};
+    use h2r_sim::episode::{EpisodeOptions, observer_for, run_episode};
     use h2r_sim::policy::Idle;
     use h2r_sim::robot::{self, Link};
     use h2r_sim::world::World;
@@ -80,7 +80,7 @@ fn sim_bench(a: SimArgs) -> anyhow::Result<()> {
     s.trajectory = scene::Trajectory::stationary(&h2r_sim::math::Pose::translation(at.x, at.y, at.z));
     let s = Arc::new(s);
     let w = World::new(s.clone(), cfg.clone());
-    let mut obs = Observer::new(&s, &cfg);
+    let mut obs = observer_for(&s, &cfg);
     let frames = 300;
     let raw = h2r_sim::camera::Camera::new(cfg.camera.clone());
     let mesh = h2r_sim::geometry::trimesh(&s.object.mesh).expect("mesh");
@@ -94,7 +94,7 @@ fn sim_bench(a: SimArgs) -> anyhow::Result<()> {
     let raw_points = raw.capture(&ee, &view).len();
     let t = Instant::now();
     for i in 0..frames {
-        black_box(obs.observe(&w, i));
+        black_box(obs.observe(i, &w.link_pose(Link::Hand), &w.object_pose(), &w.hand_pose()));
     }
     let camera_s = t.elapsed().as_secs_f64() / frames as f64;
     // Whole episodes: 13 s at 1 kHz with a camera frame every action step, no planner.

@@ -81,6 +81,7 @@ fn tiny_shard(
         writer: "bench".into(),
         spec: Some(spec.clone()),
         unit: Some(h2r_storage::shard::UnitRange { index: seed, seed_start: seed, seed_end: seed + 1 }),
+        observations: spec.observations,
     };
     let mut w = ShardWriter::create(&path, meta, &ShardOptions::default())?;
     w.append(&e)?;
@@ -105,6 +106,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             seed_start: 0,
             seed_end: end,
             unit_size: unit,
+            observations: Default::default(),
         };
         let create = |s| pb::CreateCampaignRequest { spec: Some(h2r_coordinator::service::spec_to(&s)) };
         let lease_spec = spec("lease", a.units, 1);

@@ -8,7 +8,7 @@ use h2r_sim::objects::ObjectSource;
 use h2r_sim::scene::{self, Preset};
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::index::{EpisodeRow, Filter, Index};
-use h2r_storage::record::{Episode, Provenance, from_sim};
+use h2r_storage::record::{Episode, Observations, Provenance, from_sim};
 use h2r_storage::shard::{EpisodeEntry, ShardInfo, ShardMeta, ShardOptions, ShardReader, ShardWriter};
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
@@ -62,7 +62,13 @@ pub fn shard_bench(a: ShardArgs) -> anyhow::Result<()> {
     let base = real_episodes()?;
     let dir = tempfile::tempdir()?;
     let path = dir.path().join("bench.mcap");
-    let meta = ShardMeta { campaign: "bench".into(), writer: "bench".into(), spec: None, unit: None };
+    let meta = ShardMeta {
+        campaign: "bench".into(),
+        writer: "bench".into(),
+        spec: None,
+        unit: None,
+        observations: Observations::Full,
+    };
     let limit = a.mib << 20;
     let start = Instant::now();
     let mut w = ShardWriter::create(&path, meta, &ShardOptions::default())?;
@@ -234,6 +240,7 @@ pub fn index_bench(a: IndexArgs) -> anyhow::Result<()> {
             seed_start: 0,
             seed_end: a.episodes,
             unit_size: a.per_shard,
+            observations: Observations::default(),
         };
         let cid = index.ensure_campaign(&spec).await?;
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);

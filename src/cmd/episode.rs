@@ -27,6 +27,11 @@ pub struct Args {
     /// Write the episode, every step with its point cloud, as a one-episode MCAP shard.
     #[arg(long, value_name = "FILE.mcap")]
     record: Option<std::path::PathBuf>,
+    /// What the recorded shard stores of each step's point cloud: `compact` (none; readers re-render each
+    /// cloud exactly from the scene and the poses) or `full` (every cloud, for viewers).
+    #[arg(long, default_value = "compact", value_parser = super::parse_observations)]
+    observations: h2r_storage::record::Observations,
+
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -111,8 +116,13 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 wall_time_s: wall_ms / 1e3,
             };
             let ep = from_sim(&scene, &r, &opts.config, &prov);
-            let meta =
-                ShardMeta { campaign: String::new(), writer: "h2r episode".into(), spec: None, unit: None };
+            let meta = ShardMeta {
+                campaign: String::new(),
+                writer: "h2r episode".into(),
+                spec: None,
+                unit: None,
+                observations: a.observations,
+            };
             let mut w = ShardWriter::create(path, meta, &ShardOptions::default())
                 .with_context(|| format!("--record {}", path.display()))?;
             w.append(&ep)?;

@@ -40,6 +40,10 @@ pub struct Args {
     /// runs keep every worker busy to the end.
     #[arg(long)]
     unit_size: Option<u64>,
+    /// What shards store of each step's point cloud: `compact` (none; readers re-render each
+    /// cloud exactly from the scene and the poses) or `full` (every cloud, for viewers).
+    #[arg(long, default_value = "compact", value_parser = super::parse_observations)]
+    observations: h2r_storage::record::Observations,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -86,6 +90,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
             seed_start: range.start,
             seed_end: range.end,
             unit_size,
+            observations: a.observations.name().into(),
         };
         admin.create_campaign(pb::CreateCampaignRequest { spec: Some(spec) }).await.map_err(|s| {
             anyhow::anyhow!(

@@ -88,6 +88,11 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// `--observations compact|full`.
+pub fn parse_observations(s: &str) -> Result<h2r_storage::record::Observations, String> {
+    h2r_storage::record::Observations::parse(s).ok_or_else(|| format!("'{s}': expected compact or full"))
+}
+
 /// Runs async client code (the index, RPCs) on a single-threaded tokio runtime.
 pub fn block_on<F: std::future::Future>(f: F) -> F::Output {
     tokio::runtime::Builder::new_current_thread()

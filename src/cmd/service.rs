@@ -243,6 +243,10 @@ pub struct CreateArgs {
     planner_params: String,
     #[arg(long, default_value_t = 32)]
     unit_size: u64,
+    /// What shards store of each step's point cloud: `compact` (none; readers re-render each
+    /// cloud exactly from the scene and the poses) or `full` (every cloud, for viewers).
+    #[arg(long, default_value = "compact", value_parser = super::parse_observations)]
+    observations: h2r_storage::record::Observations,
 }
 
 #[derive(clap::Args, Debug)]
@@ -283,6 +287,7 @@ async fn campaign_create(a: CreateArgs) -> anyhow::Result<()> {
         seed_start: range.start,
         seed_end: range.end,
         unit_size: a.unit_size,
+        observations: a.observations,
     };
     // The coordinator's own check (preset, seeds, planner and its parameters), refused here in
     // its words before anything is sent.

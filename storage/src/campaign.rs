@@ -5,6 +5,8 @@ use h2r_sim::expert::{ExpertParams, Variant};
 use h2r_sim::scene::{Preset, PresetError};
 use serde::{Deserialize, Serialize};
 
+use crate::record::Observations;
+
 /// Why a campaign spec is refused; the message names the field.
 #[derive(Debug, thiserror::Error)]
 pub enum CampaignError {
@@ -52,6 +54,10 @@ pub struct CampaignSpec {
     /// Exclusive.
     pub seed_end: u64,
     pub unit_size: u64,
+    /// Whether its shards store the clouds (`full`) or leave them to be re-rendered
+    /// (`compact`, the default). Specs from before the choice were full.
+    #[serde(default = "Observations::legacy")]
+    pub observations: Observations,
 }
 
 /// Checks a campaign name: 1 to 128 bytes of letters, digits, '-', '_' and '.', starting with a
@@ -177,6 +183,7 @@ mod tests {
             seed_start: 0,
             seed_end: 10,
             unit_size: 2,
+            observations: Default::default(),
         }
     }
 

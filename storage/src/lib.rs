@@ -4,4 +4,5 @@ pub mod campaign;
 pub mod index;
 pub mod pb;
 pub mod record;
+pub mod render;
 pub mod shard;

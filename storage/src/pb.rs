@@ -34,7 +34,8 @@ pub fn pose(p: &Pose) -> foxglove::Pose {
     }
 }
 
-/// Foxglove's pose back into a nalgebra one (a missing part reads as identity).
+/// Foxglove's pose back into a nalgebra one (a missing part reads as identity), exactly as
+/// [`pose`] wrote it.
 pub fn from_pose(p: Option<&foxglove::Pose>) -> Pose {
     let Some(p) = p else { return Pose::identity() };
     let t =
@@ -42,7 +43,16 @@ pub fn from_pose(p: Option<&foxglove::Pose>) -> Pose {
     let q = p
         .orientation
         .as_ref()
-        .map(|q| UnitQuaternion::from_quaternion(Quaternion::new(q.w, q.x, q.y, q.z)))
+        .map(|q| {
+            // A unit quaternion as written is kept bit for bit (re-rendered clouds depend on
+            // it); anything else is normalised.
+            let q = Quaternion::new(q.w, q.x, q.y, q.z);
+            if (q.norm() - 1.0).abs() < 1e-9 {
+                UnitQuaternion::new_unchecked(q)
+            } else {
+                UnitQuaternion::from_quaternion(q)
+            }
+        })
         .unwrap_or_else(UnitQuaternion::identity);
     Pose::from_parts(t, q)
 }

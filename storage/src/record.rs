@@ -20,6 +20,48 @@ pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 /// The git revision of the build (`unknown` outside a checkout).
 pub const GIT_REVISION: &str = env!("H2R_GIT_REVISION");
 
+/// What a shard stores of each step's point cloud.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Observations {
+    /// No clouds: a reader re-renders each from the episode's geometry and the step's poses,
+    /// bit for bit what the policy saw. The robot's meshes are written once per shard.
+    #[default]
+    Compact,
+    /// Every step's cloud on `/camera/points` and the robot's meshes in every episode (the
+    /// layout of shards before compact ones, for viewers that want the clouds recorded).
+    Full,
+}
+
+impl Observations {
+    pub const ALL: [Observations; 2] = [Observations::Compact, Observations::Full];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Observations::Compact => "compact",
+            Observations::Full => "full",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Observations> {
+        Observations::ALL.into_iter().find(|o| o.name() == s)
+    }
+
+    /// What a record from before the choice existed holds: every cloud.
+    pub fn legacy() -> Observations {
+        Observations::Full
+    }
+}
+
+/// Where an episode's clouds came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CloudSource {
+    /// As the policy saw them while the episode ran (simulated, or read from a full shard).
+    Recorded,
+    /// Re-rendered from a compact shard's geometry and poses.
+    Rendered,
+}
+
 /// One action step of an episode.
 #[derive(Clone, Debug)]
 pub struct Step {
@@ -48,6 +90,8 @@ pub struct Step {
 #[derive(Clone, Debug)]
 pub struct Episode {
     pub info: EpisodeInfo,
+    /// Whether the steps' clouds were recorded or re-rendered.
+    pub clouds: CloudSource,
     /// The object's and the human hand's surfaces (object and hand frames), for viewers.
     pub geometry: Option<Geometry>,
     pub steps: Vec<Step>,
@@ -78,6 +122,7 @@ impl Episode {
                 split: "train".into(),
                 ..Default::default()
             },
+            clouds: CloudSource::Recorded,
             geometry: None,
             steps: vec![],
             outcome: EpisodeOutcome {
@@ -155,6 +200,20 @@ pub fn from_sim(scene: &Scene, result: &EpisodeResult, config: &SimConfig, prov:
             scale: scene.hand.scale,
             curls: scene.hand.curls.to_vec(),
             object_to_hand: Some(pb::pose(&scene.hand.object_to_hand)),
+            capsules: scene
+                .hand
+                .capsules()
+                .iter()
+                .map(|c| h2rpb::HandCapsule {
+                    ax: c.a.x,
+                    ay: c.a.y,
+                    az: c.a.z,
+                    bx: c.b.x,
+                    by: c.b.y,
+                    bz: c.b.z,
+                    radius: c.radius,
+                })
+                .collect(),
         }),
         planner: result.policy.clone(),
         planner_params_json: prov.planner_params_json.clone(),
@@ -216,5 +275,5 @@ pub fn from_sim(scene: &Scene, result: &EpisodeResult, config: &SimConfig, prov:
         wall_time_s: prov.wall_time_s,
     };
     let geometry = Geometry { object: o.mesh.clone(), hand: capsule_mesh(&scene.hand.capsules()) };
-    Episode { info, geometry: Some(geometry), steps, outcome }
+    Episode { info, clouds: CloudSource::Recorded, geometry: Some(geometry), steps, outcome }
 }

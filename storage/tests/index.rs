@@ -19,12 +19,19 @@ fn spec() -> CampaignSpec {
         seed_start: 0,
         seed_end: 40,
         unit_size: 2,
+        observations: Default::default(),
     }
 }
 
 async fn add(index: &Index, name: &str, eps: &[Episode]) -> ShardInfo {
     let path = index.data_dir().join("shards").join(name);
-    let meta = ShardMeta { campaign: "c1".into(), writer: "tests".into(), spec: Some(spec()), unit: None };
+    let meta = ShardMeta {
+        campaign: "c1".into(),
+        writer: "tests".into(),
+        spec: Some(spec()),
+        unit: None,
+        observations: Default::default(),
+    };
     let mut w = ShardWriter::create(&path, meta, &ShardOptions::default()).unwrap();
     for e in eps {
         w.append(e).unwrap();
@@ -149,7 +156,13 @@ async fn rebuild_refuses_unsafe_campaign_names_and_verify_finds_strays_anywhere(
     let mut dots = spec();
     dots.name = "..".into();
     let bad = data.join("shards").join("dots.mcap");
-    let meta = ShardMeta { campaign: "..".into(), writer: "tests".into(), spec: Some(dots), unit: None };
+    let meta = ShardMeta {
+        campaign: "..".into(),
+        writer: "tests".into(),
+        spec: Some(dots),
+        unit: None,
+        observations: Default::default(),
+    };
     let mut w = ShardWriter::create(&bad, meta, &ShardOptions::default()).unwrap();
     w.append(&Episode::stepless(1, "..", "scripted")).unwrap();
     w.finish().unwrap();

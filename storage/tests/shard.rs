@@ -5,15 +5,23 @@ mod common;
 use std::fs;
 use std::path::Path;
 
-use h2r_storage::record::Episode;
+use h2r_storage::record::{CloudSource, Episode, Observations};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardReader, ShardSet, ShardWriter, recover};
 
 fn meta() -> ShardMeta {
-    ShardMeta { campaign: "test".into(), writer: "tests".into(), spec: None, unit: None }
+    meta_with(Observations::Full)
+}
+
+fn meta_with(observations: Observations) -> ShardMeta {
+    ShardMeta { campaign: "test".into(), writer: "tests".into(), spec: None, unit: None, observations }
 }
 
 fn write(path: &Path, eps: &[Episode]) -> h2r_storage::shard::ShardInfo {
-    let mut w = ShardWriter::create(path, meta(), &ShardOptions::default()).unwrap();
+    write_with(path, eps, Observations::Full)
+}
+
+fn write_with(path: &Path, eps: &[Episode], observations: Observations) -> h2r_storage::shard::ShardInfo {
+    let mut w = ShardWriter::create(path, meta_with(observations), &ShardOptions::default()).unwrap();
     for e in eps {
         w.append(e).unwrap();
     }
@@ -79,6 +87,36 @@ fn episodes_round_trip_and_seek_by_seed() {
     // The recorded checksum is the file's.
     use sha2::Digest;
     assert_eq!(info.sha256, hex::encode(sha2::Sha256::digest(fs::read(&path).unwrap())));
+    assert!(r.iter().all(|e| e.unwrap().clouds == CloudSource::Recorded));
+    assert_eq!(r.observations(), Observations::Full);
+}
+
+#[test]
+fn compact_shards_store_no_clouds_and_give_them_back_re_rendered() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = [3, 11, 7].into_iter().map(common::episode).collect();
+    let full = write_with(&dir.path().join("full.mcap"), &eps, Observations::Full);
+    let path = dir.path().join("compact.mcap");
+    let compact = write_with(&path, &eps, Observations::Compact);
+    let r = ShardReader::open(&path).unwrap();
+    assert_eq!(r.observations(), Observations::Compact);
+    assert_eq!(r.meta().observations, Observations::Compact);
+    // Every step's cloud, re-rendered, is the one recorded (assert_same compares bits).
+    for (got, want) in r.iter().zip(&eps) {
+        let got = got.unwrap();
+        assert_eq!(got.clouds, CloudSource::Rendered);
+        assert_same(&got, want);
+    }
+    // Three messages per step (no cloud), and the robot's meshes only in the first episode.
+    let steps: usize = eps.iter().map(|e| e.steps.len()).sum();
+    assert_eq!(r.validate().unwrap(), 3 * steps + 3 * 3);
+    assert!(!r.stats().topics.iter().any(|t| t.topic == "/camera/points" && t.messages > 0));
+    assert!(
+        compact.bytes * 4 < full.bytes,
+        "compact {} bytes against full {}: the clouds are most of a shard",
+        compact.bytes,
+        full.bytes
+    );
 }
 
 #[test]

@@ -12,7 +12,7 @@ use h2r_sim::episode::{EpisodeOptions, run_episode};
 use h2r_sim::objects::ObjectSource;
 use h2r_sim::scene::{Preset, SceneCache};
 use h2r_storage::campaign::CampaignSpec;
-use h2r_storage::record::{Episode, Provenance, VERSION, from_sim};
+use h2r_storage::record::{Episode, Observations, Provenance, VERSION, from_sim};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter, UnitRange};
 use tonic::Code;
 
@@ -235,7 +235,14 @@ fn spec_of(l: &pb::Lease) -> CampaignSpec {
         seed_start: l.campaign_seed_start,
         seed_end: l.campaign_seed_end,
         unit_size: l.unit_size,
+        observations: observations_of(l),
     }
+}
+
+/// What the lease's campaign stores of the clouds (a coordinator from before the choice
+/// sends nothing: its campaigns were full; an unknown name is kept full, losing nothing).
+fn observations_of(l: &pb::Lease) -> Observations {
+    Observations::parse(&l.observations).unwrap_or_else(Observations::legacy)
 }
 
 /// A lease's heartbeats, which stop when this is dropped.
@@ -397,6 +404,7 @@ fn produce(
         writer: "h2r worker".into(),
         spec: Some(spec_of(lease)),
         unit: Some(UnitRange { index: lease.unit, seed_start: lease.seed_start, seed_end: lease.seed_end }),
+        observations: observations_of(lease),
     };
     let mut w = ShardWriter::create(path, meta, &ShardOptions::default()).map_err(|e| e.to_string())?;
     for e in &episodes {

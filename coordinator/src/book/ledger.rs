@@ -405,6 +405,7 @@ mod tests {
             seed_start: 0,
             seed_end: seeds,
             unit_size: unit,
+            observations: Default::default(),
         }
     }
 

@@ -3,6 +3,7 @@
 
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::index::MAX_PARAMS;
+use h2r_storage::record::Observations;
 use sqlx::{QueryBuilder, Row, Sqlite, SqliteConnection};
 
 use super::ledger::{Campaign, Dirty, Ledger, Unit, UnitState};
@@ -16,14 +17,15 @@ pub fn spec_of(r: &sqlx::sqlite::SqliteRow) -> CampaignSpec {
         seed_start: r.get::<i64, _>("seed_start") as u64,
         seed_end: r.get::<i64, _>("seed_end") as u64,
         unit_size: r.get::<i64, _>("unit_size") as u64,
+        observations: Observations::parse(r.get("observations")).unwrap_or_else(Observations::legacy),
     }
 }
 
 /// The campaign columns that [`spec_of`] reads, as a literal for `concat!`.
 macro_rules! campaign_columns {
     () => {
-        "id, name, preset, planner, planner_params, seed_start, seed_end, unit_size, state, next_unit, \
-         started_ms, lease_expiries"
+        "id, name, preset, planner, planner_params, seed_start, seed_end, unit_size, observations, state, \
+         next_unit, started_ms, lease_expiries"
     };
 }
 

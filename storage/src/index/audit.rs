@@ -302,6 +302,7 @@ fn read_for_rebuild(f: &Path, rel: String) -> std::result::Result<Found, Unusabl
             seed_start: lo,
             seed_end: hi + 1,
             unit_size: rows.len().max(1) as u64,
+            observations: meta.observations,
         }
     });
     spec.validate_shape().map_err(|e| Unusable::Skip(format!("its campaign spec is refused: {e}")))?;

@@ -177,8 +177,8 @@ pub async fn ensure_campaign_tx(tx: &mut Transaction<'_, Sqlite>, spec: &Campaig
         return Ok(r.get(0));
     }
     let r = sqlx::query(
-        "INSERT INTO campaigns (name, preset, planner, planner_params, seed_start, seed_end, unit_size, created_at)
-         VALUES (?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
+        "INSERT INTO campaigns (name, preset, planner, planner_params, seed_start, seed_end, unit_size, observations, created_at)
+         VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
     )
     .bind(&spec.name)
     .bind(&spec.preset)
@@ -187,6 +187,7 @@ pub async fn ensure_campaign_tx(tx: &mut Transaction<'_, Sqlite>, spec: &Campaig
     .bind(spec.seed_start as i64)
     .bind(spec.seed_end as i64)
     .bind(spec.unit_size as i64)
+    .bind(spec.observations.name())
     .bind(unix_now())
     .fetch_one(&mut **tx)
     .await?;
@@ -223,9 +224,10 @@ pub async fn add_shards_tx(
 ) -> sqlx::Result<Vec<i64>> {
     let mut ids = Vec::with_capacity(shards.len());
     let now = unix_now();
-    for batch in shards.chunks(MAX_PARAMS / 8) {
+    for batch in shards.chunks(MAX_PARAMS / 9) {
         let mut q = QueryBuilder::<Sqlite>::new(
-            "INSERT INTO shards (campaign_id, path, bytes, sha256, episodes, log_start, log_end, created_at) ",
+            "INSERT INTO shards (campaign_id, path, bytes, sha256, episodes, log_start, log_end, observations, \
+             created_at) ",
         );
         q.push_values(batch, |mut b, &(campaign_id, shard, _)| {
             let (log_start, log_end) = shard.log_range();
@@ -236,6 +238,7 @@ pub async fn add_shards_tx(
                 .push_bind(shard.episodes.len() as i64)
                 .push_bind(log_start as i64)
                 .push_bind(log_end as i64)
+                .push_bind(shard.meta.observations.name())
                 .push_bind(now);
         });
         // RETURNING gives no order: the paths (unique) say which id is whose.

@@ -11,7 +11,7 @@ use prost::Message;
 use crate::pb::foxglove as fx;
 use crate::pb::h2r::v1 as h2rpb;
 use crate::pb::{self, pose, timestamp};
-use crate::record::{Episode, Step, phase_to_pb};
+use crate::record::{Episode, Observations, Step, phase_to_pb};
 
 pub const TOPIC_INFO: &str = "/episode/info";
 pub const TOPIC_SCENE: &str = "/scene";
@@ -47,16 +47,25 @@ fn ns(t: f64) -> u64 {
 }
 
 /// The messages of one episode whose log time starts at `base` (ns), in log-time order.
-pub fn encode_episode(e: &Episode, base: u64) -> Vec<Encoded> {
+/// `Compact` leaves the clouds out, and the robot's meshes unless `first` (the shard's first
+/// episode): they are the same in every episode.
+pub fn encode_episode(e: &Episode, base: u64, observations: Observations, first: bool) -> Vec<Encoded> {
+    let full = observations == Observations::Full;
     let mut out = Vec::with_capacity(4 * e.steps.len() + 3);
     let mut info = e.info.clone();
     info.timestamp = Some(timestamp(base));
     out.push(Encoded { channel: 0, log_time: base, data: info.encode_to_vec() });
-    out.push(Encoded { channel: 1, log_time: base, data: scene_update(e, base).encode_to_vec() });
+    out.push(Encoded {
+        channel: 1,
+        log_time: base,
+        data: scene_update(e, base, full || first).encode_to_vec(),
+    });
     for s in &e.steps {
         let t = base + ns(s.time_s);
         out.push(Encoded { channel: 2, log_time: t, data: transforms(s, t).encode_to_vec() });
-        out.push(Encoded { channel: 3, log_time: t, data: cloud(&s.cloud, t).encode_to_vec() });
+        if full {
+            out.push(Encoded { channel: 3, log_time: t, data: cloud(&s.cloud, t).encode_to_vec() });
+        }
         out.push(Encoded { channel: 4, log_time: t, data: state(e.info.seed, s, t).encode_to_vec() });
         out.push(Encoded { channel: 5, log_time: t, data: action(e.info.seed, s, t).encode_to_vec() });
     }
@@ -198,7 +207,10 @@ static ROBOT_ENTITIES: LazyLock<Vec<(String, fx::TriangleListPrimitive)>> = Lazy
 pub const OBJECT_ENTITY: &str = "object";
 pub const HAND_ENTITY: &str = "human_hand";
 
-fn scene_update(e: &Episode, t: u64) -> fx::SceneUpdate {
+/// The episode's scene: the table, the object and the hand, and the robot's links if `robot`.
+/// With the robot, the update replaces everything the previous episode showed; without, only
+/// the previous object and hand (the robot stays as the shard's first episode drew it).
+fn scene_update(e: &Episode, t: u64, robot: bool) -> fx::SceneUpdate {
     let mut entities = Vec::new();
     let mut table = entity("table", "world", t);
     table.cubes.push(fx::CubePrimitive {
@@ -215,17 +227,24 @@ fn scene_update(e: &Episode, t: u64) -> fx::SceneUpdate {
         h.triangles.push(triangles(&g.hand, color(0.95, 0.75, 0.6, 1.0)));
         entities.push(h);
     }
-    for (frame, tri) in ROBOT_ENTITIES.iter() {
-        let mut r = entity(&format!("robot/{frame}"), frame, t);
-        r.triangles.push(tri.clone());
-        entities.push(r);
+    if robot {
+        for (frame, tri) in ROBOT_ENTITIES.iter() {
+            let mut r = entity(&format!("robot/{frame}"), frame, t);
+            r.triangles.push(tri.clone());
+            entities.push(r);
+        }
     }
-    // A new episode replaces everything the previous one showed.
-    let deletions = vec![fx::SceneEntityDeletion {
+    let deletion = |r#type: fx::scene_entity_deletion::Type, id: &str| fx::SceneEntityDeletion {
         timestamp: Some(timestamp(t)),
-        r#type: fx::scene_entity_deletion::Type::All as i32,
-        id: String::new(),
-    }];
+        r#type: r#type as i32,
+        id: id.into(),
+    };
+    use fx::scene_entity_deletion::Type::{All, MatchingId};
+    let deletions = if robot {
+        vec![deletion(All, "")]
+    } else {
+        vec![deletion(MatchingId, OBJECT_ENTITY), deletion(MatchingId, HAND_ENTITY)]
+    };
     fx::SceneUpdate { deletions, entities }
 }
 

@@ -37,6 +37,9 @@ pub struct ShardMeta {
     /// The campaign's unit this shard holds, for a coordinator's worker; `None` for shards
     /// written outside a campaign's units (and by versions that did not record it).
     pub unit: Option<UnitRange>,
+    /// Whether the shard stores the clouds (shards from before the choice do).
+    #[serde(default = "crate::record::Observations::legacy")]
+    pub observations: crate::record::Observations,
 }
 
 /// One unit of a campaign: its number and its seeds `seed_start..seed_end`.

@@ -18,7 +18,9 @@ use super::{EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, Result, SLOT_NS, Sh
 use crate::pb::foxglove as fx;
 use crate::pb::from_pose;
 use crate::pb::h2r::v1 as h2rpb;
-use crate::record::{Episode, EpisodeInfo, EpisodeOutcome, Geometry, Step, phase_from_pb};
+use crate::record::{
+    CloudSource, Episode, EpisodeInfo, EpisodeOutcome, Geometry, Observations, Step, phase_from_pb,
+};
 
 /// The largest record or uncompressed chunk a reader accepts. Shards are written in 1 MiB
 /// chunks (`ShardOptions::chunk_size`) of messages of a few KB; the bound keeps a damaged or
@@ -135,7 +137,16 @@ impl ShardReader {
             writer: self.meta.get("writer").cloned().unwrap_or_default(),
             spec: self.meta.get("campaign_spec").and_then(|s| serde_json::from_str(s).ok()),
             unit: self.meta.get("unit").and_then(|s| serde_json::from_str(s).ok()),
+            observations: self.observations(),
         }
+    }
+
+    /// Whether the shard stores its clouds (shards from before the choice do).
+    pub fn observations(&self) -> Observations {
+        self.meta
+            .get("observations")
+            .and_then(|s| Observations::parse(s))
+            .unwrap_or_else(Observations::legacy)
     }
 
     /// The `h2r.shard` metadata record as written (format, versions, campaign).
@@ -486,9 +497,16 @@ impl Assembler {
         let info = self.info.ok_or("no episode info message")?;
         let outcome = self.outcome.ok_or("no outcome message (incomplete episode)")?;
         let mut steps = Vec::with_capacity(self.steps.len());
+        // A compact record holds no clouds at all; a full one, one per step.
+        let recorded = self.steps.values().any(|p| p.cloud.is_some());
         for (t, p) in self.steps {
-            let (Some(s), Some(a), Some(cloud)) = (p.state, p.action, p.cloud) else {
-                return Err(format!("step at log time {t} lacks its state, action or cloud"));
+            let (Some(s), Some(a)) = (p.state, p.action) else {
+                return Err(format!("step at log time {t} lacks its state or action"));
+            };
+            let cloud = match p.cloud {
+                Some(c) => c,
+                None if !recorded => Default::default(),
+                None => return Err(format!("step at log time {t} lacks its cloud")),
             };
             let joints: [f64; 9] = s
                 .joints
@@ -524,6 +542,12 @@ impl Assembler {
                 cloud,
             });
         }
-        Ok(Episode { info, geometry: self.geometry, steps, outcome })
+        let clouds = if recorded || steps.is_empty() {
+            CloudSource::Recorded
+        } else {
+            crate::render::render_clouds(&info, self.geometry.as_ref(), &mut steps)?;
+            CloudSource::Rendered
+        };
+        Ok(Episode { info, clouds, geometry: self.geometry, steps, outcome })
     }
 }

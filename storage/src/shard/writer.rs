@@ -97,6 +97,7 @@ impl ShardWriter {
             ("git_revision".to_string(), GIT_REVISION.to_string()),
             ("campaign".to_string(), meta.campaign.clone()),
             ("writer".to_string(), meta.writer.clone()),
+            ("observations".to_string(), meta.observations.name().to_string()),
         ]);
         let mut shard_meta = shard_meta;
         if let Some(spec) = &meta.spec {
@@ -151,7 +152,7 @@ impl ShardWriter {
     pub fn append(&mut self, e: &Episode) -> Result<()> {
         let ordinal = self.episodes.len() as u32;
         let base = u64::from(ordinal) * SLOT_NS;
-        let msgs = encode_episode(e, base);
+        let msgs = encode_episode(e, base, self.meta.observations, ordinal == 0);
         let end = msgs.last().map(|m| m.log_time).unwrap_or(base);
         if end - base >= SLOT_NS {
             return Err(ShardError::invalid(
