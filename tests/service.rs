@@ -446,3 +446,92 @@ fn the_metrics_page_counts_what_a_campaign_did() {
         assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "counter 2.0");
     }
 }
+
+#[test]
+fn the_index_answers_over_grpc_as_it_does_locally() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let token = dir.path().join("token");
+    std::fs::write(&token, "index-test-token").unwrap();
+    let (_c, addr) = coordinator_with(&data, "127.0.0.1:0", &token, 30, &[]);
+    create_campaign(&addr, &token, "q", "0..6", 2, "scripted");
+    let mut w = worker(&addr, &token, &dir.path().join("scratch"));
+    assert!(wait_exit(&mut w, Duration::from_secs(300)), "the worker drains the campaign");
+    let (d, t) = (data.to_str().unwrap(), token.to_str().unwrap());
+
+    let sorted = |v: serde_json::Value| {
+        let mut rows = v.as_array().unwrap().clone();
+        rows.sort_by_key(|r| r["seed"].as_i64());
+        rows
+    };
+    let local = sorted(json(&["index", "query", "--data", d, "--format", "json"]));
+    let remote =
+        sorted(json(&["index", "query", "--coordinator", &addr, "--token-file", t, "--format", "json"]));
+    assert_eq!(local.len(), 6);
+    assert_eq!(local, remote, "the same rows, field for field");
+    let filtered = |src: &[&str]| {
+        let mut args = vec!["index", "query"];
+        args.extend_from_slice(src);
+        args.extend_from_slice(&["--status", "success", "--max-time", "12", "--format", "json"]);
+        sorted(json(&args))
+    };
+    assert_eq!(filtered(&["--data", d]), filtered(&["--coordinator", &addr, "--token-file", t]));
+    let limited = json(&[
+        "index",
+        "query",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--limit",
+        "4",
+        "--format",
+        "json",
+    ]);
+    assert_eq!(limited.as_array().unwrap().len(), 4);
+    let stats = |src: &[&str]| {
+        let mut args = vec!["index", "stats"];
+        args.extend_from_slice(src);
+        args.extend_from_slice(&["--format", "json"]);
+        json(&args)
+    };
+    assert_eq!(stats(&["--data", d]), stats(&["--coordinator", &addr, "--token-file", t]));
+    assert_eq!(stats(&["--data", d])["episodes"], 6);
+    let e = fails(&["index", "query", "--coordinator", &addr]);
+    assert!(e.contains("Unauthenticated") || e.contains("token"), "no token, no index: {e}");
+    let e = fails(&["index", "query", "--data", d, "--coordinator", &addr]);
+    assert!(e.contains("--data") && e.contains("--coordinator"), "one source at a time: {e}");
+
+    // Pages of one row: every episode once, in the order indexed; a foreign token is refused.
+    let rt = tokio::runtime::Builder::new_current_thread().enable_all().build().unwrap();
+    rt.block_on(async {
+        let target = h2r_worker::client::Target {
+            url: format!("http://{addr}"),
+            ca: None,
+            token: Some("index-test-token".into()),
+        };
+        let mut admin = h2r_worker::client::admin(&target).await.unwrap();
+        let (mut seen, mut page_token, mut pages) = (Vec::new(), String::new(), 0);
+        loop {
+            let req = h2r_proto::v1::QueryEpisodesRequest {
+                filter: None,
+                page_size: 1,
+                page_token: page_token.clone(),
+            };
+            let r = admin.query_episodes(req).await.unwrap().into_inner();
+            assert!(r.episodes.len() <= 1);
+            seen.extend(r.episodes.iter().map(|e| e.seed));
+            pages += 1;
+            if r.next_page_token.is_empty() {
+                break;
+            }
+            page_token = r.next_page_token;
+        }
+        seen.sort();
+        assert_eq!(seen, [0, 1, 2, 3, 4, 5]);
+        assert!((6..=7).contains(&pages), "{pages} pages");
+        let bad = h2r_proto::v1::QueryEpisodesRequest { filter: None, page_size: 1, page_token: "x".into() };
+        let s = admin.query_episodes(bad).await.unwrap_err();
+        assert_eq!(s.code(), tonic::Code::InvalidArgument, "{s}");
+    });
+}

@@ -2,6 +2,7 @@
 //! taken in, checked and indexed in the same transaction that marks their unit done.
 
 pub mod book;
+pub mod dataset;
 mod metrics;
 pub mod service;
 

@@ -342,6 +342,20 @@ impl Admin for Service {
         Ok(Response::new(pb::CancelCampaignResponse {}))
     }
 
+    async fn query_episodes(
+        &self,
+        req: Request<pb::QueryEpisodesRequest>,
+    ) -> Result<Response<pb::QueryEpisodesResponse>, Status> {
+        Ok(Response::new(crate::dataset::query(&self.book, req.into_inner()).await?))
+    }
+
+    async fn dataset_stats(
+        &self,
+        req: Request<pb::DatasetStatsRequest>,
+    ) -> Result<Response<pb::DatasetStatsResponse>, Status> {
+        Ok(Response::new(crate::dataset::stats(&self.book, req.into_inner()).await?))
+    }
+
     async fn status(&self, req: Request<pb::StatusRequest>) -> Result<Response<pb::StatusResponse>, Status> {
         let c = req.into_inner().campaign;
         let list = self.book.status(if c.is_empty() { None } else { Some(&c) }).await.map_err(status_of)?;

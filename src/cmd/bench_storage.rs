@@ -158,6 +158,8 @@ struct IndexBench {
     /// Separately: one durable transaction per shard, as the coordinator's intake commits.
     unit_commits_per_second: f64,
     queries: Vec<QueryTime>,
+    /// The same filters through the coordinator's `QueryEpisodes` (one page of 1,000).
+    remote_queries: Vec<QueryTime>,
     stats_ms: f64,
     stats_family_ms: f64,
     index_bytes: u64,
@@ -299,15 +301,15 @@ pub fn index_bench(a: IndexArgs) -> anyhow::Result<()> {
             ),
         ];
         let mut queries = Vec::new();
-        for (name, f) in filters {
+        for (name, f) in &filters {
             let mut times = Vec::new();
             let mut rows = 0;
             for _ in 0..20 {
                 let t = Instant::now();
-                rows = index.query(&f).await?.len();
+                rows = index.query(f).await?.len();
                 times.push(t.elapsed().as_secs_f64() * 1e3);
             }
-            queries.push(QueryTime { filter: name.into(), rows, ms: percentiles(times) });
+            queries.push(QueryTime { filter: (*name).into(), rows, ms: percentiles(times) });
         }
         let t = Instant::now();
         let st = index.stats(&Filter::default()).await?;
@@ -319,12 +321,34 @@ pub fn index_bench(a: IndexArgs) -> anyhow::Result<()> {
         anyhow::ensure!(st.episodes == a.episodes.div_ceil(a.per_shard) * a.per_shard + units * a.per_shard);
         index.close().await;
         let index_bytes = std::fs::metadata(dir.join("index.sqlite"))?.len();
+        // The same queries from a coordinator serving this index, over gRPC on loopback: one
+        // page of 1,000 rows (the `QueryEpisodes` that `index query --coordinator` sends).
+        let coordinator = super::service::LocalCoordinator::start(dir.clone(), false).await?;
+        let mut admin = coordinator.admin.clone();
+        let mut remote_queries = Vec::new();
+        for (name, f) in &filters {
+            let mut times = Vec::new();
+            let mut rows = 0;
+            for _ in 0..20 {
+                let req = h2r_proto::v1::QueryEpisodesRequest {
+                    filter: Some(h2r_coordinator::dataset::filter_to(f)),
+                    page_size: 1000,
+                    page_token: String::new(),
+                };
+                let t = Instant::now();
+                rows = admin.query_episodes(req).await?.into_inner().episodes.len();
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            remote_queries.push(QueryTime { filter: (*name).into(), rows, ms: percentiles(times) });
+        }
+        coordinator.stop().await?;
         let rep = IndexBench {
             episodes: st.episodes,
             insert_seconds,
             rows_per_second: (shards * a.per_shard) as f64 / insert_seconds,
             unit_commits_per_second,
             queries,
+            remote_queries,
             stats_ms,
             stats_family_ms,
             index_bytes,
@@ -340,6 +364,12 @@ pub fn index_bench(a: IndexArgs) -> anyhow::Result<()> {
         for q in &rep.queries {
             println!(
                 "  query [{}]: {} rows, median {:.2} ms, p99 {:.2} ms",
+                q.filter, q.rows, q.ms.p50, q.ms.p99
+            );
+        }
+        for q in &rep.remote_queries {
+            println!(
+                "  over gRPC [{}]: {} rows, median {:.2} ms, p99 {:.2} ms",
                 q.filter, q.rows, q.ms.p50, q.ms.p99
             );
         }

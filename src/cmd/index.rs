@@ -125,10 +125,39 @@ pub enum QueryFormat {
     Csv,
 }
 
+/// Where the index is: a local data directory, or a coordinator's over gRPC.
+#[derive(clap::Args, Debug)]
+pub struct Source {
+    /// The data directory (index.sqlite and shards/).
+    #[arg(long, required_unless_present = "coordinator", conflicts_with = "coordinator")]
+    data: Option<PathBuf>,
+    /// Ask this coordinator's index instead (HOST:PORT, http:// or https://).
+    #[arg(long)]
+    coordinator: Option<String>,
+    #[arg(long, requires = "coordinator")]
+    token_file: Option<PathBuf>,
+    /// The CA certificate (PEM) that signed the coordinator's, for https:// coordinators.
+    #[arg(long, requires = "coordinator")]
+    tls_ca: Option<PathBuf>,
+}
+
+impl Source {
+    async fn admin(&self) -> anyhow::Result<Option<h2r_worker::client::Admin>> {
+        match &self.coordinator {
+            None => Ok(None),
+            Some(c) => Ok(Some(super::service::connect_admin(c, &self.token_file, &self.tls_ca).await?)),
+        }
+    }
+
+    fn data(&self) -> &std::path::Path {
+        self.data.as_deref().expect("clap requires --data without --coordinator")
+    }
+}
+
 #[derive(clap::Args, Debug)]
 pub struct QueryArgs {
-    #[arg(long)]
-    data: PathBuf,
+    #[command(flatten)]
+    source: Source,
     #[command(flatten)]
     filters: FilterArgs,
     #[arg(long)]
@@ -139,8 +168,8 @@ pub struct QueryArgs {
 
 #[derive(clap::Args, Debug)]
 pub struct StatsArgs {
-    #[arg(long)]
-    data: PathBuf,
+    #[command(flatten)]
+    source: Source,
     #[command(flatten)]
     filters: FilterArgs,
     #[arg(long, value_enum, default_value_t)]
@@ -161,9 +190,15 @@ pub fn run(c: IndexCmd) -> anyhow::Result<()> {
 async fn query(a: QueryArgs) -> anyhow::Result<()> {
     let mut f = a.filters.filter()?;
     f.limit = a.limit;
-    let index = Index::open_existing(&a.data).await?;
-    let rows = index.query(&f).await?;
-    index.close().await;
+    let rows = match a.source.admin().await? {
+        Some(mut admin) => remote_query(&mut admin, &f).await?,
+        None => {
+            let index = Index::open_existing(a.source.data()).await?;
+            let rows = index.query(&f).await?;
+            index.close().await;
+            rows
+        }
+    };
     match a.format {
         QueryFormat::Json => print_json(&rows),
         QueryFormat::Csv => write_csv(&rows),
@@ -238,11 +273,48 @@ fn print_table(rows: &[IndexedEpisode]) {
     println!("{} episodes", rows.len());
 }
 
+/// Every page of a coordinator's `QueryEpisodes`, up to `f.limit` rows.
+async fn remote_query(
+    admin: &mut h2r_worker::client::Admin,
+    f: &Filter,
+) -> anyhow::Result<Vec<IndexedEpisode>> {
+    use h2r_coordinator::dataset::{MAX_PAGE, episode_from, filter_to};
+    let mut rows = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let left = f.limit.map(|n| n.saturating_sub(rows.len() as u64));
+        if left == Some(0) {
+            break;
+        }
+        let page_size = left.map_or(MAX_PAGE, |n| n.min(u64::from(MAX_PAGE)) as u32);
+        let req = h2r_proto::v1::QueryEpisodesRequest { filter: Some(filter_to(f)), page_size, page_token };
+        let r = admin.query_episodes(req).await.map_err(super::service::rpc)?.into_inner();
+        rows.extend(r.episodes.into_iter().map(episode_from));
+        if r.next_page_token.is_empty() {
+            break;
+        }
+        page_token = r.next_page_token;
+    }
+    Ok(rows)
+}
+
 async fn stats(a: StatsArgs) -> anyhow::Result<()> {
     let f = a.filters.filter()?;
-    let index = Index::open_existing(&a.data).await?;
-    let st = index.stats(&f).await?;
-    index.close().await;
+    let st = match a.source.admin().await? {
+        Some(mut admin) => {
+            let req =
+                h2r_proto::v1::DatasetStatsRequest { filter: Some(h2r_coordinator::dataset::filter_to(&f)) };
+            h2r_coordinator::dataset::stats_from(
+                admin.dataset_stats(req).await.map_err(super::service::rpc)?.into_inner(),
+            )
+        }
+        None => {
+            let index = Index::open_existing(a.source.data()).await?;
+            let st = index.stats(&f).await?;
+            index.close().await;
+            st
+        }
+    };
     if a.format == Format::Json {
         return print_json(&st);
     }

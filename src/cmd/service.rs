@@ -257,11 +257,20 @@ pub struct CancelArgs {
 }
 
 async fn admin(c: &ClientArgs) -> anyhow::Result<h2r_worker::client::Admin> {
-    let token = read_token(&c.token_file)?;
-    h2r_worker::client::admin(&target(&c.coordinator, token, &c.tls_ca)?).await.map_err(anyhow::Error::msg)
+    connect_admin(&c.coordinator, &c.token_file, &c.tls_ca).await
 }
 
-fn rpc(s: tonic::Status) -> anyhow::Error {
+/// An Admin client of `coordinator` with the token in `token_file` and the CA in `tls_ca`.
+pub async fn connect_admin(
+    coordinator: &str,
+    token_file: &Option<PathBuf>,
+    tls_ca: &Option<PathBuf>,
+) -> anyhow::Result<h2r_worker::client::Admin> {
+    let token = read_token(token_file)?;
+    Ok(h2r_worker::client::admin(&target(coordinator, token, tls_ca)?).await?)
+}
+
+pub fn rpc(s: tonic::Status) -> anyhow::Error {
     anyhow::anyhow!("coordinator: {} ({:?})", h2r_worker::client::explain(&s), s.code())
 }
 

@@ -22,7 +22,8 @@ pub struct Filter {
 }
 
 impl Filter {
-    fn push_where(&self, q: &mut QueryBuilder<Sqlite>) {
+    /// Appends the WHERE clause; returns whether there was one.
+    fn push_where(&self, q: &mut QueryBuilder<Sqlite>) -> bool {
         let mut first = true;
         let mut and = |q: &mut QueryBuilder<Sqlite>| {
             q.push(if first { " WHERE " } else { " AND " });
@@ -52,6 +53,7 @@ impl Filter {
             and(q);
             q.push("e.time_s <= ").push_bind(t);
         }
+        !first
     }
 }
 
@@ -86,6 +88,31 @@ pub(crate) const BINS: usize = 13;
 impl Index {
     /// Episodes matching `f`, with their campaign and shard.
     pub async fn query(&self, f: &Filter) -> Result<Vec<IndexedEpisode>> {
+        self.select(f, None).await
+    }
+
+    /// One page of the episodes matching `f` (its `limit` is the page size): the rows
+    /// after the first `offset`, among those indexed up to row id `upto` (`None`: the newest
+    /// now). Returns the page and the `upto` to pass for the next one: pages over one `upto`
+    /// never repeat or miss a row, whatever is indexed meanwhile.
+    pub async fn query_page(
+        &self,
+        f: &Filter,
+        upto: Option<i64>,
+        offset: u64,
+    ) -> Result<(Vec<IndexedEpisode>, i64)> {
+        let upto = match upto {
+            Some(u) => u,
+            None => sqlx::query("SELECT COALESCE(MAX(id), 0) FROM episodes")
+                .fetch_one(self.pool())
+                .await
+                .map_err(self.db())?
+                .get(0),
+        };
+        Ok((self.select(f, Some((upto, offset))).await?, upto))
+    }
+
+    async fn select(&self, f: &Filter, page: Option<(i64, u64)>) -> Result<Vec<IndexedEpisode>> {
         // SQLite builds one JSON array of all rows: sqlx's SQLite driver hands rows one by one
         // across threads, which costs more than the query itself for thousands of rows.
         let mut q = QueryBuilder::<Sqlite>::new(
@@ -94,16 +121,22 @@ impl Index {
              'scene_id', scene_id, 'object_family', object_family, 'object_index', object_index, \
              'hand_side', hand_side, 'status_code', status_code, 'steps', steps, 'log_start', log_start, \
              'log_end', log_end, 'wall_s', wall_s)), '[]') FROM (\
-             SELECT e.seed, c.name AS campaign, e.split, e.planner, e.status, e.time_s, s.path AS shard, e.preset, \
-             e.scene_id, e.object_family, e.object_index, e.hand_side, e.status_code, e.steps, e.log_start, \
-             e.log_end, e.wall_s FROM episodes e JOIN campaigns c ON c.id = e.campaign_id \
+             SELECT e.seed, c.name AS campaign, e.split, e.planner, e.status, e.time_s, s.path AS shard, \
+             e.preset, e.scene_id, e.object_family, e.object_index, e.hand_side, e.status_code, e.steps, \
+             e.log_start, e.log_end, e.wall_s FROM episodes e JOIN campaigns c ON c.id = e.campaign_id \
              JOIN shards s ON s.id = e.shard_id",
         );
-        f.push_where(&mut q);
+        let filtered = f.push_where(&mut q);
         // No ORDER BY: rows come in the order of the index SQLite picks (deterministic for a
-        // given index file), so a LIMIT stops early instead of sorting every match.
-        if let Some(n) = f.limit {
-            q.push(" LIMIT ").push_bind(n.min(i64::MAX as u64) as i64);
+        // given set of rows), so a LIMIT stops early instead of sorting every match. A page
+        // bounds the row ids, so that later rows cannot shift the order between pages.
+        if let Some((upto, _)) = page {
+            q.push(if filtered { " AND " } else { " WHERE " }).push("e.id <= ").push_bind(upto);
+        }
+        let limit = f.limit.map_or(-1, |n| n.min(i64::MAX as u64) as i64);
+        q.push(" LIMIT ").push_bind(limit);
+        if let Some((_, offset)) = page {
+            q.push(" OFFSET ").push_bind(offset.min(i64::MAX as u64) as i64);
         }
         q.push(")");
         let row = q.build().fetch_one(self.pool()).await.map_err(self.db())?;
