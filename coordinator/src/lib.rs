@@ -3,6 +3,7 @@
 
 pub mod book;
 pub mod dataset;
+mod http;
 mod metrics;
 pub mod service;
 
@@ -31,8 +32,8 @@ pub struct Config {
     /// Every RPC must carry `authorization: Bearer TOKEN` when set.
     pub token: Option<String>,
     pub lease: Duration,
-    /// Prometheus text metrics served here when set.
-    pub metrics: Option<SocketAddr>,
+    /// The dashboard, its JSON API and the Prometheus metrics served here when set.
+    pub http: Option<SocketAddr>,
     /// TLS (rustls): the server's certificate chain and private key, PEM.
     pub tls: Option<(Vec<u8>, Vec<u8>)>,
     /// Return every lease to the queue at start: for `h2r generate`, whose workers live and
@@ -101,7 +102,7 @@ fn check_token(expected: &Option<String>, req: &Request<()>) -> Result<(), Statu
     }
 }
 
-fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+pub(crate) fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 
@@ -143,10 +144,9 @@ pub async fn serve(
     let metrics = Arc::new(Metrics::default());
     let heartbeat_seconds = (config.lease.as_secs() / 4).max(1) as u32;
     let svc = || Service { book: book.clone(), metrics: metrics.clone(), heartbeat_seconds };
-    if let Some(addr) = config.metrics {
-        let m =
-            TcpListener::bind(addr).await.map_err(|e| ServeError::Io(format!("--metrics {addr}: {e}")))?;
-        tokio::spawn(metrics::serve(m, book.clone(), metrics.clone()));
+    if let Some(addr) = config.http {
+        let l = TcpListener::bind(addr).await.map_err(|e| ServeError::Io(format!("--http {addr}: {e}")))?;
+        tokio::spawn(http::serve(l, book.clone(), metrics.clone(), config.token.clone()));
     }
     let (health, health_svc) = tonic_health::server::health_reporter();
     health.set_serving::<WorkerServer<Service>>().await;

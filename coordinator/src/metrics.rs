@@ -1,20 +1,15 @@
-//! The coordinator's Prometheus metrics (OpenMetrics text at `/metrics`), served by axum.
+//! The coordinator's Prometheus metrics: OpenMetrics text for `/metrics` (see `http`).
 
-use std::sync::Arc;
 use std::sync::atomic::AtomicU64;
 
-use axum::Router;
-use axum::extract::State;
 use axum::http::{StatusCode, header};
-use axum::response::IntoResponse;
-use axum::routing::get;
+use axum::response::{IntoResponse, Response};
 use prometheus_client::encoding::EncodeLabelSet;
 use prometheus_client::encoding::text::encode;
 use prometheus_client::metrics::counter::Counter;
 use prometheus_client::metrics::family::Family;
 use prometheus_client::metrics::gauge::Gauge;
 use prometheus_client::registry::Registry;
-use tokio::net::TcpListener;
 
 use crate::book::Book;
 
@@ -76,8 +71,9 @@ async fn page(book: &Book, m: &Metrics) -> Result<String, std::fmt::Error> {
     Ok(s)
 }
 
-async fn scrape(State((book, m)): State<(Arc<Book>, Arc<Metrics>)>) -> impl IntoResponse {
-    match page(&book, &m).await {
+/// The `/metrics` reply.
+pub(crate) async fn scrape(book: &Book, m: &Metrics) -> Response {
+    match page(book, m).await {
         Ok(body) => (
             StatusCode::OK,
             [(header::CONTENT_TYPE, "application/openmetrics-text; version=1.0.0; charset=utf-8")],
@@ -85,13 +81,5 @@ async fn scrape(State((book, m)): State<(Arc<Book>, Arc<Metrics>)>) -> impl Into
         )
             .into_response(),
         Err(_) => StatusCode::INTERNAL_SERVER_ERROR.into_response(),
-    }
-}
-
-/// Serves `/metrics` on `listener` until the process ends.
-pub async fn serve(listener: TcpListener, book: Arc<Book>, m: Arc<Metrics>) {
-    let app = Router::new().route("/metrics", get(scrape)).with_state((book, m));
-    if let Err(e) = axum::serve(listener, app).await {
-        tracing::error!("metrics server stopped: {e}");
     }
 }

@@ -13,7 +13,7 @@ async fn serve() -> (String, tokio::sync::oneshot::Sender<()>, tempfile::TempDir
         data: dir.path().join("data"),
         token: None,
         lease: Duration::from_secs(60),
-        metrics: None,
+        http: None,
         tls: None,
         reclaim_leases: false,
     };

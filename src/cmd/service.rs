@@ -68,9 +68,10 @@ pub struct CoordinatorArgs {
     /// Lease duration; workers heartbeat every quarter of it.
     #[arg(long, default_value_t = 60.0)]
     lease_seconds: f64,
-    /// Serve Prometheus metrics on this address.
-    #[arg(long)]
-    metrics: Option<SocketAddr>,
+    /// Serve the dashboard (`/`), its JSON API (`/api/v1/`, behind the token) and the
+    /// Prometheus metrics (`/metrics`) on this address. `--metrics` is the same flag.
+    #[arg(long, alias = "metrics")]
+    http: Option<SocketAddr>,
     /// TLS: the server's certificate chain (PEM); needs --tls-key.
     #[arg(long, requires = "tls_key")]
     tls_cert: Option<PathBuf>,
@@ -109,7 +110,7 @@ pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
             data: a.data.clone(),
             token,
             lease: Duration::from_secs_f64(a.lease_seconds),
-            metrics: a.metrics,
+            http: a.http,
             tls,
             reclaim_leases: false,
         };
@@ -543,7 +544,7 @@ impl LocalCoordinator {
             data,
             token: None,
             lease: Duration::from_secs(60),
-            metrics: None,
+            http: None,
             tls: None,
             reclaim_leases,
         };

@@ -21,6 +21,8 @@ const COMMIT_BATCH: usize = 64;
 pub struct CommitJob {
     pub cid: i64,
     pub unit: u64,
+    /// The lease that completed the unit (kept on the unit's row: who did it).
+    pub lease_id: String,
     pub campaign: String,
     pub file: PathBuf,
     pub info: ShardInfo,
@@ -193,8 +195,11 @@ impl Committer {
                 .map(|&i| (shards[i].cid, &shards[i].info, shards[i].rows.as_slice()))
                 .collect();
             let ids = add_shards_tx(&mut tx, &self.data, &new).await?;
-            let done: Vec<(i64, u64, i64)> =
-                accepted.iter().zip(ids).map(|(&i, id)| (shards[i].cid, shards[i].unit, id)).collect();
+            let done: Vec<(i64, u64, &str, i64)> = accepted
+                .iter()
+                .zip(ids)
+                .map(|(&i, id)| (shards[i].cid, shards[i].unit, shards[i].lease_id.as_str(), id))
+                .collect();
             store::write_done(&mut tx, &done, now_ms()).await?;
             Ok::<_, BookError>(tx)
         }

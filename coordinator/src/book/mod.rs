@@ -450,10 +450,23 @@ impl Book {
             payload_bytes: 0,
         };
         let (reply, answer) = oneshot::channel();
-        let job =
-            CommitJob { cid, unit, campaign: spec.name.clone(), file: file.to_path_buf(), info, rows, reply };
+        let job = CommitJob {
+            cid,
+            unit,
+            lease_id: lease_id.into(),
+            campaign: spec.name.clone(),
+            file: file.to_path_buf(),
+            info,
+            rows,
+            reply,
+        };
         self.jobs.send(Job::Complete(Box::new(job))).await.map_err(shutting_down)?;
         answer.await.map_err(shutting_down)?
+    }
+
+    /// The ids of the leases live now.
+    pub fn live_leases(&self) -> std::collections::HashSet<String> {
+        lock(&self.ledger).leases.keys().cloned().collect()
     }
 
     /// What is wrong with the coordinator itself now: its last storage failure, while no shard

@@ -128,17 +128,28 @@ pub async fn write(conn: &mut SqliteConnection, d: &Dirty) -> sqlx::Result<()> {
     Ok(())
 }
 
-/// Marks units done with their shards: (campaign, unit, shard id).
-pub async fn write_done(conn: &mut SqliteConnection, done: &[(i64, u64, i64)], now: i64) -> sqlx::Result<()> {
-    for chunk in done.chunks(MAX_PARAMS / 4) {
-        let mut q =
-            QueryBuilder::<Sqlite>::new("INSERT INTO units (campaign_id, unit, state, shard_id, done_ms) ");
-        q.push_values(chunk, |mut b, &(cid, n, shard)| {
-            b.push_bind(cid).push_bind(n as i64).push_bind("done").push_bind(shard).push_bind(now);
+/// Marks units done with their shards: (campaign, unit, the lease that completed it, shard
+/// id). A done unit keeps that lease's id: it says which worker did it.
+pub async fn write_done(
+    conn: &mut SqliteConnection,
+    done: &[(i64, u64, &str, i64)],
+    now: i64,
+) -> sqlx::Result<()> {
+    for chunk in done.chunks(MAX_PARAMS / 6) {
+        let mut q = QueryBuilder::<Sqlite>::new(
+            "INSERT INTO units (campaign_id, unit, state, lease_id, shard_id, done_ms) ",
+        );
+        q.push_values(chunk, |mut b, &(cid, n, lease, shard)| {
+            b.push_bind(cid)
+                .push_bind(n as i64)
+                .push_bind("done")
+                .push_bind(lease)
+                .push_bind(shard)
+                .push_bind(now);
         });
         q.push(
             " ON CONFLICT (campaign_id, unit) DO UPDATE SET state = 'done', shard_id = excluded.shard_id, \
-             done_ms = excluded.done_ms, lease_id = NULL, deadline_ms = NULL",
+             done_ms = excluded.done_ms, lease_id = excluded.lease_id, deadline_ms = NULL",
         );
         q.build().execute(&mut *conn).await?;
     }
