@@ -70,6 +70,10 @@ pub struct Args {
     planner_params: String,
     #[command(flatten)]
     episodes: EpisodesArg,
+    /// Also draw the run's accumulated success rate against time to success (S / T / AS in
+    /// the legend) into this SVG file.
+    #[arg(long, value_name = "FILE.svg")]
+    plot: Option<std::path::PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -181,6 +185,9 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("--planner-params '{}': {e}", a.planner_params))?;
     let (preset, ids, threads) = a.scenes.resolve()?;
     a.episodes.check()?;
+    if let Some(p) = &a.plot {
+        super::plot::check(p)?;
+    }
     let cfg = SimConfig::default();
     let opts = EpisodeOptions { config: cfg.clone(), record: false };
     let bar = progress_bar(ids.len());
@@ -211,6 +218,17 @@ pub fn run(a: Args) -> anyhow::Result<()> {
         report(&results, &cfg, &preset.name, variant.name(), a.scenes.split.clone(), seconds, threads);
     rep.plans = Some(plans.len());
     rep.plan_ms = Some(PlanMs { p50: quantile(&plans, 0.5), p99: quantile(&plans, 0.99) });
+    if let Some(p) = &a.plot {
+        let times: Vec<f64> = results
+            .iter()
+            .filter(|r| r.result.outcome.status == Status::Success)
+            .map(|r| r.result.outcome.frame as f64 * cfg.physics_dt)
+            .collect();
+        let mean = (!times.is_empty()).then_some(rep.mean_time_s);
+        let label =
+            super::plot::legend(&format!("{} / {}", rep.benchmark, rep.planner), rep.success_rate, mean);
+        super::plot::write(p, &[super::plot::from_times(label, times, results.len())])?;
+    }
     match a.format {
         Format::Json => print_json(&rep),
         Format::Text => {

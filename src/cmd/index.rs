@@ -172,6 +172,10 @@ pub struct StatsArgs {
     source: Source,
     #[command(flatten)]
     filters: FilterArgs,
+    /// Also draw the accumulated success rate against time to success, one curve per preset
+    /// and planner with S / T / AS, into this SVG file.
+    #[arg(long, value_name = "FILE.svg")]
+    plot: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -300,6 +304,9 @@ async fn remote_query(
 
 async fn stats(a: StatsArgs) -> anyhow::Result<()> {
     let f = a.filters.filter()?;
+    if let Some(p) = &a.plot {
+        super::plot::check(p)?;
+    }
     let st = match a.source.admin().await? {
         Some(mut admin) => {
             let req =
@@ -315,6 +322,21 @@ async fn stats(a: StatsArgs) -> anyhow::Result<()> {
             st
         }
     };
+    if let Some(p) = &a.plot {
+        let curves: Vec<super::plot::Curve> = st
+            .groups
+            .iter()
+            .map(|g| {
+                let label = super::plot::legend(
+                    &format!("{} / {}", g.preset, g.planner),
+                    g.success_rate,
+                    g.mean_success_time_s,
+                );
+                super::plot::from_histogram(label, &g.success_time_histogram, g.episodes)
+            })
+            .collect();
+        super::plot::write(p, &curves)?;
+    }
     if a.format == Format::Json {
         return print_json(&st);
     }

@@ -10,6 +10,7 @@ mod eval;
 mod generate;
 mod grasps;
 mod index;
+mod plot;
 mod robot;
 mod scene;
 mod service;
