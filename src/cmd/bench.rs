@@ -26,6 +26,8 @@ pub enum Bench {
     Index(super::bench_storage::IndexArgs),
     /// The coordinator's lease cycle over gRPC with simulated workers; campaign creation.
     Lease(super::bench_service::LeaseArgs),
+    /// The coordinator's dashboard: its page and JSON API over HTTP with many campaigns.
+    Dashboard(super::bench_service::DashboardArgs),
     /// The trainer's data path: reading and preparing episodes, assembling batches.
     Loader(super::bench_trainer::Args),
     /// The policy network: forward pass and training iteration times.
@@ -310,6 +312,7 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
         Bench::Shard(a) => super::bench_storage::shard_bench(a),
         Bench::Index(a) => super::bench_storage::index_bench(a),
         Bench::Lease(a) => super::bench_service::lease_bench(a),
+        Bench::Dashboard(a) => super::bench_service::dashboard_bench(a),
         Bench::Loader(a) => super::bench_trainer::loader(a),
         Bench::Train(a) => super::bench_trainer::train(a),
         Bench::Expert(a) => super::bench_expert::run(a),

@@ -10,6 +10,7 @@ use h2r_storage::record::Episode;
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter};
 use serde::Serialize;
 
+use super::bench::{Percentiles, percentiles};
 use crate::output::{Format, print_json};
 
 #[derive(clap::Args, Debug)]
@@ -193,6 +194,151 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             "1,000,000-seed campaign created in {:.1} ms; process RSS {:.0} MiB",
             rep.create_1m_campaign_ms, rep.rss_mib
         );
+        Ok(())
+    })
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DashboardArgs {
+    /// Campaigns in the book.
+    #[arg(long, default_value_t = 100)]
+    campaigns: u64,
+    /// Units (of one seed) per campaign.
+    #[arg(long, default_value_t = 100)]
+    units: u64,
+    /// Requests timed per endpoint.
+    #[arg(long, default_value_t = 50)]
+    requests: usize,
+    #[arg(long, value_enum, default_value_t)]
+    format: Format,
+}
+
+#[derive(Serialize)]
+struct EndpointTime {
+    path: String,
+    bytes: usize,
+    ms: Percentiles,
+}
+
+#[derive(Serialize)]
+struct DashboardBench {
+    campaigns: u64,
+    units: u64,
+    workers: usize,
+    endpoints: Vec<EndpointTime>,
+    /// From navigation start to the page's first complete render of its data (all its API
+    /// calls answered and drawn), in headless Chromium; absent without a `chromium` binary.
+    first_render_ms: Option<f64>,
+}
+
+/// The page's own measure of its first render (`data-first-render-ms`), loaded in headless
+/// Chromium; `None` where no chromium runs.
+fn first_render(addr: std::net::SocketAddr) -> Option<f64> {
+    let profile = tempfile::tempdir().ok()?;
+    let out = std::process::Command::new("chromium")
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=5000", "--dump-dom"])
+        .arg(format!("--user-data-dir={}", profile.path().display()))
+        .arg(format!("http://{addr}/"))
+        .output()
+        .ok()?;
+    let dom = String::from_utf8_lossy(&out.stdout);
+    let at = dom.find("data-first-render-ms=\"")? + "data-first-render-ms=\"".len();
+    dom[at..].split('"').next()?.parse().ok()
+}
+
+/// One HTTP/1.1 GET on a fresh connection, as a browser's first fetch makes it: the body's
+/// length.
+fn get(addr: std::net::SocketAddr, path: &str) -> anyhow::Result<usize> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr)?;
+    write!(s, "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")?;
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw)?;
+    anyhow::ensure!(
+        raw.starts_with(b"HTTP/1.1 200"),
+        "GET {path}: {}",
+        String::from_utf8_lossy(&raw[..raw.len().min(80)])
+    );
+    Ok(raw.len())
+}
+
+pub fn dashboard_bench(a: DashboardArgs) -> anyhow::Result<()> {
+    super::block_on_multi(async move {
+        let dir = tempfile::tempdir()?;
+        let http = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+        let local =
+            super::service::LocalCoordinator::start_with_http(dir.path().join("data"), false, Some(http))
+                .await?;
+        let mut admin = local.admin.clone();
+        for c in 0..a.campaigns {
+            let spec = h2r_storage::campaign::CampaignSpec {
+                name: format!("c{c:03}"),
+                preset: "t0".into(),
+                planner: "idle".into(),
+                planner_params: "{}".into(),
+                seed_start: 0,
+                seed_end: a.units,
+                unit_size: 1,
+                observations: Default::default(),
+            };
+            admin
+                .create_campaign(pb::CreateCampaignRequest {
+                    spec: Some(h2r_coordinator::service::spec_to(&spec)),
+                })
+                .await?;
+        }
+        // Ten workers holding ten units each: the workers page has rows and current units.
+        let target = h2r_worker::client::Target { url: local.url.clone(), ..Default::default() };
+        let workers = 10;
+        for i in 0..workers {
+            let mut w = h2r_worker::client::worker(&target).await?;
+            let id = w
+                .register(pb::RegisterRequest {
+                    hostname: format!("host{i}"),
+                    threads: 1,
+                    version: "bench".into(),
+                })
+                .await?
+                .into_inner()
+                .worker_id;
+            w.acquire(pb::AcquireRequest { worker_id: id, max_units: 10 }).await?;
+        }
+        let mut endpoints = Vec::new();
+        for path in
+            ["/", "/api/v1/campaigns", "/api/v1/workers", "/api/v1/throughput", "/api/v1/stats?campaign=c000"]
+        {
+            let mut times = Vec::new();
+            let mut bytes = 0;
+            for _ in 0..a.requests {
+                let t = Instant::now();
+                bytes = tokio::task::spawn_blocking(move || get(http, path)).await??;
+                times.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            endpoints.push(EndpointTime { path: path.into(), bytes, ms: percentiles(times) });
+        }
+        let first_render_ms = tokio::task::spawn_blocking(move || first_render(http)).await?;
+        local.stop().await?;
+        let rep = DashboardBench {
+            campaigns: a.campaigns,
+            units: a.campaigns * a.units,
+            workers,
+            endpoints,
+            first_render_ms,
+        };
+        if a.format == Format::Json {
+            return print_json(&rep);
+        }
+        println!("dashboard: {} campaigns, {} units, {} workers", rep.campaigns, rep.units, rep.workers);
+        for e in &rep.endpoints {
+            println!(
+                "  GET {:<30} {:>8} bytes, median {:.2} ms, p99 {:.2} ms",
+                e.path, e.bytes, e.ms.p50, e.ms.p99
+            );
+        }
+        match rep.first_render_ms {
+            Some(ms) => println!("  the page's first render in headless Chromium: {ms:.1} ms"),
+            None => println!("  (no chromium: the page's first render not measured)"),
+        }
         Ok(())
     })
 }

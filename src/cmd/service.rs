@@ -538,13 +538,22 @@ pub struct LocalCoordinator {
 
 impl LocalCoordinator {
     pub async fn start(data: PathBuf, reclaim_leases: bool) -> anyhow::Result<LocalCoordinator> {
+        Self::start_with_http(data, reclaim_leases, None).await
+    }
+
+    /// `start`, serving the dashboard, its API and the metrics on `http` too.
+    pub async fn start_with_http(
+        data: PathBuf,
+        reclaim_leases: bool,
+        http: Option<SocketAddr>,
+    ) -> anyhow::Result<LocalCoordinator> {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
         let url = format!("http://{}", listener.local_addr()?);
         let config = h2r_coordinator::Config {
             data,
             token: None,
             lease: Duration::from_secs(60),
-            http: None,
+            http,
             tls: None,
             reclaim_leases,
         };
