@@ -30,21 +30,6 @@ struct App {
 }
 
 #[derive(Serialize)]
-struct Counts {
-    total: u64,
-    pending: u64,
-    leased: u64,
-    done: u64,
-    parked: u64,
-}
-
-impl From<&crate::book::Counts> for Counts {
-    fn from(c: &crate::book::Counts) -> Counts {
-        Counts { total: c.total, pending: c.pending, leased: c.leased, done: c.done, parked: c.parked }
-    }
-}
-
-#[derive(Serialize)]
 struct Parked {
     unit: u64,
     seed_start: u64,
@@ -57,8 +42,8 @@ struct Parked {
 struct Campaign {
     name: String,
     state: String,
-    seeds: Counts,
-    units: Counts,
+    seeds: crate::book::Counts,
+    units: crate::book::Counts,
     seeds_per_second: f64,
     eta_s: f64,
     lease_expiries: u64,
@@ -117,8 +102,8 @@ async fn campaigns(State(app): State<App>) -> Response {
         .map(|c| Campaign {
             name: c.name.clone(),
             state: c.state.clone(),
-            seeds: (&c.seeds).into(),
-            units: (&c.units).into(),
+            seeds: c.seeds.clone(),
+            units: c.units.clone(),
             seeds_per_second: c.seeds_per_second,
             eta_s: c.eta_s,
             lease_expiries: c.lease_expiries,
@@ -153,9 +138,8 @@ async fn workers(State(app): State<App>) -> Response {
         Err(e) => return internal(e),
     };
     // The units held now: live leases, by the worker their row names.
-    let live = app.book.live_leases();
+    let ids = app.book.live_leases();
     let mut held = Vec::new();
-    let ids: Vec<String> = live.into_iter().collect();
     for chunk in ids.chunks(h2r_storage::index::MAX_PARAMS) {
         let mut q = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
             "SELECT l.id, l.worker, c.name, l.unit FROM leases l JOIN campaigns c ON c.id = l.campaign_id \
@@ -246,10 +230,7 @@ async fn scrape(State(app): State<App>) -> Response {
 async fn authorised(State(app): State<App>, req: Request, next: Next) -> Response {
     if let Some(t) = &app.token {
         let got = req.headers().get(header::AUTHORIZATION).and_then(|v| v.to_str().ok());
-        let ok = got
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .is_some_and(|g| crate::constant_time_eq(g.as_bytes(), t.as_bytes()));
-        if !ok {
+        if !crate::bearer_matches(t, got) {
             let body = serde_json::json!({ "error": "this coordinator needs `Authorization: Bearer TOKEN` (--token-file)" });
             return (StatusCode::UNAUTHORIZED, axum::Json(body)).into_response();
         }

@@ -90,11 +90,7 @@ fn check_token(expected: &Option<String>, req: &Request<()>) -> Result<(), Statu
     let Some(t) = expected else { return Ok(()) };
     let got = req.metadata().get("authorization").and_then(|v| v.to_str().ok());
     match got {
-        Some(v)
-            if v.strip_prefix("Bearer ").is_some_and(|g| constant_time_eq(g.as_bytes(), t.as_bytes())) =>
-        {
-            Ok(())
-        }
+        Some(_) if bearer_matches(t, got) => Ok(()),
         Some(_) => Err(Status::unauthenticated("bad bearer token")),
         None => Err(Status::unauthenticated(
             "this coordinator needs `authorization: Bearer TOKEN` (--token-file)",
@@ -102,7 +98,15 @@ fn check_token(expected: &Option<String>, req: &Request<()>) -> Result<(), Statu
     }
 }
 
-pub(crate) fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
+/// Whether an `authorization` value is `Bearer TOKEN` with the expected token (compared in
+/// constant time); gRPC and the HTTP API both check it so.
+pub(crate) fn bearer_matches(expected: &str, authorization: Option<&str>) -> bool {
+    authorization
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .is_some_and(|g| constant_time_eq(g.as_bytes(), expected.as_bytes()))
+}
+
+fn constant_time_eq(a: &[u8], b: &[u8]) -> bool {
     a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
 }
 

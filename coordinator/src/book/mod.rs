@@ -104,7 +104,7 @@ pub struct Lease {
     pub attempt: u32,
 }
 
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, serde::Serialize)]
 pub struct Counts {
     pub total: u64,
     pub pending: u64,
@@ -465,7 +465,7 @@ impl Book {
     }
 
     /// The ids of the leases live now.
-    pub fn live_leases(&self) -> std::collections::HashSet<String> {
+    pub fn live_leases(&self) -> Vec<String> {
         lock(&self.ledger).leases.keys().cloned().collect()
     }
 
