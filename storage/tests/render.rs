@@ -81,3 +81,22 @@ fn every_re_rendered_cloud_is_the_recorded_one_in_every_preset() {
         eprintln!("{name}: {steps} steps of {SCENES} scenes equal ({empty_views} with nothing ever seen)");
     }
 }
+
+/// The camera is part of the shard format: compact shards already written must re-render to
+/// what their policy saw. `tests/data/full-seed3.mcap` is a full shard written by an earlier
+/// version; re-rendering its episode must give every recorded cloud back, bit for bit.
+#[test]
+fn the_camera_still_renders_what_an_earlier_version_recorded() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/full-seed3.mcap");
+    let ep = ShardReader::open(&path).unwrap().read_episode(3).unwrap();
+    assert_eq!(ep.clouds, CloudSource::Recorded);
+    let mut steps = ep.steps.clone();
+    for s in &mut steps {
+        s.cloud = Default::default();
+    }
+    h2r_storage::render::render_clouds(&ep.info, ep.geometry.as_ref(), &mut steps).unwrap();
+    assert!(ep.steps.iter().filter(|s| !s.cloud.is_empty()).count() > 20);
+    for (a, b) in ep.steps.iter().zip(&steps) {
+        assert_eq!(a.cloud, b.cloud, "step {}", a.step);
+    }
+}
