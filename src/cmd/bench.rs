@@ -32,6 +32,8 @@ pub enum Bench {
     Loader(super::bench_trainer::Args),
     /// The policy network: forward pass and training iteration times.
     Train(super::bench_trainer::Args),
+    /// `h2r export lerobot` on a data directory: frames per second per core, bytes written.
+    Export(super::export::BenchArgs),
 }
 
 #[derive(clap::Args, Debug)]
@@ -316,6 +318,7 @@ pub fn run(b: Bench) -> anyhow::Result<()> {
         Bench::Loader(a) => super::bench_trainer::loader(a),
         Bench::Train(a) => super::bench_trainer::train(a),
         Bench::Expert(a) => super::bench_expert::run(a),
+        Bench::Export(a) => super::export::bench(a),
     }
 }
 

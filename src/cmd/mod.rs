@@ -7,6 +7,7 @@ mod bench_storage;
 mod bench_trainer;
 mod episode;
 mod eval;
+mod export;
 mod generate;
 mod grasps;
 mod index;
@@ -58,6 +59,9 @@ enum Command {
     Train(train::Args),
     /// Score a learned policy (or a baseline) in closed loop on a benchmark's scenes.
     Eval(eval::Args),
+    /// The dataset in other tools' formats.
+    #[command(subcommand)]
+    Export(export::Export),
     /// Benchmarks measured on this machine.
     #[command(subcommand)]
     Bench(bench::Bench),
@@ -85,6 +89,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Shard(s) => shard::run(s),
         Command::Train(t) => train::run(t),
         Command::Eval(e) => eval::run(e),
+        Command::Export(e) => export::run(e),
         Command::Bench(b) => bench::run(b),
     }
 }

@@ -93,6 +93,7 @@ fn cloud(a: CloudArgs) -> anyhow::Result<()> {
     let source = match e.clouds {
         CloudSource::Recorded => "recorded",
         CloudSource::Rendered => "re-rendered",
+        CloudSource::Skipped => unreachable!("clouds are read"),
     };
     let rep = CloudReport {
         seed: a.seed,

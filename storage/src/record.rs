@@ -60,6 +60,8 @@ pub enum CloudSource {
     Recorded,
     /// Re-rendered from a compact shard's geometry and poses.
     Rendered,
+    /// Not read: the reader was asked for poses and actions only, and every cloud is empty.
+    Skipped,
 }
 
 /// One action step of an episode.

@@ -169,17 +169,29 @@ impl ShardReader {
 
     /// The episode of `seed`, read through the chunk index.
     pub fn read_episode(&self, seed: u64) -> Result<Episode> {
-        let entry = self
-            .episodes
+        self.read_entry(self.entry(seed)?)
+    }
+
+    fn entry(&self, seed: u64) -> Result<&EpisodeEntry> {
+        self.episodes
             .iter()
             .find(|e| e.seed == seed)
-            .ok_or_else(|| ShardError::NoEpisode { path: self.path.clone(), seed })?;
-        self.read_entry(entry)
+            .ok_or_else(|| ShardError::NoEpisode { path: self.path.clone(), seed })
     }
 
     pub fn read_entry(&self, entry: &EpisodeEntry) -> Result<Episode> {
+        self.read_entry_with(entry, true)
+    }
+
+    /// The episode of `seed` without its clouds (none decoded, none re-rendered: every step's
+    /// cloud is empty and [`Episode::clouds`] says [`CloudSource::Skipped`]).
+    pub fn read_episode_without_clouds(&self, seed: u64) -> Result<Episode> {
+        self.read_entry_with(self.entry(seed)?, false)
+    }
+
+    fn read_entry_with(&self, entry: &EpisodeEntry, clouds: bool) -> Result<Episode> {
         let opts = IndexedReaderOptions::new().starting_at(entry.log_start).ending_before(entry.log_end + 1);
-        let mut asm = Assembler::default();
+        let mut asm = Assembler { skip_clouds: !clouds, ..Default::default() };
         self.indexed(opts, |topic, t, data| {
             asm.add(topic, t, data).map_err(|w| ShardError::invalid(&self.path, w))
         })?;
@@ -455,6 +467,8 @@ struct Assembler {
     geometry: Option<Geometry>,
     steps: BTreeMap<u64, PartialStep>,
     outcome: Option<h2rpb::EpisodeOutcome>,
+    /// Poses and actions only: recorded clouds are not decoded, compact ones not re-rendered.
+    skip_clouds: bool,
 }
 
 fn decode<M: Message + Default>(topic: &str, data: &[u8]) -> std::result::Result<M, String> {
@@ -481,6 +495,7 @@ impl Assembler {
             }
             TOPIC_STATE => self.steps.entry(t).or_default().state = Some(decode(topic, data)?),
             TOPIC_ACTION => self.steps.entry(t).or_default().action = Some(decode(topic, data)?),
+            TOPIC_CLOUD if self.skip_clouds => {}
             TOPIC_CLOUD => {
                 let c: fx::PointCloud = decode(topic, data)?;
                 let cloud = encode::cloud_of(&c)
@@ -542,7 +557,9 @@ impl Assembler {
                 cloud,
             });
         }
-        let clouds = if recorded || steps.is_empty() {
+        let clouds = if self.skip_clouds {
+            CloudSource::Skipped
+        } else if recorded || steps.is_empty() {
             CloudSource::Recorded
         } else {
             crate::render::render_clouds(&info, self.geometry.as_ref(), &mut steps)?;

@@ -1,0 +1,186 @@
+//! The `meta/` directory: `info.json`, `tasks.parquet` and the episodes table.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow_array::builder::{ListBuilder, StringBuilder};
+use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow_schema::{DataType, Field, Schema};
+use h2r_storage::index::IndexedEpisode;
+use serde::Serialize;
+
+use super::features::Feature;
+use super::files::{Location, Rolling};
+use super::{ExportError, Options, TASK};
+
+/// One exported episode: its index row and where its frames went.
+pub struct EpisodeRow {
+    pub row: IndexedEpisode,
+    pub length: i64,
+    /// The dataset-wide index of its first frame.
+    pub from: i64,
+    pub data: Location,
+}
+
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ExportError> {
+    let io = |e| ExportError::Io { path: path.to_path_buf(), source: e };
+    std::fs::create_dir_all(path.parent().expect("a meta directory")).map_err(io)?;
+    let mut text = serde_json::to_string_pretty(value).expect("plain data serialises");
+    text.push('\n');
+    std::fs::write(path, text).map_err(io)
+}
+
+#[derive(Serialize)]
+struct Info<'a> {
+    codebase_version: &'static str,
+    robot_type: &'static str,
+    total_episodes: usize,
+    total_frames: i64,
+    total_tasks: usize,
+    chunks_size: u32,
+    data_files_size_in_mb: u64,
+    video_files_size_in_mb: u64,
+    fps: f64,
+    /// Split name to `first:end` episode indices.
+    splits: BTreeMap<String, String>,
+    data_path: &'static str,
+    video_path: Option<&'static str>,
+    features: BTreeMap<&'static str, &'a Feature>,
+}
+
+pub fn write_info(
+    out: &Path,
+    features: &[Feature],
+    episodes: &[EpisodeRow],
+    frames: i64,
+    dt: f64,
+    opts: &Options,
+) -> Result<(), ExportError> {
+    // Episodes are ordered by split, so each split is one range.
+    let mut splits: BTreeMap<String, (usize, usize)> = BTreeMap::new();
+    for (i, e) in episodes.iter().enumerate() {
+        splits.entry(e.row.split.clone()).and_modify(|r| r.1 = i + 1).or_insert((i, i + 1));
+    }
+    let info = Info {
+        codebase_version: "v3.0",
+        robot_type: "franka_panda",
+        total_episodes: episodes.len(),
+        total_frames: frames,
+        total_tasks: 1,
+        chunks_size: opts.chunks_size,
+        data_files_size_in_mb: opts.file_size_mb,
+        video_files_size_in_mb: 200,
+        fps: 1.0 / dt,
+        splits: splits.into_iter().map(|(k, (a, b))| (k, format!("{a}:{b}"))).collect(),
+        data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
+        video_path: None,
+        features: features.iter().map(|f| (f.name, f)).collect(),
+    };
+    write_json(&out.join("meta/info.json"), &info)
+}
+
+fn i64s(v: impl Iterator<Item = i64>) -> ArrayRef {
+    Arc::new(Int64Array::from(v.collect::<Vec<_>>()))
+}
+
+fn strings<'a>(v: impl Iterator<Item = &'a str>) -> ArrayRef {
+    Arc::new(StringArray::from(v.collect::<Vec<_>>()))
+}
+
+/// `meta/tasks.parquet` as LeRobot writes it with pandas: the task string is the frame's
+/// index (named `task`), `task_index` its one column.
+pub fn write_tasks(out: &Path) -> Result<(), ExportError> {
+    let pandas = r#"{"index_columns": ["task"], "column_indexes": [{"name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": {"encoding": "UTF-8"}}], "columns": [{"name": "task_index", "field_name": "task_index", "pandas_type": "int64", "numpy_type": "int64", "metadata": null}, {"name": "task", "field_name": "task", "pandas_type": "unicode", "numpy_type": "object", "metadata": null}], "creator": {"library": "h2r", "version": "1"}, "pandas_version": "2.2.0"}"#;
+    let schema = Arc::new(
+        Schema::new(vec![
+            Field::new("task_index", DataType::Int64, false),
+            Field::new("task", DataType::Utf8, false),
+        ])
+        .with_metadata([("pandas", pandas)]),
+    );
+    let batch =
+        RecordBatch::try_new(schema.clone(), vec![i64s([0].into_iter()), strings([TASK].into_iter())])?;
+    let path = out.join("meta/tasks.parquet");
+    let f = std::fs::File::create(&path).map_err(|e| ExportError::Io { path: path.clone(), source: e })?;
+    let mut w = parquet::arrow::ArrowWriter::try_new(f, schema, None)?;
+    w.write(&batch)?;
+    w.close()?;
+    Ok(())
+}
+
+/// Episodes per record batch of the episodes table.
+const EPISODES_PER_BATCH: usize = 10_000;
+
+/// `meta/episodes/`: LeRobot's columns (index, tasks, length, where its frames are and where
+/// this row is), then h2r's (seed, scene, campaign, split, planner, object family, outcome,
+/// success time).
+pub fn write_episodes(
+    out: &Path,
+    episodes: &[EpisodeRow],
+    limit: u64,
+    chunks_size: u32,
+) -> Result<(), ExportError> {
+    let int = |n: &str| Field::new(n, DataType::Int64, false);
+    let text = |n: &str| Field::new(n, DataType::Utf8, false);
+    let schema = Arc::new(Schema::new(vec![
+        int("episode_index"),
+        Field::new("tasks", DataType::List(Arc::new(Field::new("item", DataType::Utf8, true))), false),
+        int("length"),
+        int("data/chunk_index"),
+        int("data/file_index"),
+        int("dataset_from_index"),
+        int("dataset_to_index"),
+        int("meta/episodes/chunk_index"),
+        int("meta/episodes/file_index"),
+        int("seed"),
+        int("scene_id"),
+        text("campaign"),
+        text("split"),
+        text("planner"),
+        text("object_family"),
+        text("outcome"),
+        Field::new("success_time_s", DataType::Float64, true),
+    ]));
+    let mut rolling =
+        Rolling::new(&out.join("meta/episodes"), schema.clone(), limit, chunks_size, EPISODES_PER_BATCH);
+    for (b, part) in episodes.chunks(EPISODES_PER_BATCH).enumerate() {
+        let at = rolling.next_location()?;
+        let first = (b * EPISODES_PER_BATCH) as i64;
+        let mut tasks = ListBuilder::new(StringBuilder::new()).with_field(Arc::new(Field::new(
+            "item",
+            DataType::Utf8,
+            true,
+        )));
+        for _ in part {
+            tasks.values().append_value(TASK);
+            tasks.append(true);
+        }
+        let r = |f: fn(&EpisodeRow) -> i64| i64s(part.iter().map(f));
+        let columns: Vec<ArrayRef> = vec![
+            i64s(first..first + part.len() as i64),
+            Arc::new(tasks.finish()),
+            r(|e| e.length),
+            r(|e| e.data.chunk as i64),
+            r(|e| e.data.file as i64),
+            r(|e| e.from),
+            r(|e| e.from + e.length),
+            i64s(part.iter().map(|_| at.chunk as i64)),
+            i64s(part.iter().map(|_| at.file as i64)),
+            r(|e| e.row.seed),
+            r(|e| e.row.scene_id),
+            strings(part.iter().map(|e| e.row.campaign.as_str())),
+            strings(part.iter().map(|e| e.row.split.as_str())),
+            strings(part.iter().map(|e| e.row.planner.as_str())),
+            strings(part.iter().map(|e| e.row.object_family.as_str())),
+            strings(part.iter().map(|e| e.row.status.as_str())),
+            Arc::new(Float64Array::from(
+                part.iter().map(|e| (e.row.status == "success").then_some(e.row.time_s)).collect::<Vec<_>>(),
+            )),
+        ];
+        let written = rolling.write(&RecordBatch::try_new(schema.clone(), columns)?)?;
+        debug_assert_eq!(written, at);
+    }
+    rolling.close()?;
+    Ok(())
+}

@@ -1,0 +1,145 @@
+//! `meta/stats.json`: each feature's minimum, maximum, mean, standard deviation and count,
+//! per component over all frames. The cloud is an unordered set, so its statistics reduce
+//! over its points as well (one value per axis); frames where the camera had seen nothing
+//! are left out of them.
+
+use std::collections::BTreeMap;
+
+use serde::Serialize;
+
+use super::features::Feature;
+use super::frames::{Frames, Values};
+
+/// Running sums for one feature.
+#[derive(Clone)]
+struct Running {
+    min: Vec<f64>,
+    max: Vec<f64>,
+    sum: Vec<f64>,
+    sum_sq: Vec<f64>,
+    count: u64,
+}
+
+#[derive(Serialize)]
+pub struct Summary {
+    min: Vec<f64>,
+    max: Vec<f64>,
+    mean: Vec<f64>,
+    std: Vec<f64>,
+    count: [u64; 1],
+}
+
+pub struct Stats {
+    features: Vec<(&'static str, bool, usize)>,
+    running: Vec<Running>,
+}
+
+impl Stats {
+    pub fn new(features: &[Feature]) -> Stats {
+        let features: Vec<_> = features
+            .iter()
+            .map(|f| {
+                // Components kept apart: a vector's each; a set's per-element ones.
+                let dims = if f.unordered { f.shape[1..].iter().product() } else { f.width() };
+                (f.name, f.unordered, dims)
+            })
+            .collect();
+        let running = features
+            .iter()
+            .map(|&(_, _, d)| Running {
+                min: vec![f64::INFINITY; d],
+                max: vec![f64::NEG_INFINITY; d],
+                sum: vec![0.0; d],
+                sum_sq: vec![0.0; d],
+                count: 0,
+            })
+            .collect();
+        Stats { features, running }
+    }
+
+    /// Adds a placed episode's frames (every column, bookkeeping included).
+    pub fn add(&mut self, frames: &Frames) {
+        for ((col, &(_, unordered, dims)), r) in
+            frames.columns.iter().zip(&self.features).zip(&mut self.running)
+        {
+            let per_frame = match col {
+                Values::F32(v) => v.len(),
+                Values::I64(v) => v.len(),
+                Values::I8(v) => v.len(),
+            } / frames.len.max(1);
+            for (k, &seen) in frames.seen.iter().enumerate() {
+                if unordered && !seen {
+                    continue;
+                }
+                let range = k * per_frame..(k + 1) * per_frame;
+                let mut push = |i: usize, x: f64| {
+                    let d = i % dims;
+                    r.min[d] = r.min[d].min(x);
+                    r.max[d] = r.max[d].max(x);
+                    r.sum[d] += x;
+                    r.sum_sq[d] += x * x;
+                };
+                match col {
+                    Values::F32(v) => v[range].iter().enumerate().for_each(|(i, &x)| push(i, x as f64)),
+                    Values::I64(v) => v[range].iter().enumerate().for_each(|(i, &x)| push(i, x as f64)),
+                    Values::I8(v) => v[range].iter().enumerate().for_each(|(i, &x)| push(i, x as f64)),
+                }
+                r.count += if unordered { (per_frame / dims) as u64 } else { 1 };
+            }
+        }
+    }
+
+    pub fn finish(&self) -> BTreeMap<&'static str, Summary> {
+        self.features
+            .iter()
+            .zip(&self.running)
+            .map(|(&(name, _, _), r)| {
+                let n = r.count.max(1) as f64;
+                let mean: Vec<f64> = r.sum.iter().map(|s| s / n).collect();
+                let std = r.sum_sq.iter().zip(&mean).map(|(q, m)| (q / n - m * m).max(0.0).sqrt()).collect();
+                let empty = r.count == 0;
+                let or0 = |v: &[f64]| if empty { vec![0.0; v.len()] } else { v.to_vec() };
+                (name, Summary { min: or0(&r.min), max: or0(&r.max), mean, std, count: [r.count] })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lerobot::features;
+    use crate::lerobot::frames::Frames;
+
+    /// Two frames of a 2-point cloud (the first frame before anything was seen) and a state.
+    #[test]
+    fn clouds_reduce_over_points_and_unseen_frames_are_left_out() {
+        let f: Vec<_> = features::all(Some(2))
+            .into_iter()
+            .filter(|f| matches!(f.name, "observation.state" | "observation.points"))
+            .collect();
+        let mut s = Stats::new(&f);
+        let state = |a: f32| (0..9).map(|i| a + i as f32).collect::<Vec<f32>>();
+        let frames = Frames {
+            len: 2,
+            columns: vec![
+                Values::F32([state(0.0), state(2.0)].concat()),
+                Values::F32(vec![0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 3.0, 4.0, 5.0]),
+            ],
+            seen: vec![false, true],
+        };
+        s.add(&frames);
+        let out = s.finish();
+        let st = &out["observation.state"];
+        assert_eq!((st.min.len(), st.count), (9, [2]));
+        assert_eq!((st.min[3], st.max[3], st.mean[3], st.std[3]), (3.0, 5.0, 4.0, 1.0));
+        // Per axis over the seen frame's two points only: x in {1, 3}, y {2, 4}, z {3, 5}.
+        let p = &out["observation.points"];
+        assert_eq!(p.count, [2]);
+        assert_eq!(
+            (p.min.clone(), p.max.clone(), p.mean.clone()),
+            (vec![1.0, 2.0, 3.0], vec![3.0, 4.0, 5.0], vec![2.0, 3.0, 4.0])
+        );
+        assert_eq!(p.std, vec![1.0; 3]);
+    }
+}
