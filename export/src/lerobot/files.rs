@@ -48,6 +48,8 @@ impl Rolling {
     ) -> Rolling {
         let props = WriterProperties::builder()
             .set_compression(Compression::SNAPPY)
+            // Poses and clouds are floats that never repeat: a dictionary only costs time.
+            .set_dictionary_enabled(false)
             .set_max_row_group_row_count(Some(rows_per_group))
             .build();
         Rolling {

@@ -20,6 +20,29 @@ struct Running {
     count: u64,
 }
 
+impl Running {
+    /// `v`: frames of `dims`-wide components (a set's frames hold several such groups);
+    /// frames not `seen` are skipped for a set.
+    fn add<T: Copy>(&mut self, v: &[T], f: impl Fn(T) -> f64, dims: usize, unordered: bool, seen: &[bool]) {
+        let per_frame = v.len() / seen.len().max(1);
+        for (frame, &was_seen) in v.chunks_exact(per_frame.max(1)).zip(seen) {
+            if unordered && !was_seen {
+                continue;
+            }
+            for group in frame.chunks_exact(dims) {
+                for (d, &x) in group.iter().enumerate() {
+                    let x = f(x);
+                    self.min[d] = self.min[d].min(x);
+                    self.max[d] = self.max[d].max(x);
+                    self.sum[d] += x;
+                    self.sum_sq[d] += x * x;
+                }
+            }
+            self.count += if unordered { (per_frame / dims) as u64 } else { 1 };
+        }
+    }
+}
+
 #[derive(Serialize)]
 pub struct Summary {
     min: Vec<f64>,
@@ -62,29 +85,10 @@ impl Stats {
         for ((col, &(_, unordered, dims)), r) in
             frames.columns.iter().zip(&self.features).zip(&mut self.running)
         {
-            let per_frame = match col {
-                Values::F32(v) => v.len(),
-                Values::I64(v) => v.len(),
-                Values::I8(v) => v.len(),
-            } / frames.len.max(1);
-            for (k, &seen) in frames.seen.iter().enumerate() {
-                if unordered && !seen {
-                    continue;
-                }
-                let range = k * per_frame..(k + 1) * per_frame;
-                let mut push = |i: usize, x: f64| {
-                    let d = i % dims;
-                    r.min[d] = r.min[d].min(x);
-                    r.max[d] = r.max[d].max(x);
-                    r.sum[d] += x;
-                    r.sum_sq[d] += x * x;
-                };
-                match col {
-                    Values::F32(v) => v[range].iter().enumerate().for_each(|(i, &x)| push(i, x as f64)),
-                    Values::I64(v) => v[range].iter().enumerate().for_each(|(i, &x)| push(i, x as f64)),
-                    Values::I8(v) => v[range].iter().enumerate().for_each(|(i, &x)| push(i, x as f64)),
-                }
-                r.count += if unordered { (per_frame / dims) as u64 } else { 1 };
+            match col {
+                Values::F32(v) => r.add(v, |x| x as f64, dims, unordered, &frames.seen),
+                Values::I64(v) => r.add(v, |x| x as f64, dims, unordered, &frames.seen),
+                Values::I8(v) => r.add(v, |x| x as f64, dims, unordered, &frames.seen),
             }
         }
     }
