@@ -62,11 +62,13 @@ fn reference_check(out: &Path, data: &Path, query: &str) -> Option<serde_json::V
         return None;
     }
     let rows = out.with_extension("rows.json");
-    let mut args = vec!["index", "query", "--data", data.to_str().unwrap(), "--format", "json"];
+    let mut args: Vec<String> =
+        ["index", "query", "--data", data.to_str().unwrap(), "--format", "json"].map(String::from).into();
     for kv in query.split(',') {
         let (k, v) = kv.split_once('=').unwrap();
-        args.extend([format!("--{k}").leak() as &str, v]);
+        args.extend([format!("--{k}"), v.to_string()]);
     }
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
     fs::write(&rows, serde_json::to_vec(&json(&args)).unwrap()).unwrap();
     let o = Command::new("python3")
         .args(["tests/python/check_lerobot.py", out.to_str().unwrap(), rows.to_str().unwrap()])

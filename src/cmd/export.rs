@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use h2r_export::lerobot::{self, Observations, Options};
-use h2r_storage::index::{Filter, Index};
+use h2r_storage::index::IndexedEpisode;
 
-use super::index::FilterArgs;
+use super::index::query_rows;
 use crate::output::{Format, print_json};
 
 /// Every success, whatever its split (`splits` in `meta/info.json` keeps them apart).
@@ -54,7 +54,7 @@ fn parse_observations(s: &str) -> Result<Observations, String> {
 
 pub fn run(e: Export) -> anyhow::Result<()> {
     let Export::Lerobot(a) = e;
-    let s = lerobot_export(&a)?;
+    let s = lerobot_export(&a, &query_rows(&a.data, &a.query, None)?)?;
     match a.format {
         Format::Json => print_json(&s),
         Format::Text => {
@@ -71,19 +71,14 @@ pub fn run(e: Export) -> anyhow::Result<()> {
     }
 }
 
-pub fn lerobot_export(a: &Args) -> anyhow::Result<lerobot::Summary> {
-    let filter: Filter = FilterArgs::parse_query(&a.query)?.filter()?;
-    let rows = super::block_on(async {
-        let index = Index::open_existing(&a.data).await?;
-        index.query(&filter).await
-    })
-    .with_context(|| format!("reading the index of {}", a.data.display()))?;
+/// Exports `rows` (the answer to `a.query`).
+fn lerobot_export(a: &Args, rows: &[IndexedEpisode]) -> anyhow::Result<lerobot::Summary> {
     let mut opts =
         Options { observations: a.observations, file_size_mb: a.file_size_mb, ..Options::default() };
     if let Some(t) = a.threads {
         opts.threads = t;
     }
-    lerobot::export(&a.data, &rows, &a.out, &opts)
+    lerobot::export(&a.data, rows, &a.out, &opts)
         .with_context(|| format!("h2r export lerobot --data {} --out {}", a.data.display(), a.out.display()))
 }
 
@@ -127,17 +122,14 @@ pub fn bench(b: BenchArgs) -> anyhow::Result<()> {
         threads: Some(b.threads),
         format: b.format,
     };
-    let rows = super::block_on(async {
-        let index = Index::open_existing(&a.data).await?;
-        index.query(&FilterArgs::parse_query(&a.query)?.filter()?).await.map_err(anyhow::Error::from)
-    })?;
+    let rows = query_rows(&a.data, &a.query, None)?;
     let shards: std::collections::BTreeSet<&str> = rows.iter().map(|r| r.shard.as_str()).collect();
     let mut shard_bytes = 0;
     for s in shards {
         shard_bytes += std::fs::metadata(a.data.join(s)).with_context(|| s.to_string())?.len();
     }
     let t = std::time::Instant::now();
-    let s = lerobot_export(&a)?;
+    let s = lerobot_export(&a, &rows)?;
     let seconds = t.elapsed().as_secs_f64();
     let r = ExportBench {
         episodes: s.episodes,

@@ -1,8 +1,8 @@
 //! `h2r index query|stats|verify|rebuild`: the dataset index of a data directory.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use clap::ValueEnum;
 use h2r_storage::index::{Filter, Index, IndexedEpisode, rebuild};
 
@@ -52,6 +52,17 @@ pub struct FilterArgs {
     min_time: Option<f64>,
     #[arg(long)]
     max_time: Option<f64>,
+}
+
+/// The rows of `data`'s index that `query` (KEY=VALUE,... as `--query` takes it) names, at
+/// most `limit`.
+pub fn query_rows(data: &Path, query: &str, limit: Option<u64>) -> anyhow::Result<Vec<IndexedEpisode>> {
+    let filter = Filter { limit, ..FilterArgs::parse_query(query)?.filter()? };
+    super::block_on(async {
+        let index = Index::open_existing(data).await?;
+        index.query(&filter).await
+    })
+    .with_context(|| format!("reading the index of {}", data.display()))
 }
 
 impl FilterArgs {

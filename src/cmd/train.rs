@@ -8,7 +8,6 @@ use std::time::Instant;
 use anyhow::Context;
 use h2r_sim::expert::ExpertParams;
 use h2r_sim::scene::{Preset, Split};
-use h2r_storage::index::{Filter, Index};
 use h2r_trainer::config::{LrSchedule, ModelConfig, Target, TrainConfig};
 use h2r_trainer::dagger::{self, Collect};
 use h2r_trainer::dataset::Dataset;
@@ -17,7 +16,6 @@ use h2r_trainer::policy::GraspTrigger;
 use h2r_trainer::train::{self, TrainRequest};
 use serde::Serialize;
 
-use super::index::FilterArgs;
 use crate::output::{Format, print_json};
 
 pub const DEFAULT_QUERY: &str = "split=train,status=success";
@@ -151,12 +149,7 @@ struct Summary {
 
 /// The episodes of `query` in `data` (at most `limit`), read and prepared on `threads` threads.
 pub fn load_dataset(data: &Path, query: &str, limit: Option<u64>, threads: usize) -> anyhow::Result<Dataset> {
-    let filter = Filter { limit, ..FilterArgs::parse_query(query)?.filter()? };
-    let rows = super::block_on(async {
-        let index = Index::open_existing(data).await?;
-        index.query(&filter).await
-    })
-    .with_context(|| format!("reading the index of {}", data.display()))?;
+    let rows = super::index::query_rows(data, query, limit)?;
     Dataset::load(data, &rows, threads)
         .with_context(|| format!("--data {} --query '{query}'", data.display()))
 }

@@ -33,7 +33,7 @@ pub struct Rolling {
     pub files: Vec<PathBuf>,
 }
 
-pub fn relative(chunk: u32, file: u32) -> String {
+fn relative(chunk: u32, file: u32) -> String {
     format!("chunk-{chunk:03}/file-{file:03}.parquet")
 }
 

@@ -19,7 +19,8 @@ pub enum Values {
 /// An episode's frames, before its place in the dataset is known.
 pub struct Frames {
     pub len: usize,
-    /// h2r's columns (without LeRobot's five bookkeeping ones), in feature order.
+    /// The columns in feature order: h2r's, then LeRobot's five bookkeeping ones once
+    /// [`Frames::place`] has appended them.
     pub columns: Vec<Values>,
     /// Per frame: whether the camera had seen anything yet (an empty cloud is written as zeros
     /// labelled -1, and left out of the statistics).

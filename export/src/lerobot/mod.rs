@@ -194,7 +194,8 @@ fn write_all(
         files::Rolling,
         stats::Stats,
     )> = None;
-    let mut first_dt = None;
+    // The first episode's action step and cloud size, which every other must share.
+    let mut first: Option<(f64, usize)> = None;
     let mut episodes = Vec::with_capacity(rows.len());
     let mut frames_total: i64 = 0;
     // Enough episodes in flight to keep every thread busy, few enough to bound memory.
@@ -203,13 +204,16 @@ fn write_all(
             pool.install(|| batch.par_iter().map(|r| read(data, r, &readers, opts.observations)).collect());
         for (row, r) in batch.iter().zip(read) {
             let r = r?;
-            let dt = *first_dt.get_or_insert(r.dt);
-            if r.dt != dt {
-                return Err(ExportError::Episode {
-                    path: data.join(&row.shard),
-                    seed: row.seed,
-                    what: format!("its action step is {} s where the first episode's is {dt} s", r.dt),
-                });
+            let (dt, points) = *first.get_or_insert((r.dt, r.points));
+            let differs = if r.dt != dt {
+                Some(format!("its action step is {} s where the first episode's is {dt} s", r.dt))
+            } else if opts.observations == Observations::Points && r.points != points {
+                Some(format!("its clouds have {} points where the first episode's have {points}", r.points))
+            } else {
+                None
+            };
+            if let Some(what) = differs {
+                return Err(ExportError::Episode { path: data.join(&row.shard), seed: row.seed, what });
             }
             let (features, schema, rolling, stats) = dataset.get_or_insert_with(|| {
                 let f = features::all((opts.observations == Observations::Points).then_some(r.points));
@@ -220,19 +224,6 @@ fn write_all(
                 let stats = stats::Stats::new(&f);
                 (f, s, rolling, stats)
             });
-            if opts.observations == Observations::Points
-                && features.iter().any(|f| f.name == "observation.points" && f.shape[0] != r.points)
-            {
-                return Err(ExportError::Episode {
-                    path: data.join(&row.shard),
-                    seed: row.seed,
-                    what: format!(
-                        "its clouds have {} points where the first episode's have {}",
-                        r.points,
-                        features.iter().find(|f| f.name == "observation.points").map_or(0, |f| f.shape[0])
-                    ),
-                });
-            }
             let len = r.frames.len as i64;
             let at = frames::Placement { episode_index: episodes.len() as i64, first: frames_total, dt };
             let placed = r.frames.place(&at);
@@ -249,7 +240,7 @@ fn write_all(
     }
     let (features, _, mut rolling, stats) = dataset.ok_or(ExportError::Empty)?;
     rolling.close()?;
-    let dt = first_dt.unwrap_or(1.0);
+    let dt = first.map_or(1.0, |f| f.0);
     meta::write_episodes(out, &episodes, limit, opts.chunks_size)?;
     meta::write_tasks(out)?;
     meta::write_json(&out.join("meta/stats.json"), &stats.finish())?;
@@ -265,12 +256,15 @@ fn write_all(
 }
 
 fn walk_bytes(dir: &Path) -> Result<u64, ExportError> {
-    let io = |e| ExportError::Io { path: dir.to_path_buf(), source: e };
     let mut total = 0;
-    for e in std::fs::read_dir(dir).map_err(io)? {
-        let e = e.map_err(io)?;
-        let m = e.metadata().map_err(io)?;
-        total += if m.is_dir() { walk_bytes(&e.path())? } else { m.len() };
+    for e in walkdir::WalkDir::new(dir) {
+        let e = e.map_err(|e| ExportError::Io { path: dir.to_path_buf(), source: e.into() })?;
+        if e.file_type().is_file() {
+            total += e
+                .metadata()
+                .map_err(|e| ExportError::Io { path: dir.to_path_buf(), source: e.into() })?
+                .len();
+        }
     }
     Ok(total)
 }
