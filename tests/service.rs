@@ -244,8 +244,12 @@ fn duplicate_and_malformed_completions_are_fenced() {
         let send = |bytes: Vec<u8>, sha: String, lease_id: String| {
             let mut c = c.clone();
             async move {
-                let header =
-                    pb::CompleteHeader { lease_id, sha256: sha, bytes: bytes.len() as u64, outcomes: vec![] };
+                let header = pb::CompleteHeader {
+                    lease_id,
+                    sha256: sha,
+                    bytes: bytes.len() as u64,
+                    ..Default::default()
+                };
                 let mut chunks =
                     vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) }];
                 chunks.extend(bytes.chunks(1 << 16).map(|d| pb::CompleteChunk {

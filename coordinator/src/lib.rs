@@ -36,6 +36,8 @@ pub struct Config {
     pub http: Option<SocketAddr>,
     /// TLS (rustls): the server's certificate chain and private key, PEM.
     pub tls: Option<(Vec<u8>, Vec<u8>)>,
+    /// The object store shards are kept in (`s3://BUCKET/PREFIX`); `None`: `DIR/shards`.
+    pub store: Option<String>,
     /// Return every lease to the queue at start: for `h2r generate`, whose workers live and
     /// die with the coordinator, so leases found at start belong to no one.
     pub reclaim_leases: bool,
@@ -84,6 +86,25 @@ async fn clean_up(index: &Index) -> Result<(), ServeError> {
         }
     }
     Ok(())
+}
+
+/// The `--store` URL as a store: `None` for the data directory's own (`file://DIR/shards`).
+fn open_store(config: &Config) -> Result<Option<h2r_storage::store::Store>, ServeError> {
+    let Some(url) = &config.store else { return Ok(None) };
+    if let Some(path) = url.strip_prefix("file://") {
+        let own = config.data.join(h2r_storage::index::SHARD_DIR);
+        let same =
+            std::fs::canonicalize(path).ok().is_some_and(|p| std::fs::canonicalize(&own).ok() == Some(p));
+        if same || std::path::Path::new(path) == own {
+            return Ok(None);
+        }
+        return Err(ServeError::Io(format!(
+            "--store {url}: a file:// store must be the data directory's own ({}); put other directories \
+             behind an S3-compatible server",
+            own.display()
+        )));
+    }
+    h2r_storage::store::Store::open(url).map(Some).map_err(|e| ServeError::Io(format!("--store: {e}")))
 }
 
 fn check_token(expected: &Option<String>, req: &Request<()>) -> Result<(), Status> {
@@ -144,7 +165,21 @@ pub async fn serve(
         .await
         .map_err(|e| ServeError::Io(format!("{}: {e}", index.file().display())))?;
     }
-    let book = Arc::new(Book::open(index, lease_ms).await.map_err(|e| ServeError::Io(e.to_string()))?);
+    let shard_store = open_store(&config)?;
+    let book =
+        Arc::new(Book::open(index, lease_ms, shard_store).await.map_err(|e| ServeError::Io(e.to_string()))?);
+    if book.shard_store.is_some() {
+        // What a crash or a killed worker left in `incoming/`, now and every lease term.
+        let b = book.clone();
+        tokio::spawn(async move {
+            loop {
+                if let Err(e) = b.sweep_uploads().await {
+                    tracing::warn!("sweeping uploads: {e}");
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(b.lease_ms as u64)).await;
+            }
+        });
+    }
     let metrics = Arc::new(Metrics::default());
     let heartbeat_seconds = (config.lease.as_secs() / 4).max(1) as u32;
     let svc = || Service { book: book.clone(), metrics: metrics.clone(), heartbeat_seconds };

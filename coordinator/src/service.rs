@@ -116,7 +116,7 @@ impl Worker for Service {
                 let seeds = l.spec.unit_seeds(l.unit);
                 tracing::debug!(worker = %r.worker_id, campaign = %l.spec.name, unit = l.unit, "leased");
                 pb::Lease {
-                    lease_id: l.lease_id,
+                    lease_id: l.lease_id.clone(),
                     campaign: l.spec.name.clone(),
                     unit: l.unit,
                     seed_start: seeds.start,
@@ -130,6 +130,16 @@ impl Worker for Service {
                     campaign_seed_end: l.spec.seed_end,
                     unit_size: l.spec.unit_size,
                     observations: l.spec.observations.name().into(),
+                    store_url: self
+                        .book
+                        .shard_store
+                        .as_ref()
+                        .map(|s| s.url().to_string())
+                        .unwrap_or_default(),
+                    upload_key: match &self.book.shard_store {
+                        Some(_) => crate::book::upload_key(&l.lease_id),
+                        None => String::new(),
+                    },
                 }
             })
             .collect();
@@ -167,6 +177,9 @@ impl Worker for Service {
         require(h.bytes > 0 && h.bytes <= 8 << 30, format!("bytes {}: must be 1 byte to 8 GiB", h.bytes))?;
         // Fails early for an unknown lease, before any bytes are stored.
         self.book.lease_unit(&h.lease_id).await.map_err(status_of)?;
+        if !h.object_key.is_empty() {
+            return self.complete_object(&h, &mut stream).await;
+        }
         // `incoming/` is made at start (`clean_up`), not per upload: a create_dir_all here would
         // cost a mkdir and a stat in every cycle.
         let incoming = self.book.index.data_dir().join(crate::INCOMING_DIR);
@@ -190,19 +203,7 @@ impl Worker for Service {
         if !matches!(out, Ok(Completion::Accepted { .. })) {
             let _ = std::fs::remove_file(&path);
         }
-        match out? {
-            Completion::Accepted { shard } => {
-                self.metrics.completions.inc();
-                self.metrics.intake_bytes.inc_by(h.bytes);
-                tracing::info!(lease = %h.lease_id, %shard, bytes = h.bytes, "unit done");
-                Ok(Response::new(pb::CompleteResponse { result: "accepted".into(), shard }))
-            }
-            Completion::Duplicate => {
-                self.metrics.duplicates.inc();
-                tracing::info!(lease = %h.lease_id, "duplicate completion dropped");
-                Ok(Response::new(pb::CompleteResponse { result: "duplicate".into(), shard: String::new() }))
-            }
-        }
+        self.answer(&h, out?)
     }
 
     async fn fail(&self, req: Request<pb::FailRequest>) -> Result<Response<pb::FailResponse>, Status> {
@@ -217,6 +218,54 @@ impl Worker for Service {
 }
 
 impl Service {
+    /// A completion naming the object its worker uploaded (nothing follows the header).
+    async fn complete_object(
+        &self,
+        h: &pb::CompleteHeader,
+        stream: &mut Streaming<pb::CompleteChunk>,
+    ) -> Result<Response<pb::CompleteResponse>, Status> {
+        require(
+            h.object_key == crate::book::upload_key(&h.lease_id),
+            format!(
+                "object_key '{}': this lease uploads to '{}'",
+                h.object_key,
+                crate::book::upload_key(&h.lease_id)
+            ),
+        )?;
+        if stream.next().await.is_some() {
+            return Err(Status::invalid_argument("a completion naming an object carries no data chunks"));
+        }
+        let out = self.book.complete_object(&h.lease_id, &h.sha256, h.bytes, &h.e_tag, &h.md5).await;
+        // Only an accepted upload was placed; a refused or duplicate one is of no use (one the
+        // store could not be asked about stays for the retry).
+        if let (Some(store), Ok(Completion::Duplicate) | Err(BookError::Invalid(_))) =
+            (&self.book.shard_store, &out)
+        {
+            let _ = store.delete(&h.object_key).await;
+        }
+        self.answer(h, out.map_err(status_of)?)
+    }
+
+    fn answer(
+        &self,
+        h: &pb::CompleteHeader,
+        c: Completion,
+    ) -> Result<Response<pb::CompleteResponse>, Status> {
+        match c {
+            Completion::Accepted { shard } => {
+                self.metrics.completions.inc();
+                self.metrics.intake_bytes.inc_by(h.bytes);
+                tracing::info!(lease = %h.lease_id, %shard, bytes = h.bytes, "unit done");
+                Ok(Response::new(pb::CompleteResponse { result: "accepted".into(), shard }))
+            }
+            Completion::Duplicate => {
+                self.metrics.duplicates.inc();
+                tracing::info!(lease = %h.lease_id, "duplicate completion dropped");
+                Ok(Response::new(pb::CompleteResponse { result: "duplicate".into(), shard: String::new() }))
+            }
+        }
+    }
+
     /// Streams the shard's bytes to `path`, checking size and checksum; returns the bytes of a
     /// small shard (under `SMALL_SHARD_BYTES`: most shards of small units, not a 32-seed unit's),
     /// so that the check need not read them back.

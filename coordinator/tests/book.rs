@@ -45,7 +45,7 @@ fn shard(path: &Path, unit: u64) -> String {
 }
 
 async fn open(data: &Path) -> Book {
-    Book::open(Index::open_for_service(data).await.unwrap(), 60_000).await.unwrap()
+    Book::open(Index::open_for_service(data).await.unwrap(), 60_000, None).await.unwrap()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -15,6 +15,7 @@ async fn serve() -> (String, tokio::sync::oneshot::Sender<()>, tempfile::TempDir
         lease: Duration::from_secs(60),
         http: None,
         tls: None,
+        store: None,
         reclaim_leases: false,
     };
     let (stop, stopped) = tokio::sync::oneshot::channel::<()>();

@@ -151,6 +151,7 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
                         sha256,
                         bytes: bytes.len() as u64,
                         outcomes: vec![],
+                        ..Default::default()
                     };
                     let chunks = vec![
                         pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) },

@@ -117,6 +117,7 @@ pub fn run(a: Args) -> anyhow::Result<()> {
                 scratch: scratch_dir(&a.out, i),
                 exit_when_drained: true,
                 hostname: format!("generate-{i}"),
+                stream_uploads: true,
             };
             tasks.push(tokio::spawn(h2r_worker::run(cfg, stop.clone())));
         }

@@ -78,6 +78,12 @@ pub struct CoordinatorArgs {
     /// TLS: the server's private key (PEM).
     #[arg(long, requires = "tls_cert")]
     tls_key: Option<PathBuf>,
+    /// Where shards are kept: `file://DIR/shards` (the default) or an S3-compatible bucket,
+    /// `s3://BUCKET/PREFIX`, reached with the `AWS_*` variables (`AWS_ENDPOINT`, `AWS_REGION`,
+    /// `AWS_ACCESS_KEY_ID`, `AWS_SECRET_ACCESS_KEY`, `AWS_ALLOW_HTTP=true` for plain HTTP).
+    /// With a bucket, leases offer workers a direct upload to `PREFIX/incoming/`.
+    #[arg(long)]
+    store: Option<String>,
 }
 
 pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
@@ -112,6 +118,7 @@ pub fn coordinator(a: CoordinatorArgs) -> anyhow::Result<()> {
             lease: Duration::from_secs_f64(a.lease_seconds),
             http: a.http,
             tls,
+            store: a.store.clone(),
             reclaim_leases: false,
         };
         h2r_coordinator::serve(config, listener, signalled())
@@ -141,6 +148,11 @@ pub struct WorkerArgs {
     /// Exit once every campaign is finished instead of waiting for more.
     #[arg(long)]
     exit_when_drained: bool,
+    /// Stream every shard through the coordinator, never uploading to its object store
+    /// (default: upload where a lease offers it, with this machine's `AWS_*` credentials,
+    /// streaming only if that fails).
+    #[arg(long)]
+    stream_uploads: bool,
 }
 
 pub fn cores() -> usize {
@@ -166,6 +178,7 @@ pub fn worker(a: WorkerArgs) -> anyhow::Result<()> {
         scratch: scratch.clone(),
         exit_when_drained: a.exit_when_drained,
         hostname: hostname(),
+        stream_uploads: a.stream_uploads,
     };
     let stop = Arc::new(AtomicBool::new(false));
     let rep = super::block_on_multi(async move {
@@ -555,6 +568,7 @@ impl LocalCoordinator {
             lease: Duration::from_secs(60),
             http,
             tls: None,
+            store: None,
             reclaim_leases,
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();

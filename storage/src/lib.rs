@@ -6,3 +6,4 @@ pub mod pb;
 pub mod record;
 pub mod render;
 pub mod shard;
+pub mod store;

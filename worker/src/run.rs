@@ -30,6 +30,9 @@ pub struct WorkerConfig {
     /// Stop once the coordinator says every campaign is finished (else wait for more work).
     pub exit_when_drained: bool,
     pub hostname: String,
+    /// Stream every shard through the coordinator, even where its lease offers an upload to
+    /// the object store (a worker without the store's credentials or network path).
+    pub stream_uploads: bool,
 }
 
 #[derive(Clone, Debug, Default)]
@@ -155,9 +158,10 @@ async fn session(
             if let Some(Produced { path, sha256, bytes, beating }) = produced {
                 let mut c = c.clone();
                 let stop = stop_flag.clone();
+                let direct = !cfg.stream_uploads;
                 uploading = Some(tokio::spawn(async move {
                     let started = Instant::now();
-                    let outcome = upload(&mut c, &lease, &path, &sha256, bytes, &stop).await;
+                    let outcome = upload(&mut c, &lease, &path, &sha256, bytes, direct, &stop).await;
                     drop(beating);
                     let outcome = match outcome {
                         Ok(r) => Ok(r),
@@ -332,26 +336,42 @@ async fn upload(
     path: &Path,
     sha256: &str,
     bytes: u64,
+    direct: bool,
     stop: &AtomicBool,
 ) -> Result<pb::CompleteResponse, SessionError> {
     let data = h2r_proto::Bytes::from(
         std::fs::read(path)
             .map_err(|source| Fatal(WorkerError::Shard { path: path.to_path_buf(), source }))?,
     );
+    let mut header = pb::CompleteHeader {
+        lease_id: lease.lease_id.clone(),
+        sha256: sha256.into(),
+        bytes,
+        ..Default::default()
+    };
+    if direct && !lease.upload_key.is_empty() {
+        match upload_to_store(lease, data.to_vec()).await {
+            Ok((e_tag, md5)) => {
+                header.object_key = lease.upload_key.clone();
+                header.e_tag = e_tag;
+                header.md5 = md5;
+            }
+            Err(e) => {
+                tracing::warn!(lease = %lease.lease_id, "uploading to {} failed ({e}); streaming the shard instead", lease.store_url)
+            }
+        }
+    }
     let mut delay = Duration::from_millis(200);
     let mut after_stop = 0;
     loop {
-        let header = pb::CompleteHeader {
-            lease_id: lease.lease_id.clone(),
-            sha256: sha256.into(),
-            bytes,
-            outcomes: vec![],
-        };
-        let mut chunks = vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header)) }];
-        chunks.extend((0..data.len()).step_by(h2r_proto::CHUNK_BYTES).map(|i| {
-            let d = data.slice(i..(i + h2r_proto::CHUNK_BYTES).min(data.len()));
-            pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d)) }
-        }));
+        let mut chunks =
+            vec![pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Header(header.clone())) }];
+        if header.object_key.is_empty() {
+            chunks.extend((0..data.len()).step_by(h2r_proto::CHUNK_BYTES).map(|i| {
+                let d = data.slice(i..(i + h2r_proto::CHUNK_BYTES).min(data.len()));
+                pb::CompleteChunk { part: Some(pb::complete_chunk::Part::Data(d)) }
+            }));
+        }
         match c.complete(tokio_stream::iter(chunks)).await {
             Ok(r) => break Ok(r.into_inner()),
             Err(s) => match classify(s) {
@@ -370,6 +390,16 @@ async fn upload(
             },
         }
     }
+}
+
+/// Puts the shard at the lease's upload key with this worker's own credentials (`AWS_*`);
+/// returns the store's tag for it and the bytes' hex MD5.
+async fn upload_to_store(lease: &pb::Lease, data: Vec<u8>) -> Result<(String, String), String> {
+    use md5::Digest;
+    let md5 = hex::encode(md5::Md5::digest(&data));
+    let store = h2r_storage::store::Store::open(&lease.store_url).map_err(|e| e.to_string())?;
+    let object = store.put(&lease.upload_key, data).await.map_err(|e| e.to_string())?;
+    Ok((object.e_tag, md5))
 }
 
 /// The process's recent objects: consecutive seeds share their object (20 trajectories each),

@@ -8,7 +8,9 @@ use std::sync::{Arc, Mutex};
 
 use h2r_storage::campaign::CampaignSpec;
 use h2r_storage::index::{EpisodeRow, add_shards_tx, relative_path, rows_of};
-use h2r_storage::shard::{ShardInfo, ShardReader, UnitRange};
+use h2r_storage::record::{EpisodeInfo, EpisodeOutcome};
+use h2r_storage::shard::{EpisodeEntry, ShardInfo, ShardMeta, ShardReader, UnitRange};
+use h2r_storage::store::Store;
 use tokio::sync::{Notify, mpsc, oneshot};
 
 use super::ledger::{Dirty, Ledger};
@@ -24,10 +26,19 @@ pub struct CommitJob {
     /// The lease that completed the unit (kept on the unit's row: who did it).
     pub lease_id: String,
     pub campaign: String,
-    pub file: PathBuf,
+    pub source: Source,
     pub info: ShardInfo,
     pub rows: Vec<EpisodeRow>,
     pub reply: oneshot::Sender<Result<Completion>>,
+}
+
+/// Where a shard waits for the committer.
+#[derive(Clone, Debug)]
+pub enum Source {
+    /// Received through the coordinator, in `DIR/incoming/`.
+    File(PathBuf),
+    /// Uploaded by its worker to this key of the shard store.
+    Object(String),
 }
 
 pub enum Job {
@@ -45,6 +56,8 @@ pub struct Committer {
     pub write: Arc<tokio::sync::Mutex<()>>,
     /// Signalled when the ledger has changes to write.
     pub changed: Arc<Notify>,
+    /// The object store shards go to, instead of `DIR/shards/`.
+    pub shard_store: Option<Store>,
 }
 
 /// The ledger is never left half-changed by a panic (every change is a few field writes), so
@@ -170,24 +183,44 @@ impl Committer {
         let mut taken = std::collections::HashSet::new();
         let mut accepted = Vec::new();
         let mut moves = Vec::new();
+        let mut placed = Vec::new();
         for (i, job) in shards.iter_mut().enumerate() {
             // Done before, or by an earlier shard of this round: the shard is dropped.
             if lock(&self.ledger).is_done(job.cid, job.unit) || !taken.insert((job.cid, job.unit)) {
                 results.push(Completion::Duplicate);
                 continue;
             }
-            let dir = self.data.join(h2r_storage::index::SHARD_DIR).join(&job.campaign);
-            let target = dir.join(format!("unit-{:08}.mcap", job.unit));
-            moves.push((job.file.clone(), target.clone()));
-            job.info.path = target.clone();
-            results.push(Completion::Accepted { shard: relative_path(&self.data, &target) });
+            let rel = super::objects::shard_key(&job.campaign, job.unit);
+            let shard = match (&self.shard_store, &job.source) {
+                (Some(s), source) => {
+                    placed.push((source.clone(), rel.clone()));
+                    s.url_of(&rel)
+                }
+                (None, Source::File(file)) => {
+                    let target = self.data.join(&rel);
+                    moves.push((file.clone(), target.clone()));
+                    relative_path(&self.data, &target)
+                }
+                (None, Source::Object(key)) => {
+                    return Err(BookError::Invalid(format!("an object ({key}) but no shard store")));
+                }
+            };
+            job.info.path = PathBuf::from(&shard);
+            results.push(Completion::Accepted { shard });
             accepted.push(i);
         }
         // The moves and the disk sync are blocking and take the longest: off the async threads,
-        // while the transaction's statements run.
+        // while the transaction's statements run; copies into the store meanwhile too.
         let data = self.data.clone();
         let files = tokio::task::spawn_blocking(move || move_and_sync(&data, moves));
-        let r = async {
+        let store = self.shard_store.clone();
+        let objects = async {
+            match &store {
+                Some(s) => super::objects::place(s, &placed).await,
+                None => Ok(()),
+            }
+        };
+        let statements = async {
             let mut tx = self.conn.begin().await?;
             store::write(&mut tx, dirty).await?;
             let new: Vec<(i64, &ShardInfo, &[EpisodeRow])> = accepted
@@ -202,18 +235,22 @@ impl Committer {
                 .collect();
             store::write_done(&mut tx, &done, now_ms()).await?;
             Ok::<_, BookError>(tx)
-        }
-        .await;
+        };
+        let (r, placed_ok) = tokio::join!(statements, objects);
         let (moved, synced) = files.await.map_err(|e| BookError::Invalid(format!("moving shards: {e}")))?;
-        // The shards' bytes and their renames are on disk before the index says they exist.
-        let r = match (r, synced) {
-            (Ok(tx), Ok(())) => tx.commit().await.map_err(BookError::from),
-            (Err(e), _) | (Ok(_), Err(e)) => Err(e),
+        // The shards' bytes and their renames are on disk (or in the store) before the index
+        // says they exist.
+        let r = match (r, synced, placed_ok) {
+            (Ok(tx), Ok(()), Ok(())) => tx.commit().await.map_err(BookError::from),
+            (Err(e), _, _) | (Ok(_), Err(e), _) | (Ok(_), Ok(()), Err(e)) => Err(e),
         };
         if r.is_err() {
             for (original, target) in &moved {
                 let _ = std::fs::rename(target, original);
             }
+        } else if let Some(s) = &store {
+            // Committed: what they were copied from goes (a leftover upload is swept later).
+            super::objects::remove_sources(s, &placed).await;
         }
         r.map(|()| results)
     }
@@ -271,8 +308,7 @@ fn sync_shards(data: &Path, dirs: &BTreeSet<PathBuf>, moved: &[(PathBuf, PathBuf
     }
 }
 
-pub type Checked =
-    (Vec<EpisodeRow>, Vec<h2r_storage::shard::EpisodeEntry>, h2r_storage::shard::ShardMeta, u64);
+pub type Checked = (Vec<EpisodeRow>, Vec<EpisodeEntry>, ShardMeta, u64);
 
 /// The shard holds exactly the unit's seeds, made with the campaign's preset and planner, records
 /// the campaign's spec and this unit, and every chunk's CRC holds (a checksum the sender
@@ -285,13 +321,30 @@ pub fn check_shard(
     unit: u64,
     lease_id: &str,
 ) -> Result<Checked> {
-    let seeds = spec.unit_seeds(unit);
     let reader = match bytes {
         Some(b) => ShardReader::from_bytes(file, b),
         None => ShardReader::open(file),
     }
     .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: {e}")))?;
-    let got: Vec<u64> = reader.episodes().iter().map(|e| e.seed).collect();
+    check_seeds(reader.episodes(), &reader.meta(), spec, unit)?;
+    reader
+        .check_crcs()
+        .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: damaged: {e}")))?;
+    let summaries = reader.summaries().map_err(|e| BookError::Invalid(e.to_string()))?;
+    let rows = check_summaries(&summaries, reader.episodes(), spec, unit)?;
+    Ok((rows, reader.episodes().to_vec(), reader.meta(), reader.bytes()))
+}
+
+/// The shard's episode table holds exactly the unit's seeds, and its metadata the campaign's
+/// spec and this unit.
+pub fn check_seeds(
+    episodes: &[EpisodeEntry],
+    meta: &ShardMeta,
+    spec: &CampaignSpec,
+    unit: u64,
+) -> Result<()> {
+    let seeds = spec.unit_seeds(unit);
+    let got: Vec<u64> = episodes.iter().map(|e| e.seed).collect();
     let mut sorted = got.clone();
     sorted.sort_unstable();
     if sorted != seeds.clone().collect::<Vec<_>>() {
@@ -300,7 +353,6 @@ pub fn check_shard(
             spec.name, seeds.start, seeds.end, got
         )));
     }
-    let meta = reader.meta();
     if meta.spec.as_ref() != Some(spec) {
         return Err(BookError::Invalid(format!(
             "shard for unit {unit} of '{}' records campaign spec {}, the campaign's is {}",
@@ -316,10 +368,16 @@ pub fn check_shard(
             spec.name, meta.unit
         )));
     }
-    reader
-        .check_crcs()
-        .map_err(|e| BookError::Invalid(format!("shard for lease {lease_id}: damaged: {e}")))?;
-    let summaries = reader.summaries().map_err(|e| BookError::Invalid(e.to_string()))?;
+    Ok(())
+}
+
+/// Every episode was made with the campaign's preset and planner; the index rows they give.
+pub fn check_summaries(
+    summaries: &[(EpisodeInfo, EpisodeOutcome)],
+    episodes: &[EpisodeEntry],
+    spec: &CampaignSpec,
+    unit: u64,
+) -> Result<Vec<EpisodeRow>> {
     if let Some((i, _)) = summaries.iter().find(|(i, _)| i.preset != spec.preset || i.planner != spec.planner)
     {
         return Err(BookError::Invalid(format!(
@@ -327,7 +385,7 @@ pub fn check_shard(
             i.preset, i.planner, spec.preset, spec.planner
         )));
     }
-    Ok((rows_of(&summaries, reader.episodes()), reader.episodes().to_vec(), meta, reader.bytes()))
+    Ok(rows_of(summaries, episodes))
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@
 
 mod intake;
 mod ledger;
+mod objects;
 mod store;
 
 use std::path::{Path, PathBuf};
@@ -20,9 +21,11 @@ use rand::Rng;
 use sqlx::Row;
 use tokio::sync::{Notify, mpsc, oneshot};
 
-use intake::{CommitJob, Committer, Job, lock};
+use h2r_storage::store::Store;
+use intake::{CommitJob, Committer, Job, Source, lock};
 pub use ledger::MAX_ATTEMPTS;
 use ledger::{Campaign, Ledger, UnitState};
+pub use objects::upload_key;
 
 #[derive(Debug, thiserror::Error)]
 pub enum BookError {
@@ -146,6 +149,8 @@ pub enum Completion {
 pub struct Book {
     pub index: Index,
     pub lease_ms: i64,
+    /// Where shards are kept when not under `DIR/shards`: an object store.
+    pub shard_store: Option<Store>,
     ledger: Arc<Mutex<Ledger>>,
     /// SQLite has one writer; serialising writers here avoids lock-upgrade failures.
     write: Arc<tokio::sync::Mutex<()>>,
@@ -166,7 +171,7 @@ impl Book {
     /// The book of `index`, loaded from it, with its committer: one task that writes on a
     /// connection of its own with `synchronous = FULL`, so that one disk sync covers every
     /// change and completion that arrived meanwhile.
-    pub async fn open(index: Index, lease_ms: i64) -> Result<Book> {
+    pub async fn open(index: Index, lease_ms: i64, shard_store: Option<Store>) -> Result<Book> {
         let ledger = Arc::new(Mutex::new(store::load(index.pool(), now_ms(), lease_ms).await?));
         let conn = index.durable_connection().await?;
         let write = Arc::new(tokio::sync::Mutex::new(()));
@@ -178,9 +183,10 @@ impl Book {
             ledger: ledger.clone(),
             write: write.clone(),
             changed: changed.clone(),
+            shard_store: shard_store.clone(),
         };
         tokio::spawn(committer.run(rx));
-        Ok(Book { index, lease_ms, ledger, write, jobs, changed })
+        Ok(Book { index, lease_ms, shard_store, ledger, write, jobs, changed })
     }
 
     fn pool(&self) -> &sqlx::SqlitePool {
@@ -275,6 +281,16 @@ impl Book {
         lock(&self.ledger).remove_campaign(cid);
         drop(_w);
         for p in &paths {
+            if h2r_storage::store::is_url(p) {
+                let deleted = match Store::open_object(p) {
+                    Ok((store, key)) => store.delete(&key).await,
+                    Err(e) => Err(e),
+                };
+                if let Err(e) = deleted {
+                    tracing::warn!(shard = %p, "deleting a purged shard: {e}");
+                }
+                continue;
+            }
             let f = self.index.data_dir().join(p);
             if let Err(e) = std::fs::remove_file(&f) {
                 tracing::warn!(shard = %f.display(), "deleting a purged shard: {e}");
@@ -455,7 +471,7 @@ impl Book {
             unit,
             lease_id: lease_id.into(),
             campaign: spec.name.clone(),
-            file: file.to_path_buf(),
+            source: Source::File(file.to_path_buf()),
             info,
             rows,
             reply,

@@ -7,6 +7,7 @@
 
 pub mod encode;
 mod hashing;
+pub mod head;
 pub mod reader;
 pub mod writer;
 mod zstd_pool;
@@ -15,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use head::ShardHead;
 pub use reader::{SMALL_SHARD_BYTES, ShardReader, ShardStats, TopicStats, recover};
 pub use writer::{ShardInfo, ShardOptions, ShardSet, ShardWriter};
 
@@ -25,6 +27,8 @@ pub const FORMAT: &str = "h2r-shard/1";
 /// Metadata record names.
 pub const META_SHARD: &str = "h2r.shard";
 pub const META_EPISODES: &str = "h2r.episodes";
+/// Every episode's info and outcome (hex of `EpisodeSummaries`), from versions that write it.
+pub const META_SUMMARIES: &str = "h2r.summaries";
 
 /// Where a shard came from, written as the `h2r.shard` metadata record.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -14,7 +14,9 @@ use super::encode::{
     self, HAND_ENTITY, OBJECT_ENTITY, TOPIC_ACTION, TOPIC_CLOUD, TOPIC_INFO, TOPIC_OUTCOME, TOPIC_SCENE,
     TOPIC_STATE,
 };
-use super::{EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, Result, SLOT_NS, ShardError, ShardMeta};
+use super::{
+    EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, META_SUMMARIES, Result, SLOT_NS, ShardError, ShardMeta,
+};
 use crate::pb::foxglove as fx;
 use crate::pb::from_pose;
 use crate::pb::h2r::v1 as h2rpb;
@@ -56,6 +58,89 @@ pub struct ShardReader {
     summary: mcap::Summary,
     meta: BTreeMap<String, String>,
     episodes: Vec<EpisodeEntry>,
+    /// The `h2r.summaries` record, where the writer's version wrote one.
+    recorded: Option<Vec<(EpisodeInfo, EpisodeOutcome)>>,
+}
+
+/// A shard's metadata records as read: the `h2r.shard` map, the episode table and the
+/// recorded summaries (shards from before them lack them).
+pub(crate) struct Tables {
+    pub meta: BTreeMap<String, String>,
+    pub episodes: Vec<EpisodeEntry>,
+    pub recorded: Option<Vec<(EpisodeInfo, EpisodeOutcome)>>,
+}
+
+impl Tables {
+    pub fn read(
+        path: &Path,
+        records: impl Iterator<Item = Result<mcap::records::Metadata>>,
+    ) -> Result<Tables> {
+        let mut meta = BTreeMap::new();
+        let (mut episodes, mut recorded) = (None, None);
+        for m in records {
+            let m = m?;
+            let value = |k: &str| m.metadata.get(k).map(String::as_str).unwrap_or("");
+            if m.name == META_SHARD {
+                meta = m.metadata;
+            } else if m.name == META_EPISODES {
+                episodes = Some(
+                    serde_json::from_str::<Vec<EpisodeEntry>>(value("episodes"))
+                        .map_err(|e| ShardError::invalid(path, format!("bad {META_EPISODES} table: {e}")))?,
+                );
+            } else if m.name == META_SUMMARIES {
+                recorded =
+                    Some(decode_summaries(value("episodes")).map_err(|e| {
+                        ShardError::invalid(path, format!("bad {META_SUMMARIES} record: {e}"))
+                    })?);
+            }
+        }
+        match meta.get("format") {
+            Some(f) if f == FORMAT => {}
+            Some(f) => {
+                return Err(ShardError::invalid(path, format!("shard format {f}, this h2r reads {FORMAT}")));
+            }
+            None => {
+                return Err(ShardError::invalid(path, format!("no {META_SHARD} metadata: not an h2r shard")));
+            }
+        }
+        let episodes =
+            episodes.ok_or_else(|| ShardError::invalid(path, format!("no {META_EPISODES} metadata")))?;
+        if let Some(r) = &recorded
+            && (r.len() != episodes.len() || r.iter().zip(&episodes).any(|((i, _), e)| i.seed != e.seed))
+        {
+            return Err(ShardError::invalid(
+                path,
+                format!("the {META_SUMMARIES} record does not list the episode table's seeds"),
+            ));
+        }
+        Ok(Tables { meta, episodes, recorded })
+    }
+
+    /// The `h2r.shard` map as a [`ShardMeta`].
+    pub fn shard_meta(meta: &BTreeMap<String, String>) -> ShardMeta {
+        ShardMeta {
+            campaign: meta.get("campaign").cloned().unwrap_or_default(),
+            writer: meta.get("writer").cloned().unwrap_or_default(),
+            spec: meta.get("campaign_spec").and_then(|s| serde_json::from_str(s).ok()),
+            unit: meta.get("unit").and_then(|s| serde_json::from_str(s).ok()),
+            observations: meta
+                .get("observations")
+                .and_then(|s| Observations::parse(s))
+                .unwrap_or_else(Observations::legacy),
+        }
+    }
+}
+
+fn decode_summaries(hex_text: &str) -> std::result::Result<Vec<(EpisodeInfo, EpisodeOutcome)>, String> {
+    let bytes = hex::decode(hex_text).map_err(|e| e.to_string())?;
+    let all = h2rpb::EpisodeSummaries::decode(bytes.as_slice()).map_err(|e| e.to_string())?;
+    all.episodes
+        .into_iter()
+        .map(|s| match (s.info, s.outcome) {
+            (Some(i), Some(o)) => Ok((i, o)),
+            _ => Err("an episode without its info or outcome".to_string()),
+        })
+        .collect()
 }
 
 fn map_file(path: &Path) -> Result<FileBytes> {
@@ -95,32 +180,12 @@ impl ShardReader {
         let summary = mcap::Summary::read(&map)
             .map_err(ShardError::mcap(path))?
             .ok_or_else(|| ShardError::invalid(path, "no summary section; shards always have one"))?;
-        let mut meta = BTreeMap::new();
-        let mut episodes = None;
-        for idx in &summary.metadata_indexes {
-            let m = mcap::read::metadata(&map, idx).map_err(ShardError::mcap(path))?;
-            if m.name == META_SHARD {
-                meta = m.metadata;
-            } else if m.name == META_EPISODES {
-                let table = m.metadata.get("episodes").map(String::as_str).unwrap_or("");
-                episodes = Some(
-                    serde_json::from_str::<Vec<EpisodeEntry>>(table)
-                        .map_err(|e| ShardError::invalid(path, format!("bad {META_EPISODES} table: {e}")))?,
-                );
-            }
-        }
-        match meta.get("format") {
-            Some(f) if f == FORMAT => {}
-            Some(f) => {
-                return Err(ShardError::invalid(path, format!("shard format {f}, this h2r reads {FORMAT}")));
-            }
-            None => {
-                return Err(ShardError::invalid(path, format!("no {META_SHARD} metadata: not an h2r shard")));
-            }
-        }
-        let episodes =
-            episodes.ok_or_else(|| ShardError::invalid(path, format!("no {META_EPISODES} metadata")))?;
-        Ok(ShardReader { path: path.to_path_buf(), map, summary, meta, episodes })
+        let records = summary
+            .metadata_indexes
+            .iter()
+            .map(|idx| mcap::read::metadata(&map, idx).map_err(ShardError::mcap(path)));
+        let Tables { meta, episodes, recorded } = Tables::read(path, records)?;
+        Ok(ShardReader { path: path.to_path_buf(), map, summary, meta, episodes, recorded })
     }
 
     pub fn path(&self) -> &Path {
@@ -132,21 +197,17 @@ impl ShardReader {
     }
 
     pub fn meta(&self) -> ShardMeta {
-        ShardMeta {
-            campaign: self.meta.get("campaign").cloned().unwrap_or_default(),
-            writer: self.meta.get("writer").cloned().unwrap_or_default(),
-            spec: self.meta.get("campaign_spec").and_then(|s| serde_json::from_str(s).ok()),
-            unit: self.meta.get("unit").and_then(|s| serde_json::from_str(s).ok()),
-            observations: self.observations(),
-        }
+        Tables::shard_meta(&self.meta)
     }
 
     /// Whether the shard stores its clouds (shards from before the choice do).
     pub fn observations(&self) -> Observations {
-        self.meta
-            .get("observations")
-            .and_then(|s| Observations::parse(s))
-            .unwrap_or_else(Observations::legacy)
+        self.meta().observations
+    }
+
+    /// The `h2r.summaries` record (every episode's info and outcome), where the shard has one.
+    pub fn recorded_summaries(&self) -> Option<&[(EpisodeInfo, EpisodeOutcome)]> {
+        self.recorded.as_deref()
     }
 
     /// The `h2r.shard` metadata record as written (format, versions, campaign).

@@ -10,7 +10,10 @@ use mcap::records::{MessageHeader, Metadata};
 
 use super::encode::{CHANNELS, TOPIC_INFO, TOPIC_OUTCOME, encode_episode};
 use super::hashing::HashingFile;
-use super::{EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, Result, SLOT_NS, ShardError, ShardMeta};
+use super::{
+    EpisodeEntry, FORMAT, META_EPISODES, META_SHARD, META_SUMMARIES, Result, SLOT_NS, ShardError, ShardMeta,
+};
+use crate::pb::h2r::v1 as h2rpb;
 use crate::pb::schema_data;
 use crate::record::{Episode, GIT_REVISION, VERSION};
 
@@ -60,6 +63,8 @@ pub struct ShardWriter {
     mcap: Option<mcap::Writer<HashingFile>>,
     channels: Vec<u16>,
     episodes: Vec<EpisodeEntry>,
+    /// The `h2r.summaries` record, built as episodes are appended.
+    summaries: h2rpb::EpisodeSummaries,
     meta: ShardMeta,
     payload: u64,
     sequence: u32,
@@ -124,6 +129,7 @@ impl ShardWriter {
             mcap: Some(w),
             channels,
             episodes: Vec::new(),
+            summaries: Default::default(),
             meta,
             payload: 0,
             sequence: 0,
@@ -195,6 +201,12 @@ impl ShardWriter {
             status: e.outcome.status.clone(),
             steps: e.steps.len() as u32,
         });
+        // The record holds the messages as written (their timestamps are the slot's).
+        let written =
+            |topic: &str| msgs.iter().find(|m| CHANNELS[m.channel].0 == topic).map(|m| m.data.as_slice());
+        let info = written(TOPIC_INFO).and_then(|d| prost::Message::decode(d).ok());
+        let outcome = written(TOPIC_OUTCOME).and_then(|d| prost::Message::decode(d).ok());
+        self.summaries.episodes.push(h2rpb::EpisodeSummary { info, outcome });
         Ok(())
     }
 
@@ -202,6 +214,12 @@ impl ShardWriter {
     pub fn finish(mut self) -> Result<ShardInfo> {
         let mut w = self.mcap.take().expect("writer open until finish");
         let table = serde_json::to_string(&self.episodes).expect("episode entries serialise");
+        let summaries = hex::encode(prost::Message::encode_to_vec(&self.summaries));
+        w.write_metadata(&Metadata {
+            name: META_SUMMARIES.into(),
+            metadata: BTreeMap::from([("episodes".to_string(), summaries)]),
+        })
+        .map_err(ShardError::mcap(&self.tmp))?;
         w.write_metadata(&Metadata {
             name: META_EPISODES.into(),
             metadata: BTreeMap::from([("episodes".to_string(), table)]),
