@@ -204,42 +204,7 @@ fn duplicate_and_malformed_completions_are_fenced() {
 
         // A shard with the right seeds, made here with the real simulator.
         let shard = |name: &str, seeds: &[u64]| {
-            let path = dir.path().join(name);
-            let spec = h2r_storage::campaign::CampaignSpec {
-                name: "dup".into(),
-                preset: "t0".into(),
-                planner: "scripted".into(),
-                planner_params: "{}".into(),
-                seed_start: 5,
-                seed_end: 7,
-                unit_size: 2,
-                observations: Default::default(),
-            };
-            let meta = h2r_storage::shard::ShardMeta {
-                campaign: "dup".into(),
-                writer: "test".into(),
-                spec: Some(spec),
-                unit: Some(h2r_storage::shard::UnitRange { index: 0, seed_start: 5, seed_end: 7 }),
-                observations: Default::default(),
-            };
-            let mut w = h2r_storage::shard::ShardWriter::create(&path, meta, &Default::default()).unwrap();
-            let preset = h2r_sim::scene::Preset::by_name("t0").unwrap();
-            for &s in seeds {
-                let scene = std::sync::Arc::new(
-                    h2r_sim::scene::synthesize(&preset, s, &h2r_sim::objects::ObjectSource::Procedural)
-                        .unwrap(),
-                );
-                let opts = h2r_sim::episode::EpisodeOptions::default();
-                let r = h2r_sim::episode::run_episode(
-                    scene.clone(),
-                    &mut h2r_sim::scripted::ScriptedGrasp::default(),
-                    &opts,
-                );
-                let ep = h2r_storage::record::from_sim(&scene, &r, &opts.config, &Default::default());
-                w.append(&ep).unwrap();
-            }
-            let info = w.finish().unwrap();
-            (std::fs::read(&path).unwrap(), info.sha256)
+            common::unit_shard(&dir.path().join(name), "dup", (5, 7, 2), 0, seeds)
         };
         let send = |bytes: Vec<u8>, sha: String, lease_id: String| {
             let mut c = c.clone();

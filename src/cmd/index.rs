@@ -58,11 +58,54 @@ pub struct FilterArgs {
 /// most `limit`.
 pub fn query_rows(data: &Path, query: &str, limit: Option<u64>) -> anyhow::Result<Vec<IndexedEpisode>> {
     let filter = Filter { limit, ..FilterArgs::parse_query(query)?.filter()? };
-    super::block_on(async {
+    let mut rows = super::block_on(async {
         let index = Index::open_existing(data).await?;
         index.query(&filter).await
     })
-    .with_context(|| format!("reading the index of {}", data.display()))
+    .with_context(|| format!("reading the index of {}", data.display()))?;
+    localize(data, &mut rows)?;
+    Ok(rows)
+}
+
+/// Shards in an object store are read from local copies: each row's shard URL becomes the
+/// path of its copy in `DIR/cache/` (downloaded once; at most `H2R_SHARD_CACHE_GB`, default
+/// 20, kept, the least recently used removed first).
+fn localize(data: &Path, rows: &mut [IndexedEpisode]) -> anyhow::Result<()> {
+    use h2r_storage::store::{ShardCache, is_url};
+    let urls: std::collections::BTreeSet<String> =
+        rows.iter().filter(|r| is_url(&r.shard)).map(|r| r.shard.clone()).collect();
+    if urls.is_empty() {
+        return Ok(());
+    }
+    let gb: f64 = match std::env::var("H2R_SHARD_CACHE_GB") {
+        Ok(v) => v
+            .parse()
+            .ok()
+            .filter(|g: &f64| *g > 0.0)
+            .with_context(|| format!("H2R_SHARD_CACHE_GB={v}: expected a positive number"))?,
+        Err(_) => 20.0,
+    };
+    let cache = ShardCache { dir: data.join(h2r_storage::index::CACHE_DIR), limit: (gb * 1e9) as u64 };
+    let local = super::block_on(async {
+        let mut local = std::collections::HashMap::new();
+        for u in &urls {
+            local.insert(u.clone(), cache.local(u).await?);
+        }
+        Ok::<_, h2r_storage::store::StoreError>(local)
+    })
+    .context("fetching shards from the store")?;
+    if let Some(gone) = local.values().find(|p| !p.exists()) {
+        bail!(
+            "the query's shards do not fit in the shard cache ({} evicted to make room): raise H2R_SHARD_CACHE_GB",
+            gone.display()
+        );
+    }
+    for r in rows.iter_mut() {
+        if let Some(p) = local.get(&r.shard) {
+            r.shard = p.to_string_lossy().into_owned();
+        }
+    }
+    Ok(())
 }
 
 impl FilterArgs {

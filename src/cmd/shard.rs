@@ -1,7 +1,7 @@
 //! `h2r shard inspect|cloud|render`: what a shard holds, one step's cloud, and a compact
 //! shard written out with its clouds.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use h2r_storage::record::{CloudSource, Observations};
@@ -78,8 +78,25 @@ pub fn run(s: Shard) -> anyhow::Result<()> {
     }
 }
 
+/// The shard at `file`: a path, or an object's URL (`s3://BUCKET/KEY`), downloaded to a
+/// temporary directory that lives as long as the reader's guard.
+fn open(file: &Path) -> anyhow::Result<(ShardReader, Option<tempfile::TempDir>)> {
+    let name = file.to_string_lossy();
+    if !h2r_storage::store::is_url(&name) {
+        return Ok((ShardReader::open(file)?, None));
+    }
+    let dir = tempfile::tempdir().context("a temporary directory")?;
+    let local = dir.path().join("shard.mcap");
+    super::block_on(async {
+        let (store, key) = h2r_storage::store::Store::open_object(&name)?;
+        store.download(&key, &local).await
+    })
+    .with_context(|| format!("fetching {name}"))?;
+    Ok((ShardReader::open(&local).with_context(|| name.to_string())?, Some(dir)))
+}
+
 fn cloud(a: CloudArgs) -> anyhow::Result<()> {
-    let r = ShardReader::open(&a.file)?;
+    let (r, _copy) = open(&a.file)?;
     let e = r.read_episode(a.seed)?;
     let Some(s) = e.steps.iter().find(|s| s.step == a.step) else {
         anyhow::bail!(
@@ -121,7 +138,7 @@ fn cloud(a: CloudArgs) -> anyhow::Result<()> {
 
 fn render(a: RenderArgs) -> anyhow::Result<()> {
     check_new_file(&a.out, "--out")?;
-    let r = ShardReader::open(&a.file)?;
+    let (r, _copy) = open(&a.file)?;
     let meta = ShardMeta { observations: Observations::Full, ..r.meta() };
     // Written under a temporary name and renamed when complete: a failure leaves nothing.
     let mut w = ShardWriter::create(&a.out, meta, &ShardOptions::default())
@@ -135,9 +152,11 @@ fn render(a: RenderArgs) -> anyhow::Result<()> {
 }
 
 fn inspect(a: InspectArgs) -> anyhow::Result<()> {
-    let r = ShardReader::open(&a.file)?;
+    let (r, _copy) = open(&a.file)?;
     let validated_messages = if a.validate { Some(r.validate()?) } else { None };
-    let rep = Report { stats: r.stats(), validated_messages };
+    // Named as the user named it (not the temporary copy of an object).
+    let stats = h2r_storage::shard::ShardStats { path: a.file.to_string_lossy().into_owned(), ..r.stats() };
+    let rep = Report { stats, validated_messages };
     if a.format == Format::Json {
         return print_json(&rep);
     }

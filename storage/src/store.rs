@@ -236,9 +236,17 @@ pub struct ShardCache {
 }
 
 impl ShardCache {
-    /// The local copy of the shard at `url`, downloaded when it is not in the cache with `bytes`.
-    pub async fn local(&self, url: &str, bytes: u64) -> Result<PathBuf> {
+    /// The local copy of the shard at `url`, downloaded unless the cache holds it with the
+    /// object's size.
+    pub async fn local(&self, url: &str) -> Result<PathBuf> {
         let (store, key) = Store::open_object(url)?;
+        let bytes = store.inner.head(&store.key(&key)).await.map_err(store.err(&key))?.size;
+        if bytes > self.limit {
+            return Err(StoreError::Url {
+                url: url.into(),
+                what: format!("{bytes} bytes, more than the shard cache's limit of {}", self.limit),
+            });
+        }
         let bucket = url.trim_start_matches("s3://").split('/').next().unwrap_or("");
         let path = self.dir.join(bucket).join(&key);
         match tokio::fs::metadata(&path).await {
@@ -282,6 +290,6 @@ impl ShardCache {
 }
 
 /// The local file of an indexed shard: `DIR/PATH`, or the cached copy of an object.
-pub async fn local_shard(data: &Path, shard: &str, bytes: u64, cache: &ShardCache) -> Result<PathBuf> {
-    if is_url(shard) { cache.local(shard, bytes).await } else { Ok(data.join(shard)) }
+pub async fn local_shard(data: &Path, shard: &str, cache: &ShardCache) -> Result<PathBuf> {
+    if is_url(shard) { cache.local(shard).await } else { Ok(data.join(shard)) }
 }

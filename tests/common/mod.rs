@@ -43,3 +43,55 @@ pub fn crosscheck_available(module: &str, install: &str) -> bool {
     eprintln!("SKIPPED: {module} not installed ({install})");
     false
 }
+
+/// A shard of unit `unit` of campaign `campaign` (seeds `start..end`, `unit_size` a unit,
+/// scripted on t0) holding the episodes of `seeds`, made here with the real simulator: its
+/// bytes and hex SHA-256.
+pub fn unit_shard(
+    path: &std::path::Path,
+    campaign: &str,
+    range: (u64, u64, u64),
+    unit: u64,
+    seeds: &[u64],
+) -> (Vec<u8>, String) {
+    let (start, end, unit_size) = range;
+    let spec = h2r_storage::campaign::CampaignSpec {
+        name: campaign.into(),
+        preset: "t0".into(),
+        planner: "scripted".into(),
+        planner_params: "{}".into(),
+        seed_start: start,
+        seed_end: end,
+        unit_size,
+        observations: Default::default(),
+    };
+    let unit_seeds = spec.unit_seeds(unit);
+    let meta = h2r_storage::shard::ShardMeta {
+        campaign: campaign.into(),
+        writer: "test".into(),
+        spec: Some(spec),
+        unit: Some(h2r_storage::shard::UnitRange {
+            index: unit,
+            seed_start: unit_seeds.start,
+            seed_end: unit_seeds.end,
+        }),
+        observations: Default::default(),
+    };
+    let mut w = h2r_storage::shard::ShardWriter::create(path, meta, &Default::default()).unwrap();
+    let preset = h2r_sim::scene::Preset::by_name("t0").unwrap();
+    for &s in seeds {
+        let scene = std::sync::Arc::new(
+            h2r_sim::scene::synthesize(&preset, s, &h2r_sim::objects::ObjectSource::Procedural).unwrap(),
+        );
+        let opts = h2r_sim::episode::EpisodeOptions::default();
+        let r = h2r_sim::episode::run_episode(
+            scene.clone(),
+            &mut h2r_sim::scripted::ScriptedGrasp::default(),
+            &opts,
+        );
+        let ep = h2r_storage::record::from_sim(&scene, &r, &opts.config, &Default::default());
+        w.append(&ep).unwrap();
+    }
+    let info = w.finish().unwrap();
+    (std::fs::read(path).unwrap(), info.sha256)
+}

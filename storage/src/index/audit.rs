@@ -88,11 +88,15 @@ pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
     mcap_files(&data.join(SHARD_DIR))
 }
 
-/// Every shard file anywhere under the data directory, and apart those under `DIR/damaged/`.
+/// Every shard file anywhere under the data directory but the cache of a store's shards, and
+/// apart those under `DIR/damaged/`.
 fn mcap_files_under(data: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
-    let damaged = data.join(DAMAGED_DIR);
-    Ok(mcap_files(data)?.into_iter().partition(|p| !p.starts_with(&damaged)))
+    let (damaged, cache) = (data.join(DAMAGED_DIR), data.join(CACHE_DIR));
+    Ok(mcap_files(data)?.into_iter().filter(|p| !p.starts_with(&cache)).partition(|p| !p.starts_with(&damaged)))
 }
+
+/// Where readers keep local copies of shards in an object store, under the data directory.
+pub const CACHE_DIR: &str = "cache";
 
 impl Index {
     /// Checks that every indexed shard exists with its size and checksum, holds exactly its
@@ -104,8 +108,25 @@ impl Index {
             .await
             .map_err(self.db())?;
         let mut indexed = HashSet::new();
+        let (mut objects, mut stores) = (HashSet::new(), BTreeSet::new());
         for r in shards {
             let (id, rel, bytes, sha): (i64, String, i64, String) = (r.get(0), r.get(1), r.get(2), r.get(3));
+            if crate::store::is_url(&rel) {
+                rep.shards += 1;
+                let seeds = self.indexed_seeds(id).await?;
+                match verify_object(&rel, bytes as u64, &sha, &seeds).await {
+                    Ok(()) => {
+                        rep.episodes += seeds.len() as u64;
+                        rep.bytes += bytes as u64;
+                    }
+                    Err(what) => rep.problems.push(Problem { shard: rel.clone(), what }),
+                }
+                if let Some((root, _)) = rel.rsplit_once(&format!("/{SHARD_DIR}/")) {
+                    stores.insert(root.to_string());
+                }
+                objects.insert(rel);
+                continue;
+            }
             let path = self.data_dir().join(&rel);
             indexed.insert(path.clone());
             rep.shards += 1;
@@ -132,14 +153,7 @@ impl Index {
                 }
                 Ok(_) => {}
             }
-            let seeds: BTreeSet<u64> = sqlx::query("SELECT seed FROM episodes WHERE shard_id = ?")
-                .bind(id)
-                .fetch_all(self.pool())
-                .await
-                .map_err(self.db())?
-                .iter()
-                .map(|r| r.get::<i64, _>(0) as u64)
-                .collect();
+            let seeds = self.indexed_seeds(id).await?;
             rep.episodes += seeds.len() as u64;
             rep.bytes += bytes as u64;
             match ShardReader::open(&path) {
@@ -156,6 +170,31 @@ impl Index {
                 }
             }
         }
+        // Every shard under the stores' `shards/` is indexed (an upload's leftovers in
+        // `incoming/` are the coordinator's to sweep).
+        for root in stores {
+            let listed = crate::store::Store::open(&root)
+                .map_err(|e| e.to_string())
+                .map(|s| async move { s.list(SHARD_DIR).await.map_err(|e| e.to_string()) });
+            let listed = match listed {
+                Ok(f) => f.await,
+                Err(e) => Err(e),
+            };
+            match listed {
+                Ok(keys) => {
+                    for (key, _) in keys {
+                        let url = format!("{root}/{key}");
+                        if key.ends_with(".mcap") && !objects.contains(&url) {
+                            rep.problems
+                                .push(Problem { shard: url, what: "in the store but not indexed".into() });
+                        }
+                    }
+                }
+                Err(what) => {
+                    rep.problems.push(Problem { shard: root.clone(), what: format!("cannot list: {what}") })
+                }
+            }
+        }
         let (on_disk, damaged) = mcap_files_under(self.data_dir())?;
         rep.damaged = damaged.iter().map(|f| relative_path(self.data_dir(), f)).collect();
         for f in on_disk {
@@ -168,6 +207,48 @@ impl Index {
         }
         Ok(rep)
     }
+}
+
+impl Index {
+    async fn indexed_seeds(&self, shard_id: i64) -> Result<BTreeSet<u64>> {
+        Ok(sqlx::query("SELECT seed FROM episodes WHERE shard_id = ?")
+            .bind(shard_id)
+            .fetch_all(self.pool())
+            .await
+            .map_err(self.db())?
+            .iter()
+            .map(|r| r.get::<i64, _>(0) as u64)
+            .collect())
+    }
+}
+
+/// An indexed object: there, of its size, hashing (streamed) to its checksum, holding its
+/// indexed seeds; or what is wrong.
+async fn verify_object(
+    url: &str,
+    bytes: u64,
+    sha: &str,
+    seeds: &BTreeSet<u64>,
+) -> std::result::Result<(), String> {
+    use crate::store::{Store, StoreError};
+    let (store, key) = Store::open_object(url).map_err(|e| e.to_string())?;
+    let (n, got) = match store.sha256(&key).await {
+        Ok(h) => h,
+        Err(StoreError::NotFound { .. }) => return Err("indexed but missing from the store".into()),
+        Err(e) => return Err(format!("unreadable: {e}")),
+    };
+    if n != bytes {
+        return Err(format!("size {n} bytes, the index says {bytes}"));
+    }
+    if got != sha {
+        return Err(format!("checksum mismatch: the index says {sha}, the object hashes to {got}"));
+    }
+    let (_, head) = store.shard_head(&key).await.map_err(|e| format!("unreadable shard: {e}"))?;
+    let in_object: BTreeSet<u64> = head.episodes().iter().map(|e| e.seed).collect();
+    if &in_object != seeds {
+        return Err(format!("holds {} episodes, {} indexed; seeds differ", in_object.len(), seeds.len()));
+    }
+    Ok(())
 }
 
 /// Where `index rebuild` sets aside shards it finds damaged, under the data directory (their
