@@ -6,9 +6,13 @@ mod common;
 use std::collections::BTreeSet;
 use std::process::Command;
 
-const FILES: [&str; 7] = [
+const FILES: [&str; 11] = [
     "deploy/Dockerfile",
     "deploy/compose.yaml",
+    "deploy/compose.s3.yaml",
+    "deploy/k8s/s3/store.yaml",
+    "deploy/k8s/s3/coordinator.yaml",
+    "deploy/k8s/s3/worker.yaml",
     "deploy/k8s/coordinator.yaml",
     "deploy/k8s/worker.yaml",
     "deploy/systemd/h2r-coordinator.service",
@@ -34,7 +38,9 @@ fn deploy_files_use_real_flags_and_parse() {
             if let Some(flag) = tok.strip_prefix("--")
                 && flag.chars().all(|c| c.is_ascii_lowercase() || c == '-')
                 && flag.starts_with(|c: char| c.is_ascii_lowercase())
-                && !["release", "locked", "bin", "system", "uid", "home"].contains(&flag)
+                // Cargo's, useradd's, and MinIO's (the S3 variant's bucket).
+                && !["release", "locked", "bin", "system", "uid", "home", "console-address", "ignore-existing"]
+                    .contains(&flag)
             {
                 flags.insert(flag.to_string());
             }

@@ -21,6 +21,15 @@ pub struct LeaseArgs {
     /// Simulated workers (concurrent clients).
     #[arg(long, default_value_t = 8)]
     workers: usize,
+    /// Compare the coordinator's CPU per unit with shards streamed through it and uploaded
+    /// by workers to this S3 store (`s3://BUCKET/PREFIX`, reached with the `AWS_*`
+    /// variables), with real-sized shards of `--seeds-per-unit` episodes; each coordinator
+    /// its own process.
+    #[arg(long)]
+    store: Option<String>,
+    /// Episodes per unit's shard for `--store` (copies of one real scripted episode).
+    #[arg(long, default_value_t = 16)]
+    seeds_per_unit: u64,
     #[arg(long, value_enum, default_value_t)]
     format: Format,
 }
@@ -94,6 +103,30 @@ fn tiny_shard(
 }
 
 pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
+    if let Some(url) = &a.store {
+        anyhow::ensure!(
+            a.seeds_per_unit >= 1 && a.units >= 1,
+            "--units and --seeds-per-unit must be at least 1"
+        );
+        let r = super::bench_store::store_bench(url, a.units, a.seeds_per_unit, a.workers)?;
+        if a.format == Format::Json {
+            return print_json(&r);
+        }
+        println!(
+            "{} units of {} episodes ({} KB shards) by {} simulated workers: coordinator CPU per unit \
+             {:.2} ms streamed, {:.2} ms with the S3 store ({:.0} %); {:.0} / {:.0} units/s",
+            r.units,
+            r.seeds_per_unit,
+            r.shard_bytes / 1000,
+            a.workers,
+            r.streamed.coordinator_cpu_ms_per_unit,
+            r.store.coordinator_cpu_ms_per_unit,
+            r.cpu_ratio * 100.0,
+            r.streamed.units_per_second,
+            r.store.units_per_second
+        );
+        return Ok(());
+    }
     super::block_on_multi(async move {
         let dir = tempfile::tempdir()?;
         let local = super::service::LocalCoordinator::start(dir.path().join("data"), false).await?;

@@ -4,6 +4,7 @@ mod bench;
 mod bench_expert;
 mod bench_service;
 mod bench_storage;
+mod bench_store;
 mod bench_trainer;
 mod episode;
 mod eval;

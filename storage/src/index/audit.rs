@@ -92,7 +92,10 @@ pub fn shard_files(data: &Path) -> Result<Vec<PathBuf>> {
 /// apart those under `DIR/damaged/`.
 fn mcap_files_under(data: &Path) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
     let (damaged, cache) = (data.join(DAMAGED_DIR), data.join(CACHE_DIR));
-    Ok(mcap_files(data)?.into_iter().filter(|p| !p.starts_with(&cache)).partition(|p| !p.starts_with(&damaged)))
+    Ok(mcap_files(data)?
+        .into_iter()
+        .filter(|p| !p.starts_with(&cache))
+        .partition(|p| !p.starts_with(&damaged)))
 }
 
 /// Where readers keep local copies of shards in an object store, under the data directory.

@@ -18,7 +18,9 @@ use sqlx::sqlite::{
 };
 use sqlx::{QueryBuilder, Row, Sqlite, Transaction};
 
-pub use audit::{CACHE_DIR, DAMAGED_DIR, Problem, RebuildReport, VerifyReport, file_sha256, rebuild, shard_files};
+pub use audit::{
+    CACHE_DIR, DAMAGED_DIR, Problem, RebuildReport, VerifyReport, file_sha256, rebuild, shard_files,
+};
 pub use owner::{DataLock, OWNER_FILE};
 pub use query::{Filter, Stats, StatsGroup};
 pub use rows::{EpisodeRow, IndexedEpisode, rows_of};

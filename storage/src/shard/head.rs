@@ -16,6 +16,9 @@ use crate::record::{EpisodeInfo, EpisodeOutcome};
 /// KB per episode) fit in it for units of tens of episodes, so one read usually does.
 pub const TAIL_BYTES: u64 = 256 << 10;
 
+/// The longest gap before a held range that a miss fetches whole.
+const GAP_BYTES: u64 = 64 << 10;
+
 /// The tables of a shard known only by ranges of its bytes.
 pub struct ShardHead {
     path: PathBuf,
@@ -25,12 +28,12 @@ pub struct ShardHead {
     recorded: Option<Vec<(EpisodeInfo, EpisodeOutcome)>>,
 }
 
-/// The bytes of a `len`-byte object, fetched by range as the reader asks and kept: one range
-/// that grows towards the start.
+/// The bytes of a `len`-byte object, fetched by range as the reader asks: the tail it starts
+/// with, and each other range asked for fetched alone (the `h2r.shard` record sits at the
+/// file's start, far from the tail).
 struct Ranged<'f> {
     len: u64,
-    start: u64,
-    buf: Vec<u8>,
+    pieces: Vec<(u64, Vec<u8>)>,
     pos: u64,
     fetch: &'f mut dyn FnMut(Range<u64>) -> std::io::Result<Vec<u8>>,
 }
@@ -43,16 +46,30 @@ impl Ranged<'_> {
                 "a range past the object's end",
             ));
         }
-        if r.start < self.start {
-            let mut more = (self.fetch)(r.start..self.start)?;
-            if more.len() as u64 != self.start - r.start {
-                return Err(std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "a short ranged read"));
+        let held = |(s, b): &(u64, Vec<u8>)| *s <= r.start && r.end <= s + b.len() as u64;
+        let i = match self.pieces.iter().position(held) {
+            Some(i) => i,
+            None => {
+                // Up to the next piece when it is near (the summary section before the tail,
+                // read a record at a time), so that one request gives the rest of the way.
+                let next = self.pieces.iter().map(|p| p.0).filter(|&s| s >= r.end).min();
+                let r = match next {
+                    Some(n) if n - r.start <= GAP_BYTES => r.start..n,
+                    _ => r.clone(),
+                };
+                let got = (self.fetch)(r.clone())?;
+                if got.len() as u64 != r.end - r.start {
+                    return Err(std::io::Error::new(
+                        std::io::ErrorKind::UnexpectedEof,
+                        "a short ranged read",
+                    ));
+                }
+                self.pieces.push((r.start, got));
+                self.pieces.len() - 1
             }
-            more.extend_from_slice(&self.buf);
-            self.buf = more;
-            self.start = r.start;
-        }
-        Ok(&self.buf[(r.start - self.start) as usize..(r.end - self.start) as usize])
+        };
+        let (s, b) = &self.pieces[i];
+        Ok(&b[(r.start - s) as usize..(r.end - s) as usize])
     }
 }
 
@@ -96,7 +113,7 @@ impl ShardHead {
                 "truncated: no MCAP footer at the end (an interrupted upload?)",
             ));
         }
-        let mut r = Ranged { len, start: len - tail.len() as u64, buf: tail, pos: 0, fetch };
+        let mut r = Ranged { len, pieces: vec![(len - tail.len() as u64, tail)], pos: 0, fetch };
         let mut reader = SummaryReader::new_with_options(
             SummaryReaderOptions::default().with_file_size(len).with_record_length_limit(MAX_RECORD_BYTES),
         );
@@ -192,8 +209,9 @@ mod tests {
             assert_eq!(head.episodes(), whole.episodes());
             assert_eq!(head.meta(), whole.meta());
             assert_eq!(head.recorded_summaries().unwrap(), chunks.as_slice());
-            assert!(asked.iter().all(|r| r.end <= (all.len() - tail) as u64), "{asked:?}");
             assert_eq!(asked.is_empty(), tail == all.len(), "{asked:?}");
+            // A few requests: the rest of the summary, the `h2r.shard` record at the start.
+            assert!(asked.len() <= 3, "{asked:?}");
         }
         // A truncated object is named as such.
         let cut = all[..all.len() - 100].to_vec();
