@@ -288,7 +288,12 @@ fn completions_naming_objects_are_checked_against_the_store(s3: &str) {
             (r.result.as_str(), r.shard.as_str()),
             ("accepted", "s3://h2r-fence/p/shards/fence/unit-00000000.mcap")
         );
-        assert!(bucket_store.list("incoming").await.unwrap().is_empty());
+        // Deleted behind the commit, in batches.
+        let t = std::time::Instant::now();
+        while !bucket_store.list("incoming").await.unwrap().is_empty() {
+            assert!(t.elapsed() < Duration::from_secs(10), "the placed upload was not removed");
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
         bucket_store.put(&key, good.clone()).await.unwrap();
         let r = complete(sha.clone(), good.len(), md5(&good), key.clone()).await.unwrap().into_inner();
         assert_eq!(r.result, "duplicate");
@@ -298,4 +303,33 @@ fn completions_naming_objects_are_checked_against_the_store(s3: &str) {
     });
     let rows = json(&["index", "query", "--data", data.to_str().unwrap(), "--format", "json"]);
     assert_eq!(seeds_of(&rows), vec![5, 6]);
+}
+
+#[test]
+fn a_store_url_that_cannot_be_used_is_refused_by_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let d = data.to_str().unwrap();
+    let elsewhere = format!("file://{}", dir.path().join("elsewhere").display());
+    for (url, says) in [
+        ("gs://bucket/p", "only s3://BUCKET[/PREFIX]"),
+        ("s3://", "no bucket"),
+        ("s3://b/a//c", "empty, '.' or '..'"),
+        (elsewhere.as_str(), "must be the data directory's own"),
+    ] {
+        let out = common::h2r(&["coordinator", "--listen", "127.0.0.1:0", "--data", d, "--store", url]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "--store {url} was accepted");
+        assert!(err.contains(url) && err.contains(says), "--store {url}: {err}");
+    }
+    // The data directory's own store is the default, named as a URL.
+    let own = format!("file://{}", data.join("shards").display());
+    let mut c =
+        common::procs::spawn(&["coordinator", "--listen", "127.0.0.1:0", "--data", d, "--store", &own]);
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(c.0.stdout.as_mut().unwrap()), &mut line)
+        .unwrap();
+    assert!(line.starts_with("listening "), "{line}");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(c.0.try_wait().unwrap().is_none(), "the coordinator with its own file:// store runs");
 }

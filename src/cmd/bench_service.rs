@@ -27,8 +27,9 @@ pub struct LeaseArgs {
     /// its own process.
     #[arg(long)]
     store: Option<String>,
-    /// Episodes per unit's shard for `--store` (copies of one real scripted episode).
-    #[arg(long, default_value_t = 16)]
+    /// Episodes per unit's shard for `--store` (copies of one real scripted episode; 32 is
+    /// `campaign create`'s default unit).
+    #[arg(long, default_value_t = 32)]
     seeds_per_unit: u64,
     #[arg(long, value_enum, default_value_t)]
     format: Format,

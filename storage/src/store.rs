@@ -128,7 +128,7 @@ impl Store {
         let r = self.inner.get_opts(&self.key(key), opts).await.map_err(self.err(key))?;
         let object = Object { bytes: r.meta.size, e_tag: r.meta.e_tag.clone().unwrap_or_default() };
         let bytes = r.bytes().await.map_err(self.err(key))?;
-        Ok((object, bytes.to_vec()))
+        Ok((object, Vec::from(bytes)))
     }
 
     pub async fn range(&self, key: &str, r: Range<u64>) -> Result<Vec<u8>> {
@@ -164,6 +164,21 @@ impl Store {
             Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
             Err(e) => Err(self.err(key)(e)),
         }
+    }
+
+    /// Deletes `keys` in as few requests as the store allows (S3: 1,000 a request); returns the
+    /// errors, each with its key.
+    pub async fn delete_many(&self, keys: &[String]) -> Vec<StoreError> {
+        let paths: Vec<object_store::Result<Key>> = keys.iter().map(|k| Ok(self.key(k))).collect();
+        let mut done = self.inner.delete_stream(futures_util::stream::iter(paths).boxed());
+        let mut errors = Vec::new();
+        while let Some(r) = done.next().await {
+            match r {
+                Ok(_) | Err(object_store::Error::NotFound { .. }) => {}
+                Err(source) => errors.push(StoreError::Object { url: self.url.clone(), source }),
+            }
+        }
+        errors
     }
 
     /// The keys under `dir` (relative to the prefix), with their sizes.

@@ -56,8 +56,9 @@ pub struct Committer {
     pub write: Arc<tokio::sync::Mutex<()>>,
     /// Signalled when the ledger has changes to write.
     pub changed: Arc<Notify>,
-    /// The object store shards go to, instead of `DIR/shards/`.
-    pub shard_store: Option<Store>,
+    /// The object store shards go to, instead of `DIR/shards/`, and the task that deletes
+    /// the uploads they were copied from.
+    pub shard_store: Option<(Store, mpsc::UnboundedSender<String>)>,
 }
 
 /// The ledger is never left half-changed by a panic (every change is a few field writes), so
@@ -192,7 +193,7 @@ impl Committer {
             }
             let rel = super::objects::shard_key(&job.campaign, job.unit);
             let shard = match (&self.shard_store, &job.source) {
-                (Some(s), source) => {
+                (Some((s, _)), source) => {
                     placed.push((source.clone(), rel.clone()));
                     s.url_of(&rel)
                 }
@@ -216,7 +217,7 @@ impl Committer {
         let store = self.shard_store.clone();
         let objects = async {
             match &store {
-                Some(s) => super::objects::place(s, &placed).await,
+                Some((s, _)) => super::objects::place(s, &placed).await,
                 None => Ok(()),
             }
         };
@@ -248,9 +249,9 @@ impl Committer {
             for (original, target) in &moved {
                 let _ = std::fs::rename(target, original);
             }
-        } else if let Some(s) = &store {
+        } else if let Some((_, deleter)) = &store {
             // Committed: what they were copied from goes (a leftover upload is swept later).
-            super::objects::remove_sources(s, &placed).await;
+            super::objects::remove_sources(deleter, &placed);
         }
         r.map(|()| results)
     }

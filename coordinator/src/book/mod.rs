@@ -183,7 +183,11 @@ impl Book {
             ledger: ledger.clone(),
             write: write.clone(),
             changed: changed.clone(),
-            shard_store: shard_store.clone(),
+            shard_store: shard_store.clone().map(|s| {
+                let (tx, rx) = mpsc::unbounded_channel();
+                tokio::spawn(objects::deleter(s.clone(), rx));
+                (s, tx)
+            }),
         };
         tokio::spawn(committer.run(rx));
         Ok(Book { index, lease_ms, shard_store, ledger, write, jobs, changed })

@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use h2r_storage::index::SHARD_DIR;
 use h2r_storage::shard::ShardInfo;
 use h2r_storage::store::{Store, StoreError};
-use tokio::sync::oneshot;
+use tokio::sync::{mpsc, oneshot};
 
 use super::intake::{CommitJob, Job, Source, check_seeds, check_summaries};
 use super::{Book, BookError, Completion, Result, lock, shutting_down};
@@ -48,18 +48,33 @@ pub async fn place(store: &Store, placed: &[(Source, String)]) -> Result<()> {
     Ok(())
 }
 
-/// After the commit: the uploads and received files the shards were placed from.
-pub async fn remove_sources(store: &Store, placed: &[(Source, String)]) {
+/// After the commit: the uploads (handed to the deleter) and received files the shards were
+/// placed from.
+pub fn remove_sources(deleter: &mpsc::UnboundedSender<String>, placed: &[(Source, String)]) {
     for (source, _) in placed {
         match source {
             Source::Object(k) => {
-                if let Err(e) = store.delete(k).await {
-                    tracing::warn!(key = %k, "removing a placed upload: {e}");
-                }
+                let _ = deleter.send(k.clone());
             }
             Source::File(f) => {
                 let _ = std::fs::remove_file(f);
             }
+        }
+    }
+}
+
+/// Deletes placed uploads in batches: the keys that arrived while the last batch was deleted
+/// go in one request. (A key lost to a crash before its delete is swept.)
+pub async fn deleter(store: Store, mut keys: mpsc::UnboundedReceiver<String>) {
+    while let Some(first) = keys.recv().await {
+        let mut batch = vec![first];
+        while batch.len() < 1000
+            && let Ok(k) = keys.try_recv()
+        {
+            batch.push(k);
+        }
+        for e in store.delete_many(&batch).await {
+            tracing::warn!("removing placed uploads: {e}");
         }
     }
 }
@@ -150,21 +165,21 @@ impl Book {
     pub async fn sweep_uploads(&self) -> Result<usize> {
         let Some(store) = &self.shard_store else { return Ok(0) };
         let listed = store.list(INCOMING).await.map_err(|e| unavailable("listing uploads", &e))?;
-        let mut removed = 0;
-        for (key, _) in listed {
-            let lease = key.strip_prefix(&format!("{INCOMING}/")).and_then(|k| k.strip_suffix(".mcap"));
-            let live = lease.is_some_and(|l| lock(&self.ledger).leases.contains_key(l));
-            if live {
-                continue;
-            }
-            match store.delete(&key).await {
-                Ok(()) => {
-                    tracing::info!(key = %key, "removed an upload that will not be completed");
-                    removed += 1;
-                }
-                Err(e) => tracing::warn!(key = %key, "removing a stale upload: {e}"),
-            }
+        let stale: Vec<String> = listed
+            .into_iter()
+            .map(|(key, _)| key)
+            .filter(|key| {
+                let lease = key.strip_prefix(&format!("{INCOMING}/")).and_then(|k| k.strip_suffix(".mcap"));
+                !lease.is_some_and(|l| lock(&self.ledger).leases.contains_key(l))
+            })
+            .collect();
+        let errors = store.delete_many(&stale).await;
+        for e in &errors {
+            tracing::warn!("removing stale uploads: {e}");
         }
-        Ok(removed)
+        if !stale.is_empty() {
+            tracing::info!(uploads = stale.len(), "removed uploads no lease will complete");
+        }
+        Ok(stale.len() - errors.len().min(stale.len()))
     }
 }

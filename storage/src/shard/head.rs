@@ -12,9 +12,11 @@ use super::reader::{MAX_RECORD_BYTES, Tables};
 use super::{EpisodeEntry, Result, ShardError, ShardMeta};
 use crate::record::{EpisodeInfo, EpisodeOutcome};
 
-/// Bytes read from the end of a shard first: its metadata records and summary section (a few
-/// KB per episode) fit in it for units of tens of episodes, so one read usually does.
-pub const TAIL_BYTES: u64 = 256 << 10;
+/// Bytes read from the end of a shard first: its metadata records and summary section (some
+/// 3 KB per episode and 30 KB) fit in it for units of up to 32 episodes, so one read usually
+/// does. Under glibc's 128 KiB threshold for mapping an allocation: a buffer this size is
+/// reused rather than mapped, faulted in and unmapped at every read.
+pub const TAIL_BYTES: u64 = 120 << 10;
 
 /// The longest gap before a held range that a miss fetches whole.
 const GAP_BYTES: u64 = 64 << 10;

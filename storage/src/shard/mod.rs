@@ -27,7 +27,7 @@ pub const FORMAT: &str = "h2r-shard/1";
 /// Metadata record names.
 pub const META_SHARD: &str = "h2r.shard";
 pub const META_EPISODES: &str = "h2r.episodes";
-/// Every episode's info and outcome (hex of `EpisodeSummaries`), from versions that write it.
+/// Every episode's info and outcome (base64 of `EpisodeSummaries`), from versions that write it.
 pub const META_SUMMARIES: &str = "h2r.summaries";
 
 /// Where a shard came from, written as the `h2r.shard` metadata record.

@@ -131,8 +131,9 @@ impl Tables {
     }
 }
 
-fn decode_summaries(hex_text: &str) -> std::result::Result<Vec<(EpisodeInfo, EpisodeOutcome)>, String> {
-    let bytes = hex::decode(hex_text).map_err(|e| e.to_string())?;
+fn decode_summaries(text: &str) -> std::result::Result<Vec<(EpisodeInfo, EpisodeOutcome)>, String> {
+    use base64::Engine;
+    let bytes = base64::engine::general_purpose::STANDARD.decode(text).map_err(|e| e.to_string())?;
     let all = h2rpb::EpisodeSummaries::decode(bytes.as_slice()).map_err(|e| e.to_string())?;
     all.episodes
         .into_iter()
@@ -444,6 +445,15 @@ impl ShardReader {
         for (slot, a) in asms {
             a.finish()
                 .map_err(|w| ShardError::invalid(&self.path, format!("episode in slot {slot}: {w}")))?;
+        }
+        // What a store's reader indexes from (the summaries record) is what the chunks hold.
+        if let Some(recorded) = self.recorded_summaries()
+            && recorded != self.summaries()?.as_slice()
+        {
+            return Err(ShardError::invalid(
+                &self.path,
+                format!("the {META_SUMMARIES} record differs from the episodes' info and outcome messages"),
+            ));
         }
         Ok(n)
     }

@@ -65,6 +65,9 @@ pub struct ShardWriter {
     episodes: Vec<EpisodeEntry>,
     /// The `h2r.summaries` record, built as episodes are appended.
     summaries: h2rpb::EpisodeSummaries,
+    /// The `h2r.shard` record, written at the end with the other tables (a store's reader
+    /// reads them with the summary in one ranged read of the file's last bytes).
+    shard_meta: BTreeMap<String, String>,
     meta: ShardMeta,
     payload: u64,
     sequence: u32,
@@ -111,10 +114,6 @@ impl ShardWriter {
         if let Some(unit) = &meta.unit {
             shard_meta.insert("unit".into(), serde_json::to_string(unit).expect("a unit serialises"));
         }
-        // Before the schema records: metadata is written outside chunks, and would close the
-        // chunk that they open, leaving them in one without messages (see `append`).
-        w.write_metadata(&Metadata { name: META_SHARD.into(), metadata: shard_meta })
-            .map_err(ShardError::mcap(&tmp))?;
         let mut channels = Vec::new();
         for (topic, schema) in CHANNELS {
             let data = schema_data(schema).expect("every channel's schema is compiled in");
@@ -130,6 +129,7 @@ impl ShardWriter {
             channels,
             episodes: Vec::new(),
             summaries: Default::default(),
+            shard_meta,
             meta,
             payload: 0,
             sequence: 0,
@@ -214,7 +214,13 @@ impl ShardWriter {
     pub fn finish(mut self) -> Result<ShardInfo> {
         let mut w = self.mcap.take().expect("writer open until finish");
         let table = serde_json::to_string(&self.episodes).expect("episode entries serialise");
-        let summaries = hex::encode(prost::Message::encode_to_vec(&self.summaries));
+        let summaries = {
+            use base64::Engine;
+            base64::engine::general_purpose::STANDARD.encode(prost::Message::encode_to_vec(&self.summaries))
+        };
+        let shard_meta = std::mem::take(&mut self.shard_meta);
+        w.write_metadata(&Metadata { name: META_SHARD.into(), metadata: shard_meta })
+            .map_err(ShardError::mcap(&self.tmp))?;
         w.write_metadata(&Metadata {
             name: META_SUMMARIES.into(),
             metadata: BTreeMap::from([("episodes".to_string(), summaries)]),
