@@ -202,6 +202,20 @@ fn workers_upload_to_the_bucket_and_nothing_is_lost_or_left_behind(s3: &str) {
             .any(|p| p["shard"] == format!("{url}/{other}") && p["what"] == "in the store but not indexed"),
         "{v}"
     );
+    // Deleting the campaign with --purge deletes its objects (the stray one is not its).
+    json(&[
+        "campaign",
+        "delete",
+        "s3",
+        "--purge",
+        "--coordinator",
+        &addr,
+        "--token-file",
+        t,
+        "--format",
+        "json",
+    ]);
+    assert_eq!(keys(&bucket_store, "shards"), vec![other.clone()]);
 }
 
 fn completions_naming_objects_are_checked_against_the_store(s3: &str) {
@@ -303,6 +317,8 @@ fn completions_naming_objects_are_checked_against_the_store(s3: &str) {
     });
     let rows = json(&["index", "query", "--data", data.to_str().unwrap(), "--format", "json"]);
     assert_eq!(seeds_of(&rows), vec![5, 6]);
+    let v = json(&["index", "verify", "--data", data.to_str().unwrap(), "--format", "json"]);
+    assert_eq!((v["shards"].as_u64(), v["problems"].as_array().map(Vec::len)), (Some(1), Some(0)), "{v}");
 }
 
 #[test]
