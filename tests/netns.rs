@@ -199,14 +199,7 @@ fn a_worker_on_another_host_uploads_to_the_bucket_directly() {
         eprintln!("SKIPPED: cannot make network namespaces here (needs root and `ip netns`)");
         return;
     };
-    let has_moto =
-        Command::new("moto_server").arg("--help").stdout(Stdio::null()).stderr(Stdio::null()).status();
-    if !has_moto.is_ok_and(|s| s.success()) {
-        assert!(
-            std::env::var("H2R_REQUIRE_S3").is_err(),
-            "moto_server is required (pip install 'moto[server]')"
-        );
-        eprintln!("SKIPPED: moto_server not installed (pip install 'moto[server]')");
+    if !common::s3_server_available() {
         return;
     }
     let c_ip = format!("{}.1", net.subnet);

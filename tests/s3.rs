@@ -13,18 +13,7 @@ use h2r_storage::store::Store;
 /// A moto server on a free loopback port, with the `AWS_*` variables pointing at it (for this
 /// process, and the coordinators and workers it starts).
 fn s3_server() -> Option<(Proc, String)> {
-    let found = std::process::Command::new("moto_server")
-        .arg("--help")
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success());
-    if !found {
-        assert!(
-            std::env::var("H2R_REQUIRE_S3").is_err(),
-            "moto_server is required (pip install 'moto[server]')"
-        );
-        eprintln!("SKIPPED: moto_server not installed (pip install 'moto[server]')");
+    if !common::s3_server_available() {
         return None;
     }
     let port = free_port();

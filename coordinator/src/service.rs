@@ -115,6 +115,10 @@ impl Worker for Service {
             .map(|l| {
                 let seeds = l.spec.unit_seeds(l.unit);
                 tracing::debug!(worker = %r.worker_id, campaign = %l.spec.name, unit = l.unit, "leased");
+                let (store_url, upload_key) = match &self.book.shard_store {
+                    Some(s) => (s.url().to_string(), crate::book::upload_key(&l.lease_id)),
+                    None => Default::default(),
+                };
                 pb::Lease {
                     lease_id: l.lease_id.clone(),
                     campaign: l.spec.name.clone(),
@@ -130,16 +134,8 @@ impl Worker for Service {
                     campaign_seed_end: l.spec.seed_end,
                     unit_size: l.spec.unit_size,
                     observations: l.spec.observations.name().into(),
-                    store_url: self
-                        .book
-                        .shard_store
-                        .as_ref()
-                        .map(|s| s.url().to_string())
-                        .unwrap_or_default(),
-                    upload_key: match &self.book.shard_store {
-                        Some(_) => crate::book::upload_key(&l.lease_id),
-                        None => String::new(),
-                    },
+                    store_url,
+                    upload_key,
                 }
             })
             .collect();

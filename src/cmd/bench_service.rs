@@ -55,7 +55,13 @@ struct LeaseBench {
 
 /// CPU time (user + system) this process has used, from /proc (0 where unavailable).
 fn cpu_seconds() -> f64 {
-    std::fs::read_to_string("/proc/self/stat")
+    cpu_seconds_of("self")
+}
+
+/// CPU time (user + system) process `pid` (or `self`) has used, from /proc (0 where
+/// unavailable).
+pub fn cpu_seconds_of(pid: &str) -> f64 {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
         .ok()
         .and_then(|s| {
             // Fields after the command name, which is in parentheses and may hold spaces.

@@ -59,13 +59,7 @@ impl Coordinator {
 
     /// CPU seconds (user + system) the process has used.
     fn cpu_seconds(&self) -> f64 {
-        std::fs::read_to_string(format!("/proc/{}/stat", self.0.id()))
-            .ok()
-            .and_then(|s| {
-                let f: Vec<&str> = s.rsplit_once(')')?.1.split_whitespace().collect();
-                Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
-            })
-            .unwrap_or(0.0)
+        super::bench_service::cpu_seconds_of(&self.0.id().to_string())
     }
 }
 

@@ -46,6 +46,28 @@ pub struct Object {
     pub e_tag: String,
 }
 
+/// The process's client of `bucket`, made on first use: one HTTP client and connection pool
+/// per bucket, however many stores, objects and URLs (`verify` of thousands of shards, the
+/// cache, a worker's every upload) name it.
+fn client(bucket: &str, url: &str) -> Result<Arc<dyn ObjectStore>> {
+    static CLIENTS: std::sync::LazyLock<
+        std::sync::Mutex<std::collections::HashMap<String, Arc<dyn ObjectStore>>>,
+    > = std::sync::LazyLock::new(Default::default);
+    let mut clients = CLIENTS.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(c) = clients.get(bucket) {
+        return Ok(c.clone());
+    }
+    let c: Arc<dyn ObjectStore> = Arc::new(
+        AmazonS3Builder::from_env()
+            .with_bucket_name(bucket)
+            .with_checksum_algorithm(Checksum::SHA256)
+            .build()
+            .map_err(|source| StoreError::Object { url: url.into(), source })?,
+    );
+    clients.insert(bucket.to_string(), c.clone());
+    Ok(c)
+}
+
 /// A bucket and a key prefix in it.
 #[derive(Clone, Debug)]
 pub struct Store {
@@ -70,12 +92,7 @@ impl Store {
         if prefix.split('/').any(|p| p.is_empty() || p == "." || p == "..") && !prefix.is_empty() {
             return Err(bad("the prefix has an empty, '.' or '..' part"));
         }
-        let inner = AmazonS3Builder::from_env()
-            .with_bucket_name(bucket)
-            .with_checksum_algorithm(Checksum::SHA256)
-            .build()
-            .map_err(|source| StoreError::Object { url: url.into(), source })?;
-        Ok(Store { url: format!("s3://{rest}"), prefix: prefix.into(), inner: Arc::new(inner) })
+        Ok(Store { url: format!("s3://{rest}"), prefix: prefix.into(), inner: client(bucket, url)? })
     }
 
     /// The store and key of an object's URL, `s3://bucket/key`.
@@ -109,7 +126,8 @@ impl Store {
     }
 
     /// Uploads `bytes` as `key` in one PUT (the object appears whole or not at all).
-    pub async fn put(&self, key: &str, bytes: Vec<u8>) -> Result<Object> {
+    pub async fn put(&self, key: &str, bytes: impl Into<bytes::Bytes>) -> Result<Object> {
+        let bytes: bytes::Bytes = bytes.into();
         let n = bytes.len() as u64;
         let r = self.inner.put(&self.key(key), PutPayload::from(bytes)).await.map_err(self.err(key))?;
         Ok(Object { bytes: n, e_tag: r.e_tag.unwrap_or_default() })

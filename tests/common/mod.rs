@@ -44,6 +44,25 @@ pub fn crosscheck_available(module: &str, install: &str) -> bool {
     false
 }
 
+/// Whether the S3 test server (`moto_server`) can run; panics where CI demands it
+/// (H2R_REQUIRE_S3=1).
+pub fn s3_server_available() -> bool {
+    let found = Command::new("moto_server")
+        .arg("--help")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !found {
+        assert!(
+            std::env::var("H2R_REQUIRE_S3").is_err(),
+            "moto_server is required (pip install 'moto[server]')"
+        );
+        eprintln!("SKIPPED: moto_server not installed (pip install 'moto[server]')");
+    }
+    found
+}
+
 /// A shard of unit `unit` of campaign `campaign` (seeds `start..end`, `unit_size` a unit,
 /// scripted on t0) holding the episodes of `seeds`, made here with the real simulator: its
 /// bytes and hex SHA-256.

@@ -350,7 +350,7 @@ async fn upload(
         ..Default::default()
     };
     if direct && !lease.upload_key.is_empty() {
-        match upload_to_store(lease, data.to_vec()).await {
+        match upload_to_store(lease, data.clone()).await {
             Ok((e_tag, md5)) => {
                 header.object_key = lease.upload_key.clone();
                 header.e_tag = e_tag;
@@ -394,7 +394,7 @@ async fn upload(
 
 /// Puts the shard at the lease's upload key with this worker's own credentials (`AWS_*`);
 /// returns the store's tag for it and the bytes' hex MD5.
-async fn upload_to_store(lease: &pb::Lease, data: Vec<u8>) -> Result<(String, String), String> {
+async fn upload_to_store(lease: &pb::Lease, data: h2r_proto::Bytes) -> Result<(String, String), String> {
     use md5::Digest;
     let md5 = hex::encode(md5::Md5::digest(&data));
     let store = h2r_storage::store::Store::open(&lease.store_url).map_err(|e| e.to_string())?;

@@ -459,8 +459,19 @@ impl Book {
         let checked = tokio::task::spawn_blocking(move || intake::check_shard(&path, bytes, &sp, unit, &lid))
             .await
             .map_err(|e| BookError::Invalid(format!("checking the shard: {e}")))?;
-        let (rows, entries, meta, bytes) = checked?;
+        let source = Source::File(file.to_path_buf());
+        self.submit((cid, &spec.name, unit), lease_id, sha256, source, checked?).await
+    }
 
+    /// Hands a checked shard to the committer and waits for its answer.
+    async fn submit(
+        &self,
+        (cid, campaign, unit): (i64, &str, u64),
+        lease_id: &str,
+        sha256: &str,
+        source: Source,
+        (rows, entries, meta, bytes): intake::Checked,
+    ) -> Result<Completion> {
         let info = ShardInfo {
             path: PathBuf::new(),
             bytes,
@@ -474,8 +485,8 @@ impl Book {
             cid,
             unit,
             lease_id: lease_id.into(),
-            campaign: spec.name.clone(),
-            source: Source::File(file.to_path_buf()),
+            campaign: campaign.into(),
+            source,
             info,
             rows,
             reply,

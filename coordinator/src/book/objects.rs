@@ -4,15 +4,12 @@
 //! table, spec and summaries), then copies it to `shards/CAMPAIGN/unit-N.mcap` inside the
 //! store in the round that indexes it. Uploads whose lease is gone are swept.
 
-use std::path::PathBuf;
-
 use h2r_storage::index::SHARD_DIR;
-use h2r_storage::shard::ShardInfo;
 use h2r_storage::store::{Store, StoreError};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::mpsc;
 
-use super::intake::{CommitJob, Job, Source, check_seeds, check_summaries};
-use super::{Book, BookError, Completion, Result, lock, shutting_down};
+use super::intake::{Source, check_seeds, check_summaries};
+use super::{Book, BookError, Completion, Result, lock};
 
 /// Where workers upload, under the store's prefix.
 pub const INCOMING: &str = "incoming";
@@ -137,27 +134,8 @@ impl Book {
             ))
         })?;
         let rows = check_summaries(summaries, head.episodes(), &spec, unit)?;
-        let info = ShardInfo {
-            path: PathBuf::new(),
-            bytes,
-            sha256: sha256.into(),
-            episodes: head.episodes().to_vec(),
-            meta,
-            payload_bytes: 0,
-        };
-        let (reply, answer) = oneshot::channel();
-        let job = CommitJob {
-            cid,
-            unit,
-            lease_id: lease_id.into(),
-            campaign: spec.name.clone(),
-            source: Source::Object(key),
-            info,
-            rows,
-            reply,
-        };
-        self.jobs.send(Job::Complete(Box::new(job))).await.map_err(shutting_down)?;
-        answer.await.map_err(shutting_down)?
+        let checked = (rows, head.episodes().to_vec(), meta, bytes);
+        self.submit((cid, &spec.name, unit), lease_id, sha256, Source::Object(key), checked).await
     }
 
     /// Deletes uploads in `incoming/` whose lease is not live (a worker killed after its

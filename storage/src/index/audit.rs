@@ -176,12 +176,9 @@ impl Index {
         // Every shard under the stores' `shards/` is indexed (an upload's leftovers in
         // `incoming/` are the coordinator's to sweep).
         for root in stores {
-            let listed = crate::store::Store::open(&root)
-                .map_err(|e| e.to_string())
-                .map(|s| async move { s.list(SHARD_DIR).await.map_err(|e| e.to_string()) });
-            let listed = match listed {
-                Ok(f) => f.await,
-                Err(e) => Err(e),
+            let listed = match crate::store::Store::open(&root) {
+                Ok(s) => s.list(SHARD_DIR).await.map_err(|e| e.to_string()),
+                Err(e) => Err(e.to_string()),
             };
             match listed {
                 Ok(keys) => {
