@@ -3,8 +3,12 @@
 //!
 //! Only rays that can hit something are cast: the object's box and every hand capsule's box
 //! are projected into the image first, and a pixel is traced only against what covers it.
+//! Each frame bins the object's triangles and the capsules by the pixel tiles their projected
+//! boxes cover, nearest first, so a ray tests the few that can be in front (the result is the
+//! one a full ray cast gives, bit for bit: the same triangle and capsule tests decide it).
 
 use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use parry3d::query::details::local_ray_intersection_with_triangle;
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{Capsule, TriMesh};
 use rand::Rng;
@@ -169,6 +173,14 @@ impl Camera {
                 }
             });
         }
+        let all = rect?;
+        let triangles = obj_rect.and_then(|area| self.bin_triangles(view.object_mesh, &obj_in_cam, area));
+        let capsules = Bins::new(
+            all,
+            caps.iter()
+                .enumerate()
+                .map(|(k, (cap, r, _, _))| (k as u32, *r, cap.segment.a.z.min(cap.segment.b.z) - cap.radius)),
+        );
         Some(Tracer {
             config: &self.config,
             mesh: view.object_mesh,
@@ -176,25 +188,67 @@ impl Camera {
             cam_to_obj,
             cam_to_hand: mount(),
             obj_rect,
+            triangles,
             caps,
-            all: rect?,
+            capsules,
+            all,
         })
+    }
+
+    /// The object's triangles binned by the pixels their projections cover within `area`, or
+    /// `None` for a mesh so large that binning it costs more than the BVH's ray casts, or one
+    /// that reaches behind the camera.
+    fn bin_triangles(&self, mesh: &TriMesh, obj_in_cam: &Pose, area: Rect) -> Option<Triangles> {
+        if mesh.indices().len() > MAX_BINNED_TRIANGLES {
+            return None;
+        }
+        let c = &self.config;
+        let projected: Vec<(f64, f64, f64)> = mesh
+            .vertices()
+            .iter()
+            .map(|v| {
+                let p = obj_in_cam * Point3::new(v.x as f64, v.y as f64, v.z as f64);
+                (c.fx * p.x / p.z + c.cx, c.fy * p.y / p.z + c.cy, p.z)
+            })
+            .collect();
+        let mut edges = Vec::with_capacity(mesh.indices().len());
+        let mut boxes = Vec::with_capacity(mesh.indices().len());
+        for (i, t) in mesh.indices().iter().enumerate() {
+            let [a, b, cc] = t.map(|k| projected[k as usize]);
+            let zmin = a.2.min(b.2).min(cc.2);
+            // A corner at or behind the camera's plane projects anywhere: such a triangle would
+            // be tested by every ray, which the BVH does better.
+            if zmin <= 1e-6 {
+                return None;
+            }
+            edges.push(edge_lines([(a.0, a.1), (b.0, b.1), (cc.0, cc.1)]));
+            // The pixels whose centres (u + 0.5, v + 0.5) the projection may hold.
+            let first = |x: f64| (x - 0.5 - EDGE_SLACK).ceil() as i32;
+            let last = |x: f64| (x - 0.5 + EDGE_SLACK).floor() as i32;
+            let rect = Rect {
+                u0: first(a.0.min(b.0).min(cc.0)),
+                u1: last(a.0.max(b.0).max(cc.0)),
+                v0: first(a.1.min(b.1).min(cc.1)),
+                v1: last(a.1.max(b.1).max(cc.1)),
+            };
+            boxes.push((i as u32, rect, zmin as f32));
+        }
+        Some(Triangles { bins: Bins::new(area, boxes.into_iter()), edges })
     }
 
     /// All labelled hits, in raster order, in the `panda_hand` frame, for a hand at
     /// `hand_pose` (world).
     pub fn capture(&self, hand_pose: &Pose, view: &View) -> PointCloud {
-        let mut cloud = PointCloud::default();
-        let Some(t) = self.tracer(hand_pose, view) else { return cloud };
-        for v in t.all.v0..=t.all.v1 {
-            for u in t.all.u0..=t.all.u1 {
-                if let Some((p, label)) = t.trace(u, v) {
-                    cloud.points.push(p);
-                    cloud.labels.push(label as u8);
-                }
-            }
-        }
-        cloud
+        self.tracer(hand_pose, view).map(|t| t.raster()).unwrap_or_default()
+    }
+
+    /// [`Camera::capture`] with every object ray cast through the mesh's BVH, as the binned
+    /// tracer must reproduce.
+    #[cfg(test)]
+    fn capture_through_bvh(&self, hand_pose: &Pose, view: &View) -> PointCloud {
+        let Some(mut t) = self.tracer(hand_pose, view) else { return PointCloud::default() };
+        t.triangles = None;
+        t.raster()
     }
 
     /// `n` labelled points drawn from [`Camera::capture`]'s cloud as Handover-Sim2real and
@@ -202,10 +256,19 @@ impl Camera {
     /// repeats when there are fewer), but tracing pixels in a random order and stopping at the `n`-th hit: close up,
     /// the object fills the image and a full capture traced up to 50,000 rays for 1,024 points.
     pub fn capture_sample<R: Rng>(&self, hand_pose: &Pose, view: &View, n: usize, rng: &mut R) -> PointCloud {
-        let mut cloud = PointCloud::default();
-        let Some(t) = self.tracer(hand_pose, view) else { return cloud };
+        let Some(t) = self.tracer(hand_pose, view) else { return PointCloud::default() };
         let width = (t.all.u1 - t.all.u0 + 1) as u32;
-        let mut pixels: Vec<u32> = (0..width * (t.all.v1 - t.all.v0 + 1) as u32).collect();
+        PIXELS.with_borrow_mut(|pixels| {
+            pixels.clear();
+            pixels.extend(0..width * (t.all.v1 - t.all.v0 + 1) as u32);
+            Self::walk(&t, pixels, width, n, rng)
+        })
+    }
+
+    /// [`Camera::capture_sample`]'s walk over `pixels` (indices into the tracer's rectangle,
+    /// `width` wide).
+    fn walk<R: Rng>(t: &Tracer, pixels: &mut [u32], width: u32, n: usize, rng: &mut R) -> PointCloud {
+        let mut cloud = PointCloud::default();
         // A Fisher-Yates shuffle, drawn only as far as it is walked.
         for i in 0..pixels.len() {
             if cloud.len() == n {
@@ -231,6 +294,11 @@ impl Camera {
     }
 }
 
+thread_local! {
+    /// The pixel order's buffer, kept between frames: a close-up frame shuffles 50,000 pixels.
+    static PIXELS: std::cell::RefCell<Vec<u32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// One frame's ray caster.
 struct Tracer<'a> {
     config: &'a CameraConfig,
@@ -240,9 +308,117 @@ struct Tracer<'a> {
     cam_to_obj: Pose,
     cam_to_hand: Pose,
     obj_rect: Option<Rect>,
+    /// The object's triangles by pixel tile, nearest first; `None`: cast through the BVH.
+    triangles: Option<Triangles>,
     caps: Vec<(Capsule, Rect, Vector3<f64>, f64)>,
+    /// Indices into `caps` by pixel tile, nearest first.
+    capsules: Bins,
     /// The pixels that can hit anything.
     all: Rect,
+}
+
+/// Pixels per side of a tile of [`Bins`], as a power of two.
+const TILE_SHIFT: u32 = 2;
+
+/// Meshes with more triangles than this are ray cast through their BVH rather than binned.
+const MAX_BINNED_TRIANGLES: usize = 4096;
+
+/// How much nearer than its nearest corner a hit on a triangle or capsule can be reported, in
+/// metres: rounding of the f32 ray and of the corner's depth, with a wide margin.
+const DEPTH_SLACK: f32 = 1e-4;
+
+/// How far outside a triangle's projection, in pixels, a ray is still tested against it: the
+/// projection is computed in f64 and the ray test in f32, which differ by far less than this.
+const EDGE_SLACK: f64 = 0.01;
+
+/// A frame's object triangles: binned by pixel tile, and each one's projected edges.
+struct Triangles {
+    bins: Bins,
+    /// Per triangle, its three edges as lines `a u + b v + c`, signed pixel distances positive
+    /// inside; `None` for a triangle seen edge on, which every ray through its box is tested
+    /// against.
+    edges: Vec<Option<[[f64; 3]; 3]>>,
+}
+
+/// The edges of a projected triangle as lines whose value is the signed distance (pixels) of a
+/// point from the edge, positive on the triangle's side; `None` when it is seen edge on.
+fn edge_lines(p: [(f64, f64); 3]) -> Option<[[f64; 3]; 3]> {
+    let area2 = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
+    if area2.abs() < 1e-6 {
+        return None;
+    }
+    let s = area2.signum();
+    Some(std::array::from_fn(|k| {
+        let (a, b) = (p[k], p[(k + 1) % 3]);
+        let (ex, ey) = (b.0 - a.0, b.1 - a.1);
+        let len = (ex * ex + ey * ey).sqrt();
+        let (nu, nv) = (-s * ey / len, s * ex / len);
+        [nu, nv, -(nu * a.0 + nv * a.1)]
+    }))
+}
+
+/// Items with a pixel box and a least depth, binned by the tiles of `area` that their boxes
+/// cover, each tile's items in increasing depth, so a ray can stop at the first that lies
+/// behind its nearest hit so far.
+struct Bins {
+    area: Rect,
+    cols: usize,
+    /// `items[starts[t]..starts[t + 1]]` are tile `t`'s.
+    starts: Vec<u32>,
+    /// (item, least depth).
+    items: Vec<(u32, f32)>,
+}
+
+impl Bins {
+    fn new(area: Rect, boxes: impl Iterator<Item = (u32, Rect, f32)>) -> Bins {
+        let tile = |u: i32, u0: i32| ((u - u0) >> TILE_SHIFT) as usize;
+        let cols = tile(area.u1, area.u0) + 1;
+        let rows = tile(area.v1, area.v0) + 1;
+        // Each box as its tile range, the nearest first.
+        let mut spans: Vec<(f32, u32, [usize; 4])> = boxes
+            .filter_map(|(i, r, z)| {
+                let (u0, u1, v0, v1) =
+                    (r.u0.max(area.u0), r.u1.min(area.u1), r.v0.max(area.v0), r.v1.min(area.v1));
+                (u0 <= u1 && v0 <= v1).then(|| {
+                    (z, i, [tile(u0, area.u0), tile(u1, area.u0), tile(v0, area.v0), tile(v1, area.v0)])
+                })
+            })
+            .collect();
+        spans.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut starts = vec![0u32; cols * rows + 1];
+        for (_, _, [c0, c1, r0, r1]) in &spans {
+            for r in *r0..=*r1 {
+                for c in *c0..=*c1 {
+                    starts[r * cols + c + 1] += 1;
+                }
+            }
+        }
+        for t in 1..starts.len() {
+            starts[t] += starts[t - 1];
+        }
+        let mut fill: Vec<u32> = starts[..cols * rows].to_vec();
+        let mut items = vec![(0u32, 0f32); starts[cols * rows] as usize];
+        for (z, i, [c0, c1, r0, r1]) in &spans {
+            for r in *r0..=*r1 {
+                for c in *c0..=*c1 {
+                    let t = r * cols + c;
+                    items[fill[t] as usize] = (*i, *z);
+                    fill[t] += 1;
+                }
+            }
+        }
+        Bins { area, cols, starts, items }
+    }
+
+    /// The items whose boxes may hold pixel (u, v), nearest first.
+    fn at(&self, u: i32, v: i32) -> &[(u32, f32)] {
+        if !self.area.contains(u, v) {
+            return &[];
+        }
+        let t = ((v - self.area.v0) >> TILE_SHIFT) as usize * self.cols
+            + ((u - self.area.u0) >> TILE_SHIFT) as usize;
+        &self.items[self.starts[t] as usize..self.starts[t + 1] as usize]
+    }
 }
 
 impl Tracer<'_> {
@@ -250,21 +426,35 @@ impl Tracer<'_> {
     fn trace(&self, u: i32, v: i32) -> Option<([f32; 3], Label)> {
         let c = self.config;
         let far = c.far as f32;
+        // The object's candidates: none, some triangles, or the whole mesh (`None`).
+        let triangles = match (&self.triangles, self.obj_rect.is_some_and(|r| r.contains(u, v))) {
+            (_, false) => Some(&[][..]),
+            (Some(t), true) => Some(t.bins.at(u, v)),
+            (None, true) => None,
+        };
+        let capsules = self.capsules.at(u, v);
+        if triangles.is_some_and(|t| t.is_empty()) && capsules.is_empty() {
+            return None;
+        }
         // Ray through the pixel centre; with d.z = 1 the hit parameter is the depth.
         let d = Vector3::new((u as f64 + 0.5 - c.cx) / c.fx, (v as f64 + 0.5 - c.cy) / c.fy, 1.0);
         let mut best = f32::INFINITY;
         let mut label = Label::Object;
-        if self.obj_rect.is_some_and(|r| r.contains(u, v)) {
+        if triangles.is_none_or(|t| !t.is_empty()) {
             let ray = Ray::new(self.origin_obj, geometry::vec(&(self.cam_to_obj.rotation * d)));
-            if let Some(t) = self.mesh.cast_local_ray(&ray, far, true) {
+            if let Some(t) = self.cast_object(&ray, triangles, u, v, far) {
                 best = t;
             }
         }
         let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
-        let dn = d.normalize();
-        for (cap, r, centre, reach2) in &self.caps {
+        let mut dn = None;
+        for &(k, zmin) in capsules {
+            if zmin > best.min(far) + DEPTH_SLACK {
+                break;
+            }
+            let (cap, r, centre, reach2) = &self.caps[k as usize];
             // A ray that misses the capsule's bounding sphere misses the capsule.
-            let along = centre.dot(&dn);
+            let along = centre.dot(dn.get_or_insert_with(|| d.normalize()));
             if r.contains(u, v)
                 && centre.norm_squared() - along * along <= *reach2
                 && let Some(t) = cap.cast_local_ray(&ray, best.min(far), true)
@@ -279,6 +469,56 @@ impl Tracer<'_> {
             let p = self.cam_to_hand * Point3::from(d * depth);
             ([p.x as f32, p.y as f32, p.z as f32], label)
         })
+    }
+
+    /// Every labelled hit of the frame, in raster order.
+    fn raster(&self) -> PointCloud {
+        let mut cloud = PointCloud::default();
+        for v in self.all.v0..=self.all.v1 {
+            for u in self.all.u0..=self.all.u1 {
+                if let Some((p, label)) = self.trace(u, v) {
+                    cloud.points.push(p);
+                    cloud.labels.push(label as u8);
+                }
+            }
+        }
+        cloud
+    }
+
+    /// The object's nearest hit along `ray` (object frame) through pixel (u, v), nearer than
+    /// `far`, among `candidates` (the pixel's tile; `None`: the whole mesh): the minimum over
+    /// the triangles a ray cast of the whole mesh would find.
+    fn cast_object(
+        &self,
+        ray: &Ray,
+        candidates: Option<&[(u32, f32)]>,
+        u: i32,
+        v: i32,
+        far: f32,
+    ) -> Option<f32> {
+        let (Some(tris), Some(candidates)) = (&self.triangles, candidates) else {
+            return self.mesh.cast_local_ray(ray, far, true);
+        };
+        let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
+        let mut best = f32::INFINITY;
+        for &(i, zmin) in candidates {
+            if zmin > best.min(far) + DEPTH_SLACK {
+                break;
+            }
+            if let Some(lines) = &tris.edges[i as usize]
+                && lines.iter().any(|l| l[0] * pu + l[1] * pv + l[2] < -EDGE_SLACK)
+            {
+                continue;
+            }
+            let t = self.mesh.triangle(i);
+            if let Some((hit, _)) = local_ray_intersection_with_triangle(t.a, t.b, t.c, ray)
+                && hit.time_of_impact <= far
+                && hit.time_of_impact < best
+            {
+                best = hit.time_of_impact;
+            }
+        }
+        (best < far).then_some(best)
     }
 }
 
@@ -380,6 +620,50 @@ mod tests {
         assert!(cam_obj.capture(&hand, &cube_view(&tm, behind)).is_empty());
         let far = along_axis(&cam, 2.5);
         assert!(cam_obj.capture(&hand, &cube_view(&tm, far)).is_empty());
+    }
+
+    /// The binned tracer finds, at every pixel, the hit a ray cast of the whole mesh finds, to
+    /// the bit: objects of every procedural family (12 to 768 triangles), near and far, turned
+    /// every way, with a hand in front.
+    #[test]
+    fn binned_triangles_give_the_whole_mesh_ray_cast_bit_for_bit() {
+        let camera = Camera::new(CameraConfig::default());
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut pixels, mut families) = (0usize, std::collections::BTreeSet::new());
+        for index in 0..40u64 {
+            let object = crate::objects::procedural(index);
+            families.insert(format!("{:?}", object.family));
+            let tm = geometry::trimesh(&object.mesh).unwrap();
+            let depth = r.random_range(0.08..0.9);
+            let turn = UnitQuaternion::from_euler_angles(
+                r.random_range(-3.1..3.1),
+                r.random_range(-3.1..3.1),
+                r.random_range(-3.1..3.1),
+            );
+            let off = Vector3::new(r.random_range(-0.05..0.05), r.random_range(-0.05..0.05), depth);
+            let pose =
+                Pose::from_parts(Translation3::from((cam * Point3::from(off)).coords), cam.rotation * turn);
+            let caps = [HandCapsule {
+                a: cam * Point3::new(-0.03, 0.0, 0.6 * depth),
+                b: cam * Point3::new(0.03, 0.01, 0.6 * depth),
+                radius: 0.008,
+                part: crate::hand::Part::Palm,
+            }];
+            let view = View {
+                object_mesh: &tm,
+                object_bounds: object.mesh.bounds(),
+                object_pose: pose,
+                hand: &caps,
+            };
+            let binned = camera.capture(&hand, &view);
+            let whole = camera.capture_through_bvh(&hand, &view);
+            assert_eq!(binned, whole, "object {index} at {depth:.3} m");
+            pixels += binned.len();
+        }
+        assert!(families.len() >= 4, "families seen: {families:?}");
+        assert!(pixels > 50_000, "{pixels} hits compared");
     }
 
     #[test]
