@@ -4,7 +4,8 @@
 use nalgebra::Point3;
 
 use super::{
-    Expert, ObstacleShapes, Obstacles, Planned, STEP_DT, at_rest, optimise_among, resample, task_distance,
+    DestinationTiming, Expert, ObstacleShapes, Obstacles, Planned, STEP_DT, Variant, at_rest, optimise_among,
+    resample, task_distance,
 };
 use crate::hand::HandCapsule;
 use crate::math::Pose;
@@ -56,7 +57,7 @@ impl Expert {
         path
     }
 
-    pub(super) fn set_plan(&mut self, path: &[Joints], grasp: usize) {
+    pub(super) fn set_plan(&mut self, path: &[Joints], grasp: usize, p: &Privileged) {
         let full: Vec<[f64; 9]> = path
             .iter()
             .map(|q| {
@@ -65,7 +66,25 @@ impl Expert {
                 v
             })
             .collect();
-        self.state.plan = resample(&full, self.params.step_length);
+        let step = self.params.step_length;
+        self.state.plan = resample(&full, step);
+        if self.params.variant == Variant::Destination {
+            // The action steps until the scripted motion ends, and the plan's.
+            let left = ((p.scene.trajectory.duration() - p.motion_time) / STEP_DT).ceil().max(0.0) as usize;
+            let steps = self.state.plan.len() - 1;
+            match self.params.destination_timing {
+                DestinationTiming::AtOnce => {}
+                DestinationTiming::Slowed if steps < left => {
+                    let length: f64 = path.windows(2).map(|w| robot::joint_distance(&w[0], &w[1])).sum();
+                    self.state.plan = resample(&full, length / left as f64);
+                }
+                DestinationTiming::Delayed if steps < left => {
+                    let start = self.state.plan[0];
+                    self.state.plan.splice(0..0, std::iter::repeat_n(start, left - steps));
+                }
+                _ => {}
+            }
+        }
         self.state.cursor = 0;
         self.state.grasp = Some(grasp);
     }
@@ -78,7 +97,7 @@ impl Expert {
             let back = -(grasp.inverse() * nalgebra::Point3::from(ee.translation.vector)).z;
             let path = self.approach_path(q, p, target, g, back.max(0.0));
             if path.len() > 1 {
-                self.set_plan(&path, g);
+                self.set_plan(&path, g, p);
                 return Planned::Approach;
             }
             // Not one step of the approach is reachable: without this, the arm would stand
@@ -179,7 +198,7 @@ impl Expert {
             let end = *path.last().expect("path");
             path.extend(self.approach_path(&end, p, target, grasp, goals[r.goal].2).into_iter().skip(1));
         }
-        self.set_plan(&path, grasp);
+        self.set_plan(&path, grasp, p);
         Planned::Optimised
     }
 

@@ -20,7 +20,7 @@ mod state;
 
 pub use chomp::{ChompParams, ChompResult, Obstacles, optimise, optimise_among};
 pub use landmarks::{LandmarkParams, landmarks, next_after};
-pub use params::{Ablations, ExpertParams};
+pub use params::{Ablations, DestinationTiming, ExpertParams};
 pub use resample::resample;
 pub use state::Diagnostics;
 use state::{Candidate, GraspPool, HandShapes, PlanState};

@@ -108,6 +108,12 @@ pub struct ExpertParams {
     pub lunge_turn: f64,
     /// Metres beyond the stop distance where the lunge's turn ends. Default 0.1.
     pub lunge_turn_until: f64,
+    /// `destination` only: when its one plan arrives. Default `at_once` (at step L from the
+    /// start); `slowed` (a step shorter than L) and `delayed` (held at the start, then at L)
+    /// end it no sooner than the human's scripted motion, as GenH2R ran that baseline against
+    /// a human who ignores the robot (`--benchmark simultaneous`).
+    #[serde(default)]
+    pub destination_timing: DestinationTiming,
     /// Mechanisms that can be switched off to measure what each one brings (by name in
     /// `--planner-params` like the rest, e.g. `{"reach_check": false}`).
     #[serde(flatten)]
@@ -154,11 +160,25 @@ impl Default for ExpertParams {
             lunge_turn_until: 0.1,
             hold_off: 0.12,
             hold_off_steps: 3,
+            destination_timing: DestinationTiming::AtOnce,
             ablations: Ablations::default(),
             chomp: ChompParams::default(),
             landmarks: LandmarkParams::default(),
         }
     }
+}
+
+/// When `destination`'s one plan arrives ([`ExpertParams::destination_timing`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DestinationTiming {
+    /// At the step length L from the start.
+    #[default]
+    AtOnce,
+    /// Resampled to a shorter step so that its last step comes as the motion ends.
+    Slowed,
+    /// Held at its start, then at L, so that its last step comes as the motion ends.
+    Delayed,
 }
 
 /// The expert's mechanisms that are either on or off. All are on by default; switching one

@@ -939,3 +939,31 @@ fn holding_off_the_expert_steps_back_before_the_human_would_stop() {
     e.params.keep_away = 0.0;
     assert_ne!(act(&mut e, 0.0).motion, back);
 }
+
+#[test]
+fn a_timed_destination_plan_ends_no_sooner_than_the_motion() {
+    let (scene, mut e) = expert_on_a_scene();
+    let p = privileged(&scene, 0.0, false);
+    // 0.3 rad of joint travel: four steps at L = 0.08.
+    let a = robot::READY;
+    let mut b = a;
+    b[0] += 0.3;
+    let left = (scene.trajectory.duration() / STEP_DT).ceil() as usize;
+    assert!(left > 40, "{left} steps of motion");
+    let steps = |e: &mut Expert, variant, timing| {
+        (e.params.variant, e.params.destination_timing) = (variant, timing);
+        e.set_plan(&[a, b], 0, &p);
+        assert_eq!(e.state.plan.last().unwrap()[..7], b, "the plan ends where the path does");
+        e.state.plan.clone()
+    };
+    assert_eq!(steps(&mut e, Variant::Destination, DestinationTiming::AtOnce).len() - 1, 4);
+    assert_eq!(steps(&mut e, Variant::Landmark, DestinationTiming::Delayed).len() - 1, 4, "destination only");
+    let slowed = steps(&mut e, Variant::Destination, DestinationTiming::Slowed);
+    assert!((left..=left + 1).contains(&(slowed.len() - 1)), "{} steps against {left}", slowed.len() - 1);
+    let step = robot::joint_distance(slowed[0][..7].try_into().unwrap(), slowed[1][..7].try_into().unwrap());
+    assert!((step - 0.3 / left as f64).abs() < 1e-3, "{step}");
+    let delayed = steps(&mut e, Variant::Destination, DestinationTiming::Delayed);
+    assert_eq!(delayed.len() - 1, left);
+    assert!(delayed[..left - 3].iter().all(|w| w[..7] == a), "held at the start, then at L");
+    assert!(delayed[left - 3][..7] != a);
+}

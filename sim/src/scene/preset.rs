@@ -9,6 +9,9 @@ pub enum Behaviour {
     /// GenH2R-Sim (A.1.2): the hand stops for good once the gripper tip is within the stop
     /// distance of the object; the robot may move from the start.
     Reactive,
+    /// GenH2R's released simulator: the hand pauses while the gripper tip is within the stop
+    /// distance of the object and resumes its motion when the tip moves away.
+    Pausing,
     /// HandoverSim's non-reactive human: the motion plays to its end whatever the robot does.
     Simultaneous,
     /// The human completes the motion and holds still before the robot moves.
@@ -19,6 +22,7 @@ impl Behaviour {
     pub fn name(self) -> &'static str {
         match self {
             Behaviour::Reactive => "reactive",
+            Behaviour::Pausing => "pausing",
             Behaviour::Simultaneous => "simultaneous",
             Behaviour::Sequential => "sequential",
         }
@@ -72,7 +76,8 @@ pub struct Preset {
     /// A.1.2's distance between the gripper tip and the object's points that stops the human.
     pub stop_distance: f64,
     /// Which random streams the scenes draw from. Presets that share it share their scenes,
-    /// so `t0`, `simultaneous` and `sequential` differ only in the human's behaviour.
+    /// so `t0`, `t0-pause`, `simultaneous` and `sequential` differ only in the human's
+    /// behaviour.
     pub scene_family: String,
 }
 
@@ -82,16 +87,17 @@ pub const DEFAULT_ENDPOINTS: usize = 2;
 
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PresetError {
-    #[error("unknown benchmark preset '{0}' (known: t0, simultaneous, sequential)")]
+    #[error("unknown benchmark preset '{0}' (known: t0, t0-pause, simultaneous, sequential)")]
     Unknown(String),
 }
 
 impl Preset {
-    pub const NAMES: [&'static str; 3] = ["t0", "simultaneous", "sequential"];
+    pub const NAMES: [&'static str; 4] = ["t0", "t0-pause", "simultaneous", "sequential"];
 
     pub fn by_name(name: &str) -> Result<Preset, PresetError> {
         let behaviour = match name {
             "t0" => Behaviour::Reactive,
+            "t0-pause" => Behaviour::Pausing,
             "simultaneous" => Behaviour::Simultaneous,
             "sequential" => Behaviour::Sequential,
             other => return Err(PresetError::Unknown(other.to_string())),

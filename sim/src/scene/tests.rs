@@ -211,6 +211,36 @@ fn reactive_human_stops_for_good_when_the_tip_comes_close() {
 }
 
 #[test]
+fn pausing_human_holds_while_the_tip_is_close_and_goes_on_after() {
+    let scene = synthesize(&Preset::by_name("t0-pause").unwrap(), 11, &ObjectSource::Procedural).unwrap();
+    let reactive = synthesize(&t0(), 11, &ObjectSource::Procedural).unwrap();
+    assert_eq!(scene.trajectory.duration(), reactive.trajectory.duration(), "t0's scenes");
+    let mut pb = Playback::new(&scene);
+    let far = Point3::new(5.0, 5.0, 5.0);
+    let dt = 0.13;
+    let t = 8.0 * dt;
+    for k in 0..8 {
+        assert_eq!(pb.update(&scene, k as f64 * dt, Some(&far)), k as f64 * dt);
+    }
+    let o = scene.object_pose(t);
+    let sp = scene.object.surface_points(512)[0];
+    let tip = o * Point3::from(sp.coords + sp.coords.normalize() * 0.09);
+    let tau = pb.update(&scene, t, Some(&tip));
+    assert_eq!(pb.stopped_at(), Some(tau));
+    // Held for four more steps while the tip stays close.
+    for k in 1..=4 {
+        assert_eq!(pb.update(&scene, t + k as f64 * dt, Some(&tip)), tau);
+    }
+    // The tip leaves: this update still finds the pause, then the motion goes on from tau.
+    assert_eq!(pb.update(&scene, t + 5.0 * dt, Some(&far)), tau);
+    assert!(pb.stopped_at().is_none());
+    let later = pb.update(&scene, t + 6.0 * dt, Some(&far));
+    assert!((later - (tau + dt)).abs() < 1e-9, "{later} after a pause at {tau}");
+    let end = scene.trajectory.duration();
+    assert_eq!(pb.update(&scene, end + 10.0, Some(&far)), end);
+}
+
+#[test]
 fn tip_just_beyond_the_stop_distance_does_not_stop() {
     let scene = synthesize(&t0(), 12, &ObjectSource::Procedural).unwrap();
     let mut pb = Playback::new(&scene);
