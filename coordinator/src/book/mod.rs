@@ -284,20 +284,28 @@ impl Book {
         };
         lock(&self.ledger).remove_campaign(cid);
         drop(_w);
+        // A store's objects go in bulk requests (S3: 1,000 keys each), grouped by store.
+        let mut objects: std::collections::BTreeMap<String, (Store, Vec<String>)> = Default::default();
         for p in &paths {
             if h2r_storage::store::is_url(p) {
-                let deleted = match Store::open_object(p) {
-                    Ok((store, key)) => store.delete(&key).await,
-                    Err(e) => Err(e),
-                };
-                if let Err(e) = deleted {
-                    tracing::warn!(shard = %p, "deleting a purged shard: {e}");
+                match Store::open_object(p) {
+                    Ok((store, key)) => objects
+                        .entry(store.url().to_string())
+                        .or_insert_with(|| (store, Vec::new()))
+                        .1
+                        .push(key),
+                    Err(e) => tracing::warn!(shard = %p, "deleting a purged shard: {e}"),
                 }
                 continue;
             }
             let f = self.index.data_dir().join(p);
             if let Err(e) = std::fs::remove_file(&f) {
                 tracing::warn!(shard = %f.display(), "deleting a purged shard: {e}");
+            }
+        }
+        for (store, keys) in objects.values() {
+            for e in store.delete_many(keys).await {
+                tracing::warn!("deleting a purged shard: {e}");
             }
         }
         let _ = std::fs::remove_dir(self.index.data_dir().join(h2r_storage::index::SHARD_DIR).join(name));
