@@ -124,6 +124,9 @@ def main(out, rows_path, h2r, data):
     check(set(stats) == set(feats), "stats for every feature")
     if with_points:
         check(len(stats["observation.points"]["mean"]) == 3, "points stats reduce over points")
+    for name in feats:
+        per_episode = sum(e[f"stats/{name}/count"][0] for e in episodes)
+        check(per_episode == stats[name]["count"][0], f"{name}: episodes' counts add up to the dataset's")
 
     # Hugging Face datasets, as LeRobotDataset loads the data files.
     import datasets
@@ -159,6 +162,13 @@ def main(out, rows_path, h2r, data):
             check((f32(fr["action.joint_targets"]) == f32(ac.joint_targets)).all(), f"step {k}: targets")
             check(abs(fr["timestamp"] - np.float32(k * 0.13)) < 1e-6 and fr["frame_index"] == k, f"step {k}: time")
             checked_frames += 1
+        # The episode's own statistics (LeRobot's `stats/FEATURE/STAT` columns) from its frames.
+        st = np.asarray([f["observation.state"] for f in frames], dtype=np.float64)
+        check(e["stats/observation.state/count"] == [e["length"]], f"seed {r['seed']}: stats count")
+        check(e["stats/observation.state/min"] == list(st.min(axis=0)), f"seed {r['seed']}: stats min")
+        check(e["stats/observation.state/max"] == list(st.max(axis=0)), f"seed {r['seed']}: stats max")
+        check(np.allclose(e["stats/observation.state/mean"], st.mean(axis=0), rtol=0, atol=1e-9), "stats mean")
+        check(np.allclose(e["stats/observation.state/std"], st.std(axis=0), rtol=0, atol=1e-6), "stats std")
         if with_points:
             for k in sorted({0, e["length"] // 2, e["length"] - 1}):
                 c = json.loads(subprocess.check_output(

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Arc;
 
-use arrow_array::builder::{ListBuilder, StringBuilder};
+use arrow_array::builder::{Float64Builder, Int64Builder, ListBuilder, StringBuilder};
 use arrow_array::{ArrayRef, Float64Array, Int64Array, RecordBatch, StringArray};
 use arrow_schema::{DataType, Field, Schema};
 use h2r_storage::index::IndexedEpisode;
@@ -12,6 +12,7 @@ use serde::Serialize;
 
 use super::features::Feature;
 use super::files::{Location, Rolling};
+use super::stats::Summary;
 use super::{ExportError, Options, TASK};
 
 /// One exported episode: its index row and where its frames went.
@@ -21,6 +22,8 @@ pub struct EpisodeRow {
     /// The dataset-wide index of its first frame.
     pub from: i64,
     pub data: Location,
+    /// Its frames' statistics, feature by feature, as `meta/stats.json` gives the dataset's.
+    pub stats: BTreeMap<&'static str, Summary>,
 }
 
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), ExportError> {
@@ -123,7 +126,7 @@ pub fn write_episodes(
 ) -> Result<(), ExportError> {
     let int = |n: &str| Field::new(n, DataType::Int64, false);
     let text = |n: &str| Field::new(n, DataType::Utf8, false);
-    let schema = Arc::new(Schema::new(vec![
+    let mut fields = vec![
         int("episode_index"),
         Field::new("tasks", DataType::List(Arc::new(Field::new("item", DataType::Utf8, true))), false),
         int("length"),
@@ -141,7 +144,18 @@ pub fn write_episodes(
         text("object_family"),
         text("outcome"),
         Field::new("success_time_s", DataType::Float64, true),
-    ]));
+    ];
+    // LeRobot's per-episode statistics: `stats/FEATURE/STAT`, one list per row.
+    let names: Vec<&'static str> =
+        episodes.first().map(|e| e.stats.keys().copied().collect()).unwrap_or_default();
+    let list = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
+    for name in &names {
+        for stat in ["min", "max", "mean", "std"] {
+            fields.push(Field::new(format!("stats/{name}/{stat}"), list(DataType::Float64), false));
+        }
+        fields.push(Field::new(format!("stats/{name}/count"), list(DataType::Int64), false));
+    }
+    let schema = Arc::new(Schema::new(fields));
     let mut rolling =
         Rolling::new(&out.join("meta/episodes"), schema.clone(), limit, chunks_size, EPISODES_PER_BATCH);
     for (b, part) in episodes.chunks(EPISODES_PER_BATCH).enumerate() {
@@ -157,7 +171,7 @@ pub fn write_episodes(
             tasks.append(true);
         }
         let r = |f: fn(&EpisodeRow) -> i64| i64s(part.iter().map(f));
-        let columns: Vec<ArrayRef> = vec![
+        let mut columns: Vec<ArrayRef> = vec![
             i64s(first..first + part.len() as i64),
             Arc::new(tasks.finish()),
             r(|e| e.length),
@@ -178,6 +192,23 @@ pub fn write_episodes(
                 part.iter().map(|e| (e.row.status == "success").then_some(e.row.time_s)).collect::<Vec<_>>(),
             )),
         ];
+        for name in &names {
+            let picks: [fn(&Summary) -> &[f64]; 4] = [|s| &s.min, |s| &s.max, |s| &s.mean, |s| &s.std];
+            for pick in picks {
+                let mut b = ListBuilder::new(Float64Builder::new());
+                for e in part {
+                    b.values().append_slice(pick(&e.stats[name]));
+                    b.append(true);
+                }
+                columns.push(Arc::new(b.finish()));
+            }
+            let mut b = ListBuilder::new(Int64Builder::new());
+            for e in part {
+                b.values().append_value(e.stats[name].count[0] as i64);
+                b.append(true);
+            }
+            columns.push(Arc::new(b.finish()));
+        }
         let written = rolling.write(&RecordBatch::try_new(schema.clone(), columns)?)?;
         debug_assert_eq!(written, at);
     }

@@ -227,13 +227,16 @@ fn write_all(
             let len = r.frames.len as i64;
             let at = frames::Placement { episode_index: episodes.len() as i64, first: frames_total, dt };
             let placed = r.frames.place(&at);
-            stats.add(&placed);
+            let mut of_episode = stats::Stats::new(features);
+            of_episode.add(&placed);
+            stats.merge(&of_episode);
             let loc = rolling.write(&placed.into_batch(features, schema)?)?;
             episodes.push(meta::EpisodeRow {
                 row: (*row).clone(),
                 length: len,
                 from: frames_total,
                 data: loc,
+                stats: of_episode.finish(),
             });
             frames_total += len;
         }

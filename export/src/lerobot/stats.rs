@@ -1,5 +1,5 @@
 //! `meta/stats.json`: each feature's minimum, maximum, mean, standard deviation and count,
-//! per component over all frames. The cloud is an unordered set, so its statistics reduce
+//! per component over all frames (and the same per episode, in `meta/episodes/`). The cloud is an unordered set, so its statistics reduce
 //! over its points as well (one value per axis); frames where the camera had seen nothing
 //! are left out of them.
 
@@ -45,11 +45,11 @@ impl Running {
 
 #[derive(Serialize)]
 pub struct Summary {
-    min: Vec<f64>,
-    max: Vec<f64>,
-    mean: Vec<f64>,
-    std: Vec<f64>,
-    count: [u64; 1],
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    pub count: [u64; 1],
 }
 
 pub struct Stats {
@@ -90,6 +90,20 @@ impl Stats {
                 Values::I64(v) => r.add(v, |x| x as f64, dims, unordered, &frames.seen),
                 Values::I8(v) => r.add(v, |x| x as f64, dims, unordered, &frames.seen),
             }
+        }
+    }
+
+    /// Adds another set of statistics over the same features (an episode's, into the
+    /// dataset's).
+    pub fn merge(&mut self, other: &Stats) {
+        for (r, o) in self.running.iter_mut().zip(&other.running) {
+            for d in 0..r.min.len() {
+                r.min[d] = r.min[d].min(o.min[d]);
+                r.max[d] = r.max[d].max(o.max[d]);
+                r.sum[d] += o.sum[d];
+                r.sum_sq[d] += o.sum_sq[d];
+            }
+            r.count += o.count;
         }
     }
 
