@@ -1,7 +1,7 @@
 //! `meta/stats.json`: each feature's minimum, maximum, mean, standard deviation and count,
-//! per component over all frames (and the same per episode, in `meta/episodes/`). The cloud is an unordered set, so its statistics reduce
-//! over its points as well (one value per axis); frames where the camera had seen nothing
-//! are left out of them.
+//! per component over all frames (and the same per episode, in `meta/episodes/`). The cloud
+//! is an unordered set, so its statistics reduce over its points as well (one value per
+//! axis); frames where the camera had seen nothing are left out of them.
 
 use std::collections::BTreeMap;
 

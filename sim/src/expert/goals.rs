@@ -66,8 +66,7 @@ impl Expert {
                 v
             })
             .collect();
-        let step = self.params.step_length;
-        self.state.plan = resample(&full, step);
+        self.state.plan = resample(&full, self.params.step_length);
         if self.params.variant == Variant::Destination {
             // The action steps until the scripted motion ends, and the plan's.
             let left = ((p.scene.trajectory.duration() - p.motion_time) / STEP_DT).ceil().max(0.0) as usize;
