@@ -248,7 +248,8 @@ fn the_expert_grasps_and_delivers_a_static_unobstructed_object() {
         let mut expert = Expert::new(ExpertParams::default());
         let r = run_episode(scene, &mut expert, &EpisodeOptions::default());
         // The path it followed last is resampled to Eq. 3's constant step: every step is
-        // L = 0.08 over the 9-D joint vector except the last, which is at most L.
+        // L over the 9-D joint vector except the last, which is at most L.
+        let l = expert.params.step_length;
         let plan = expert.current_plan();
         assert!(plan.len() >= 2);
         let steps: Vec<f64> = plan
@@ -256,9 +257,9 @@ fn the_expert_grasps_and_delivers_a_static_unobstructed_object() {
             .map(|w| w[0].iter().zip(&w[1]).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt())
             .collect();
         for d in &steps[..steps.len() - 1] {
-            assert!(*d <= 0.08 + 1e-9, "step {d}");
+            assert!(*d <= l + 1e-9, "step {d}");
         }
-        assert!(*steps.last().unwrap() <= 0.08 + 1e-9);
+        assert!(*steps.last().unwrap() <= l + 1e-9);
         if r.outcome.status == Status::Success {
             wins += 1;
         } else {

@@ -285,13 +285,20 @@ impl Expert {
     }
 
     /// While holding off: a step back along the approach axis where the tip comes within the
-    /// stop distance plus `keep_away` of the object.
+    /// stop distance plus `keep_away` of the object; likewise, within `guard_unclear`, where
+    /// the human would stop on the next step with no retreat clear.
     fn keep_away(&mut self, q: &Joints, p: &Privileged) -> Option<Action> {
-        if self.params.keep_away <= 0.0 || !self.holding_off(p) {
+        let k = step_at(p.motion_time);
+        let unclear_next = self.params.guard_unclear > 0.0
+            && !at_rest(p)
+            && self.state.clear_at.get(k + 1).is_some_and(|c| !c);
+        let holding = self.holding_off(p);
+        if self.params.keep_away <= 0.0 || !(holding || unclear_next) {
             return None;
         }
         let tip = tip_in_world(q, p);
-        let near = p.scene.preset.stop_distance + self.params.keep_away;
+        let near = p.scene.preset.stop_distance
+            + if holding { self.params.keep_away } else { self.params.guard_unclear };
         if !self.shapes.surface.within(&p.object_pose, &tip, near) {
             return None;
         }

@@ -17,8 +17,9 @@ pub struct ExpertParams {
     /// Replanning period P, in action steps (0.13 s each). Default 5. Smaller replans more
     /// often (slower, follows the object more closely).
     pub period: usize,
-    /// Eq. 3's constant step length L over the 9-D joint vector, radians. Default 0.08. Larger
-    /// moves the arm faster along each plan (and makes the resampled path coarser).
+    /// Eq. 3's constant step length L over the 9-D joint vector, radians. Default 0.11 (its
+    /// end-effector steps stay under the learned policy's 0.06 m action bound). Larger moves
+    /// the arm faster along each plan (and makes the resampled path coarser).
     pub step_length: f64,
     /// Candidate grasps considered per plan, nearest first. Default 100.
     pub max_grasps: usize,
@@ -60,6 +61,11 @@ pub struct ExpertParams {
     pub keep_away: f64,
     /// How far a keep-away steps back along the approach axis, metres. Default 0.03.
     pub step_back: f64,
+    /// While the human moves and no hold-off applies: where no grasp's retreat would clear
+    /// the hand on the next action step, step back (`step_back`) when the tip comes within the
+    /// stop distance plus this of the object, rather than stop the human there, metres.
+    /// Default 0.1 (0: off).
+    pub guard_unclear: f64,
     /// Where the object's resting pose has no clear retreat: aim this many action steps before
     /// the end of the clear window. Default 3 (0: aim at the landmark target as elsewhere).
     pub window_margin: usize,
@@ -131,7 +137,7 @@ impl Default for ExpertParams {
         ExpertParams {
             variant: Variant::Landmark,
             period: 5,
-            step_length: 0.08,
+            step_length: 0.11,
             max_grasps: 100,
             max_goals: 12,
             standoff: 0.08,
@@ -144,6 +150,7 @@ impl Default for ExpertParams {
             retreat_margin: 0.0,
             keep_away: 0.1,
             step_back: 0.03,
+            guard_unclear: 0.1,
             window_margin: 3,
             keep_plan: 0.01,
             stop_refinements: 2,

@@ -941,10 +941,38 @@ fn holding_off_the_expert_steps_back_before_the_human_would_stop() {
 }
 
 #[test]
+fn the_expert_steps_back_where_the_next_step_would_stop_the_human_unclear() {
+    let (scene, mut e) = expert_on_a_scene();
+    // Clear now and from step 2 on, not at step 1: no hold-off, but stopping the human on the
+    // next step would leave no clear retreat.
+    e.state.clear_at = (0..100).map(|k| k != 1).collect();
+    let q = robot::READY;
+    let cloud = crate::camera::PointCloud::default();
+    let tip = robot::fk_link(&q, robot::Link::Tip, FINGER_MAX);
+    let act = |e: &mut Expert, gap: f64, stopped: bool| {
+        let mut p = privileged(&scene, 0.0, stopped);
+        p.base = p.object_pose * Pose::translation(0.0, 0.0, -gap) * tip.inverse();
+        let ee = p.base * robot::fk_link(&q, robot::Link::Hand, FINGER_MAX);
+        e.act(&observed(0, ee, &cloud, Some(p)))
+    };
+    let back = Motion::Delta { translation: [0.0, 0.0, -e.params.step_back], rotation: [0.0; 3] };
+    assert!(!e.holding_off(&privileged(&scene, 0.0, false)));
+    assert_eq!(act(&mut e, 0.0, false).motion, back, "the tip at the object: back");
+    assert_ne!(act(&mut e, 1.0, false).motion, back, "a metre away nobody stops");
+    assert_ne!(act(&mut e, 0.0, true).motion, back, "at rest, stepping back cannot help");
+    e.state.clear_at[1] = true;
+    assert_ne!(act(&mut e, 0.0, false).motion, back, "the next step clear: go on");
+    e.state.clear_at[1] = false;
+    e.params.guard_unclear = 0.0;
+    assert_ne!(act(&mut e, 0.0, false).motion, back, "off");
+}
+
+#[test]
 fn a_timed_destination_plan_ends_no_sooner_than_the_motion() {
     let (scene, mut e) = expert_on_a_scene();
     let p = privileged(&scene, 0.0, false);
     // 0.3 rad of joint travel: four steps at L = 0.08.
+    e.params.step_length = 0.08;
     let a = robot::READY;
     let mut b = a;
     b[0] += 0.3;
