@@ -288,17 +288,19 @@ impl Expert {
     /// stop distance plus `keep_away` of the object; likewise, within `guard_unclear`, where
     /// the human would stop on the next step with no retreat clear.
     fn keep_away(&mut self, q: &Joints, p: &Privileged) -> Option<Action> {
-        let k = step_at(p.motion_time);
-        let unclear_next = self.params.guard_unclear > 0.0
-            && !at_rest(p)
-            && self.state.clear_at.get(k + 1).is_some_and(|c| !c);
-        let holding = self.holding_off(p);
-        if self.params.keep_away <= 0.0 || !(holding || unclear_next) {
+        // How far beyond the stop distance to keep the tip: each rule by its own margin (0: off).
+        let margin = if self.holding_off(p) {
+            self.params.keep_away
+        } else if !at_rest(p) && self.state.clear_at.get(step_at(p.motion_time) + 1).is_some_and(|c| !c) {
+            self.params.guard_unclear
+        } else {
+            0.0
+        };
+        if margin <= 0.0 {
             return None;
         }
         let tip = tip_in_world(q, p);
-        let near = p.scene.preset.stop_distance
-            + if holding { self.params.keep_away } else { self.params.guard_unclear };
+        let near = p.scene.preset.stop_distance + margin;
         if !self.shapes.surface.within(&p.object_pose, &tip, near) {
             return None;
         }

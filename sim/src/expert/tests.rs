@@ -963,6 +963,8 @@ fn the_expert_steps_back_where_the_next_step_would_stop_the_human_unclear() {
     e.state.clear_at[1] = true;
     assert_ne!(act(&mut e, 0.0, false).motion, back, "the next step clear: go on");
     e.state.clear_at[1] = false;
+    e.params.keep_away = 0.0;
+    assert_eq!(act(&mut e, 0.0, false).motion, back, "its own switch, not the hold-off's");
     e.params.guard_unclear = 0.0;
     assert_ne!(act(&mut e, 0.0, false).motion, back, "off");
 }
