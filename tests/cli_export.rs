@@ -1,5 +1,6 @@
 //! `h2r export lerobot`: a LeRobot v3.0 dataset read back by the reference readers (pyarrow,
-//! Hugging Face `datasets`, the official MCAP reader for the values), byte-identical from
+//! Hugging Face `datasets`, the official MCAP reader for the values, `LeRobotDataset` where
+//! `lerobot` is installed), byte-identical from
 //! compact and full shards and from one run to the next, and bad input refused without
 //! touching anything.
 
@@ -81,6 +82,30 @@ fn reference_check(out: &Path, data: &Path, query: &str) -> Option<serde_json::V
     Some(v)
 }
 
+/// `LeRobotDataset` itself (tests/python/check_lerobot_dataset.py), with the Python that
+/// `H2R_LEROBOT_PYTHON` names (which must have `lerobot`: CI sets it where the install
+/// worked) or else `python3` where that has `lerobot`.
+fn lerobot_check(out: &Path) -> Option<serde_json::Value> {
+    let named = std::env::var("H2R_LEROBOT_PYTHON").ok();
+    let python = named.clone().unwrap_or_else(|| "python3".into());
+    let has = Command::new(&python).args(["-c", "import lerobot"]).output().is_ok_and(|o| o.status.success());
+    if !has {
+        assert!(named.is_none(), "H2R_LEROBOT_PYTHON={python} cannot import lerobot");
+        eprintln!(
+            "SKIPPED: LeRobotDataset check: lerobot not installed (pip install lerobot; it needs PyTorch)"
+        );
+        return None;
+    }
+    let o = Command::new(&python)
+        .args(["tests/python/check_lerobot_dataset.py", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    eprintln!("LeRobotDataset: {v}");
+    Some(v)
+}
+
 #[test]
 fn an_export_reads_back_in_the_reference_readers_and_is_the_same_from_either_layout() {
     let dir = tempfile::tempdir().unwrap();
@@ -109,6 +134,9 @@ fn an_export_reads_back_in_the_reference_readers_and_is_the_same_from_either_lay
             "{v}"
         );
     }
+    if let Some(v) = lerobot_check(&dir.path().join("a")) {
+        assert_eq!(v["frames"], a["frames"], "{v}");
+    }
     // Without clouds, and for another query: the train split's failures.
     let none = export(
         &compact,
@@ -120,6 +148,7 @@ fn an_export_reads_back_in_the_reference_readers_and_is_the_same_from_either_lay
     assert!(info["features"].get("observation.points").is_none(), "{info}");
     assert_eq!(info["total_episodes"], none["episodes"]);
     reference_check(&dir.path().join("none"), &compact, "status=human_contact");
+    lerobot_check(&dir.path().join("none"));
 }
 
 #[test]

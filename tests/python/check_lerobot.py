@@ -5,8 +5,9 @@ ROWS.json: `h2r index query --format json` for the exported query. Checks: info.
 every data file read by pyarrow (types, totals, contiguous indices); the dataset loaded by
 Hugging Face `datasets` the way LeRobotDataset loads it (features from info.json, Array2D for
 the cloud); every frame of three episodes against the shard, decoded by the official MCAP
-reader; a few steps' clouds against `h2r shard cloud`; and, where `lerobot` is installed,
-LeRobotDataset itself. Prints a JSON summary."""
+reader, with the episodes' statistics and quantiles against numpy and stats.json against
+LeRobot's aggregate of them; a few steps' clouds against `h2r shard cloud`. Prints a JSON
+summary. (`LeRobotDataset` itself: check_lerobot_dataset.py.)"""
 
 import glob
 import json
@@ -124,9 +125,23 @@ def main(out, rows_path, h2r, data):
     check(set(stats) == set(feats), "stats for every feature")
     if with_points:
         check(len(stats["observation.points"]["mean"]) == 3, "points stats reduce over points")
+    quantile_keys = ["q01", "q10", "q50", "q90", "q99"]
     for name in feats:
         per_episode = sum(e[f"stats/{name}/count"][0] for e in episodes)
         check(per_episode == stats[name]["count"][0], f"{name}: episodes' counts add up to the dataset's")
+        check(all(q in stats[name] for q in quantile_keys), f"{name}: quantiles in stats.json")
+        # LeRobot's aggregate of the episodes' statistics (datasets/compute_stats.py).
+        eps = [e for e in episodes if e[f"stats/{name}/count"][0] > 0]
+        counts = np.array([e[f"stats/{name}/count"][0] for e in eps], dtype=np.float64)[:, None]
+        col = lambda k: np.array([e[f"stats/{name}/{k}"] for e in eps], dtype=np.float64)
+        total = counts.sum()
+        mean = (col("mean") * counts).sum(axis=0) / total
+        var = ((col("std") ** 2 + (col("mean") - mean) ** 2) * counts).sum(axis=0) / total
+        want = {"min": col("min").min(axis=0), "max": col("max").max(axis=0), "mean": mean, "std": np.sqrt(var)}
+        for q in quantile_keys:
+            want[q] = (col(q) * counts).sum(axis=0) / total
+        for k, v in want.items():
+            check(np.allclose(stats[name][k], v, rtol=1e-9, atol=1e-9), f"{name}: stats.json {k} against the episodes' aggregate")
 
     # Hugging Face datasets, as LeRobotDataset loads the data files.
     import datasets
@@ -169,6 +184,18 @@ def main(out, rows_path, h2r, data):
         check(e["stats/observation.state/max"] == list(st.max(axis=0)), f"seed {r['seed']}: stats max")
         check(np.allclose(e["stats/observation.state/mean"], st.mean(axis=0), rtol=0, atol=1e-9), "stats mean")
         check(np.allclose(e["stats/observation.state/std"], st.std(axis=0), rtol=0, atol=1e-6), "stats std")
+        for q in quantile_keys:
+            want = np.quantile(st, int(q[1:]) / 100, axis=0)
+            check(np.allclose(e[f"stats/observation.state/{q}"], want, rtol=0, atol=1e-12), f"seed {r['seed']}: stats {q}")
+        if with_points:
+            pts = np.asarray([f["observation.points"] for f, lab in
+                              ((f, f["observation.point_labels"]) for f in frames) if lab[0] != -1], dtype=np.float32)
+            pts = pts.reshape(-1, 3).astype(np.float64)
+            check(e["stats/observation.points/count"] == [len(pts)], f"seed {r['seed']}: points count")
+            if len(pts):
+                for q in quantile_keys:
+                    want = np.quantile(pts, int(q[1:]) / 100, axis=0)
+                    check(np.allclose(e[f"stats/observation.points/{q}"], want, rtol=0, atol=1e-9), f"seed {r['seed']}: points {q}")
         if with_points:
             for k in sorted({0, e["length"] // 2, e["length"] - 1}):
                 c = json.loads(subprocess.check_output(
@@ -182,17 +209,6 @@ def main(out, rows_path, h2r, data):
                     check((labels == -1).all() and (got == 0).all(), f"step {k}: an empty view")
                 clouds += 1
 
-    lerobot = "skipped: lerobot not installed"
-    try:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except ImportError:
-        LeRobotDataset = None
-    if LeRobotDataset is not None:
-        d = LeRobotDataset("h2r/export", root=out)
-        item = d[0]
-        for k, s in expect_shapes.items():
-            check(list(item[k].shape) == s, f"LeRobotDataset {k} shape {tuple(item[k].shape)}")
-        lerobot = f"LeRobotDataset loaded {len(d)} frames"
     print(json.dumps({
         "frames": table.num_rows,
         "episodes": len(episodes),
@@ -201,7 +217,6 @@ def main(out, rows_path, h2r, data):
         "checked_clouds": clouds,
         "datasets": datasets.__version__,
         "pyarrow": pa.__version__,
-        "lerobot": lerobot,
     }))
 
 

@@ -52,30 +52,26 @@ struct Info<'a> {
     features: BTreeMap<&'static str, &'a Feature>,
 }
 
+/// `splits`: each split's range of episode indices (episodes are ordered by split).
 pub fn write_info(
     out: &Path,
     features: &[Feature],
-    episodes: &[EpisodeRow],
-    frames: i64,
+    (episodes, frames): (usize, i64),
+    splits: &BTreeMap<String, (usize, usize)>,
     dt: f64,
     opts: &Options,
 ) -> Result<(), ExportError> {
-    // Episodes are ordered by split, so each split is one range.
-    let mut splits: BTreeMap<String, (usize, usize)> = BTreeMap::new();
-    for (i, e) in episodes.iter().enumerate() {
-        splits.entry(e.row.split.clone()).and_modify(|r| r.1 = i + 1).or_insert((i, i + 1));
-    }
     let info = Info {
         codebase_version: "v3.0",
         robot_type: "franka_panda",
-        total_episodes: episodes.len(),
+        total_episodes: episodes,
         total_frames: frames,
         total_tasks: 1,
         chunks_size: opts.chunks_size,
         data_files_size_in_mb: opts.file_size_mb,
         video_files_size_in_mb: 200,
         fps: 1.0 / dt,
-        splits: splits.into_iter().map(|(k, (a, b))| (k, format!("{a}:{b}"))).collect(),
+        splits: splits.iter().map(|(k, (a, b))| (k.clone(), format!("{a}:{b}"))).collect(),
         data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         video_path: None,
         features: features.iter().map(|f| (f.name, f)).collect(),
@@ -112,61 +108,86 @@ pub fn write_tasks(out: &Path) -> Result<(), ExportError> {
     Ok(())
 }
 
-/// Episodes per record batch of the episodes table.
-const EPISODES_PER_BATCH: usize = 10_000;
+/// Episodes per record batch of the episodes table: rows are held until a batch is full.
+const EPISODES_PER_BATCH: usize = 1_000;
 
-/// `meta/episodes/`: LeRobot's columns (index, tasks, length, where its frames are and where
-/// this row is), then h2r's (seed, scene, campaign, split, planner, object family, outcome,
-/// success time).
-pub fn write_episodes(
-    out: &Path,
-    episodes: &[EpisodeRow],
-    limit: u64,
-    chunks_size: u32,
-) -> Result<(), ExportError> {
-    let int = |n: &str| Field::new(n, DataType::Int64, false);
-    let text = |n: &str| Field::new(n, DataType::Utf8, false);
-    let mut fields = vec![
-        int("episode_index"),
-        Field::new("tasks", DataType::List(Arc::new(Field::new("item", DataType::Utf8, true))), false),
-        int("length"),
-        int("data/chunk_index"),
-        int("data/file_index"),
-        int("dataset_from_index"),
-        int("dataset_to_index"),
-        int("meta/episodes/chunk_index"),
-        int("meta/episodes/file_index"),
-        int("seed"),
-        int("scene_id"),
-        text("campaign"),
-        text("split"),
-        text("planner"),
-        text("object_family"),
-        text("outcome"),
-        Field::new("success_time_s", DataType::Float64, true),
-    ];
-    // LeRobot's per-episode statistics: `stats/FEATURE/STAT`, one list per row.
-    let names: Vec<&'static str> =
-        episodes.first().map(|e| e.stats.keys().copied().collect()).unwrap_or_default();
-    let list = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
-    for name in &names {
-        for stat in ["min", "max", "mean", "std"] {
-            fields.push(Field::new(format!("stats/{name}/{stat}"), list(DataType::Float64), false));
+/// `meta/episodes/`, written as episodes come: LeRobot's columns (index, tasks, length, where
+/// its frames are and where this row is), then h2r's (seed, scene, campaign, split, planner,
+/// object family, outcome, success time), then the `stats/FEATURE/STAT` lists.
+pub struct EpisodesWriter {
+    schema: Arc<Schema>,
+    names: Vec<&'static str>,
+    rolling: Rolling,
+    pending: Vec<EpisodeRow>,
+    written: i64,
+}
+
+impl EpisodesWriter {
+    /// `names`: the features whose statistics every row carries.
+    pub fn new(out: &Path, names: Vec<&'static str>, limit: u64, chunks_size: u32) -> EpisodesWriter {
+        let int = |n: &str| Field::new(n, DataType::Int64, false);
+        let text = |n: &str| Field::new(n, DataType::Utf8, false);
+        let mut fields = vec![
+            int("episode_index"),
+            Field::new("tasks", DataType::List(Arc::new(Field::new("item", DataType::Utf8, true))), false),
+            int("length"),
+            int("data/chunk_index"),
+            int("data/file_index"),
+            int("dataset_from_index"),
+            int("dataset_to_index"),
+            int("meta/episodes/chunk_index"),
+            int("meta/episodes/file_index"),
+            int("seed"),
+            int("scene_id"),
+            text("campaign"),
+            text("split"),
+            text("planner"),
+            text("object_family"),
+            text("outcome"),
+            Field::new("success_time_s", DataType::Float64, true),
+        ];
+        let list = |t: DataType| DataType::List(Arc::new(Field::new("item", t, true)));
+        for name in &names {
+            for stat in &Summary::KEYS[..4] {
+                fields.push(Field::new(format!("stats/{name}/{stat}"), list(DataType::Float64), false));
+            }
+            fields.push(Field::new(format!("stats/{name}/count"), list(DataType::Int64), false));
+            for stat in &Summary::KEYS[4..] {
+                fields.push(Field::new(format!("stats/{name}/{stat}"), list(DataType::Float64), false));
+            }
         }
-        fields.push(Field::new(format!("stats/{name}/count"), list(DataType::Int64), false));
+        let schema = Arc::new(Schema::new(fields));
+        let rolling =
+            Rolling::new(&out.join("meta/episodes"), schema.clone(), limit, chunks_size, EPISODES_PER_BATCH);
+        EpisodesWriter { schema, names, rolling, pending: Vec::with_capacity(EPISODES_PER_BATCH), written: 0 }
     }
-    let schema = Arc::new(Schema::new(fields));
-    let mut rolling =
-        Rolling::new(&out.join("meta/episodes"), schema.clone(), limit, chunks_size, EPISODES_PER_BATCH);
-    for (b, part) in episodes.chunks(EPISODES_PER_BATCH).enumerate() {
-        let at = rolling.next_location()?;
-        let first = (b * EPISODES_PER_BATCH) as i64;
+
+    pub fn push(&mut self, row: EpisodeRow) -> Result<(), ExportError> {
+        self.pending.push(row);
+        if self.pending.len() == EPISODES_PER_BATCH {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    pub fn finish(mut self) -> Result<(), ExportError> {
+        self.flush()?;
+        self.rolling.close()
+    }
+
+    fn flush(&mut self) -> Result<(), ExportError> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let part = std::mem::take(&mut self.pending);
+        let at = self.rolling.next_location()?;
+        let first = self.written;
         let mut tasks = ListBuilder::new(StringBuilder::new()).with_field(Arc::new(Field::new(
             "item",
             DataType::Utf8,
             true,
         )));
-        for _ in part {
+        for _ in &part {
             tasks.values().append_value(TASK);
             tasks.append(true);
         }
@@ -192,26 +213,31 @@ pub fn write_episodes(
                 part.iter().map(|e| (e.row.status == "success").then_some(e.row.time_s)).collect::<Vec<_>>(),
             )),
         ];
-        for name in &names {
-            let picks: [fn(&Summary) -> &[f64]; 4] = [|s| &s.min, |s| &s.max, |s| &s.mean, |s| &s.std];
-            for pick in picks {
-                let mut b = ListBuilder::new(Float64Builder::new());
-                for e in part {
-                    b.values().append_slice(pick(&e.stats[name]));
-                    b.append(true);
-                }
-                columns.push(Arc::new(b.finish()));
+        let floats = |name: &str, stat: &str| -> ArrayRef {
+            let mut b = ListBuilder::new(Float64Builder::new());
+            for e in &part {
+                b.values().append_slice(e.stats[name].get(stat));
+                b.append(true);
+            }
+            Arc::new(b.finish())
+        };
+        for name in &self.names {
+            for stat in &Summary::KEYS[..4] {
+                columns.push(floats(name, stat));
             }
             let mut b = ListBuilder::new(Int64Builder::new());
-            for e in part {
+            for e in &part {
                 b.values().append_value(e.stats[name].count[0] as i64);
                 b.append(true);
             }
             columns.push(Arc::new(b.finish()));
+            for stat in &Summary::KEYS[4..] {
+                columns.push(floats(name, stat));
+            }
         }
-        let written = rolling.write(&RecordBatch::try_new(schema.clone(), columns)?)?;
+        let written = self.rolling.write(&RecordBatch::try_new(self.schema.clone(), columns)?)?;
         debug_assert_eq!(written, at);
+        self.written += part.len() as i64;
+        Ok(())
     }
-    rolling.close()?;
-    Ok(())
 }

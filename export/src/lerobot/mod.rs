@@ -2,7 +2,7 @@
 //!
 //! ```text
 //! OUT/meta/info.json                              features, totals, fps, splits, paths
-//! OUT/meta/stats.json                             per-feature min, max, mean, std, count
+//! OUT/meta/stats.json                             per-feature min, max, mean, std, count, quantiles
 //! OUT/meta/tasks.parquet                          the one task
 //! OUT/meta/episodes/chunk-000/file-000.parquet    one row per episode (lengths, places, h2r's metadata)
 //! OUT/data/chunk-000/file-000.parquet             one row per frame, episodes in order
@@ -18,7 +18,7 @@ mod frames;
 mod meta;
 mod stats;
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
@@ -141,6 +141,8 @@ pub fn export(
 /// An episode read and turned into frames, with what the dataset needs to know of it.
 struct Read {
     frames: frames::Frames,
+    /// Its recorded columns' statistics (the reading threads gather them).
+    stats: stats::Stats,
     dt: f64,
     points: usize,
 }
@@ -172,8 +174,21 @@ fn read(
     let config: SimConfig = serde_json::from_str(&ep.info.sim_config_json)
         .map_err(|e| bad(format!("its simulator configuration does not parse: {e}")))?;
     let points = config.camera.points;
-    let frames = frames::of_episode(&ep, (obs == Observations::Points).then_some(points)).map_err(bad)?;
-    Ok(Read { frames, dt: config.action_dt(), points })
+    let with = (obs == Observations::Points).then_some(points);
+    let frames = frames::of_episode(&ep, with).map_err(bad)?;
+    let mut stats = stats::Stats::new(&features::all(with));
+    stats.add(&frames, 0);
+    Ok(Read { frames, stats, dt: config.action_dt(), points })
+}
+
+/// What the first episode opens: the features, the data files, the statistics and the
+/// episodes table.
+struct Writers {
+    features: Vec<features::Feature>,
+    schema: Arc<arrow_schema::Schema>,
+    rolling: files::Rolling,
+    stats: stats::Aggregate,
+    table: meta::EpisodesWriter,
 }
 
 fn write_all(
@@ -188,16 +203,13 @@ fn write_all(
         .map_err(|e| ExportError::Threads { threads: opts.threads, what: e.to_string() })?;
     let readers = Mutex::new(HashMap::new());
     let limit = opts.file_size_mb.max(1) * 1024 * 1024;
-    let mut dataset: Option<(
-        Vec<features::Feature>,
-        Arc<arrow_schema::Schema>,
-        files::Rolling,
-        stats::Stats,
-    )> = None;
+    let mut dataset: Option<Writers> = None;
     // The first episode's action step and cloud size, which every other must share.
     let mut first: Option<(f64, usize)> = None;
-    let mut episodes = Vec::with_capacity(rows.len());
+    let mut episodes: usize = 0;
     let mut frames_total: i64 = 0;
+    // Episodes are ordered by split, so each split is one range of episode indices.
+    let mut splits: BTreeMap<String, (usize, usize)> = BTreeMap::new();
     // Enough episodes in flight to keep every thread busy, few enough to bound memory.
     for batch in rows.chunks(opts.threads.max(1) * 4) {
         let read: Vec<Result<Read, ExportError>> =
@@ -215,43 +227,56 @@ fn write_all(
             if let Some(what) = differs {
                 return Err(ExportError::Episode { path: data.join(&row.shard), seed: row.seed, what });
             }
-            let (features, schema, rolling, stats) = dataset.get_or_insert_with(|| {
+            let Writers { features, schema, rolling, stats, table } = dataset.get_or_insert_with(|| {
                 let f = features::all((opts.observations == Observations::Points).then_some(r.points));
                 let s = features::schema(&f);
                 // About 12 MB of clouds per row group.
                 let rolling =
                     files::Rolling::new(&out.join("data"), s.clone(), limit, opts.chunks_size, 1000);
-                let stats = stats::Stats::new(&f);
-                (f, s, rolling, stats)
+                let stats = stats::Aggregate::new(&f);
+                let table = meta::EpisodesWriter::new(
+                    out,
+                    f.iter().map(|f| f.name).collect(),
+                    limit,
+                    opts.chunks_size,
+                );
+                Writers { features: f, schema: s, rolling, stats, table }
             });
             let len = r.frames.len as i64;
-            let at = frames::Placement { episode_index: episodes.len() as i64, first: frames_total, dt };
+            let at = frames::Placement { episode_index: episodes as i64, first: frames_total, dt };
+            let recorded = r.frames.columns.len();
             let placed = r.frames.place(&at);
-            let mut of_episode = stats::Stats::new(features);
-            of_episode.add(&placed);
-            stats.merge(&of_episode);
+            let mut of_episode = r.stats;
+            of_episode.add(&placed, recorded);
+            let of_episode = of_episode.finish();
+            stats.add(&of_episode);
             let loc = rolling.write(&placed.into_batch(features, schema)?)?;
-            episodes.push(meta::EpisodeRow {
+            splits
+                .entry(row.split.clone())
+                .and_modify(|r| r.1 = episodes + 1)
+                .or_insert((episodes, episodes + 1));
+            table.push(meta::EpisodeRow {
                 row: (*row).clone(),
                 length: len,
                 from: frames_total,
                 data: loc,
-                stats: of_episode.finish(),
-            });
+                stats: of_episode,
+            })?;
+            episodes += 1;
             frames_total += len;
         }
     }
-    let (features, _, mut rolling, stats) = dataset.ok_or(ExportError::Empty)?;
+    let Writers { features, mut rolling, stats, table, .. } = dataset.ok_or(ExportError::Empty)?;
     rolling.close()?;
+    table.finish()?;
     let dt = first.map_or(1.0, |f| f.0);
-    meta::write_episodes(out, &episodes, limit, opts.chunks_size)?;
     meta::write_tasks(out)?;
     meta::write_json(&out.join("meta/stats.json"), &stats.finish())?;
-    meta::write_info(out, &features, &episodes, frames_total, dt, opts)?;
+    meta::write_info(out, &features, (episodes, frames_total), &splits, dt, opts)?;
     let bytes = walk_bytes(out)?;
     Ok(Summary {
         out: out.to_path_buf(),
-        episodes: episodes.len() as u64,
+        episodes: episodes as u64,
         frames: frames_total as u64,
         data_files: rolling.files.len(),
         bytes,
