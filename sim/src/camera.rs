@@ -144,9 +144,8 @@ impl Camera {
         let obj_in_cam = world_to_cam * view.object_pose;
         let (lo, hi) = view.object_bounds;
         let obj_rect = self.project(&box_corners(&lo, &hi).map(|p| obj_in_cam * p));
-        // Hand capsules, traced in the camera frame.
-        // Each capsule with its pixel box and bounding sphere (centre, radius^2), in the camera.
-        let caps: Vec<(Capsule, Rect, Vector3<f64>, f64)> = view
+        // Hand capsules, traced in the camera frame, each with its pixel box.
+        let caps: Vec<Cap> = view
             .hand
             .iter()
             .filter_map(|k| {
@@ -154,18 +153,11 @@ impl Camera {
                 let b = world_to_cam * k.b;
                 let r = Vector3::repeat(k.radius);
                 let rect = self.project(&box_corners(&(a.inf(&b) - r), &(a.sup(&b) + r)))?;
-                let centre = nalgebra::center(&a, &b).coords;
-                let reach = 0.5 * (b - a).norm() + k.radius;
-                Some((
-                    Capsule::new(geometry::point(&a), geometry::point(&b), k.radius as f32),
-                    rect,
-                    centre,
-                    reach * reach,
-                ))
+                Some(Cap::new(a.coords, b.coords, k.radius, rect))
             })
             .collect();
         let mut rect: Option<Rect> = obj_rect;
-        for (_, r, _, _) in &caps {
+        for Cap { rect: r, .. } in &caps {
             rect = Some(match rect {
                 None => *r,
                 Some(q) => {
@@ -177,9 +169,9 @@ impl Camera {
         let triangles = obj_rect.and_then(|area| self.bin_triangles(view.object_mesh, &obj_in_cam, area));
         let capsules = Bins::new(
             all,
-            caps.iter()
-                .enumerate()
-                .map(|(k, (cap, r, _, _))| (k as u32, *r, cap.segment.a.z.min(cap.segment.b.z) - cap.radius)),
+            caps.iter().enumerate().map(|(k, c)| {
+                (k as u32, c.rect, c.shape.segment.a.z.min(c.shape.segment.b.z) - c.shape.radius)
+            }),
         );
         Some(Tracer {
             config: &self.config,
@@ -310,11 +302,61 @@ struct Tracer<'a> {
     obj_rect: Option<Rect>,
     /// The object's triangles by pixel tile, nearest first; `None`: cast through the BVH.
     triangles: Option<Triangles>,
-    caps: Vec<(Capsule, Rect, Vector3<f64>, f64)>,
+    caps: Vec<Cap>,
     /// Indices into `caps` by pixel tile, nearest first.
     capsules: Bins,
     /// The pixels that can hit anything.
     all: Rect,
+}
+
+/// A hand capsule in the camera frame, with what rules out a ray cheaply.
+struct Cap {
+    shape: Capsule,
+    rect: Rect,
+    /// Its segment's start `a` and extent `e = b - a`, with |e|^2, a.e, |a|^2.
+    a: Vector3<f64>,
+    e: Vector3<f64>,
+    ee: f64,
+    ae: f64,
+    aa: f64,
+    /// (radius + [`CAPSULE_SLACK`])^2.
+    reach2: f64,
+}
+
+/// How much farther than its radius from a capsule's segment a ray may pass and still be
+/// cast against it, in metres: the f32 cast's rounding, with a wide margin.
+const CAPSULE_SLACK: f64 = 1e-5;
+
+impl Cap {
+    fn new(a: Vector3<f64>, b: Vector3<f64>, radius: f64, rect: Rect) -> Cap {
+        let e = b - a;
+        let reach = radius + CAPSULE_SLACK;
+        Cap {
+            shape: Capsule::new(geometry::point(&a.into()), geometry::point(&b.into()), radius as f32),
+            rect,
+            a,
+            e,
+            ee: e.norm_squared(),
+            ae: a.dot(&e),
+            aa: a.norm_squared(),
+            reach2: reach * reach,
+        }
+    }
+
+    /// Whether the line through the camera's centre along unit `n` comes within the radius
+    /// (and the slack) of the segment; a ray that does not can only miss the capsule.
+    fn may_meet(&self, n: &Vector3<f64>) -> bool {
+        // The squared distance from the line to a + t e is A t^2 + 2 B t + C, least at
+        // t = -B / A within [0, 1].
+        let (an, en) = (self.a.dot(n), self.e.dot(n));
+        let a2 = self.ee - en * en;
+        let b = self.ae - an * en;
+        let c = self.aa - an * an;
+        let t = if a2 > 0.0 { (-b / a2).clamp(0.0, 1.0) } else { 0.0 };
+        let at_t = (a2 * t + 2.0 * b) * t + c;
+        // With A = 0 (the segment along the line) every t is as near as t = 0.
+        at_t <= self.reach2
+    }
 }
 
 /// Pixels per side of a tile of [`Bins`], as a power of two.
@@ -452,12 +494,10 @@ impl Tracer<'_> {
             if zmin > best.min(far) + DEPTH_SLACK {
                 break;
             }
-            let (cap, r, centre, reach2) = &self.caps[k as usize];
-            // A ray that misses the capsule's bounding sphere misses the capsule.
-            let along = centre.dot(dn.get_or_insert_with(|| d.normalize()));
-            if r.contains(u, v)
-                && centre.norm_squared() - along * along <= *reach2
-                && let Some(t) = cap.cast_local_ray(&ray, best.min(far), true)
+            let cap = &self.caps[k as usize];
+            if cap.rect.contains(u, v)
+                && cap.may_meet(dn.get_or_insert_with(|| d.normalize()))
+                && let Some(t) = cap.shape.cast_local_ray(&ray, best.min(far), true)
                 && t < best
             {
                 best = t;
