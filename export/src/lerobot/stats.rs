@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use super::features::Feature;
+use super::features::{Dtype, Feature};
 use super::frames::{Frames, Values};
 
 /// The quantiles LeRobot's statistics carry, and their keys.
@@ -53,15 +53,34 @@ impl Summary {
     pub const KEYS: [&'static str; 9] = ["min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99"];
 }
 
-/// `x`'s bits as an integer that orders as `f64::total_cmp` orders the floats (so a selection
-/// compares integers), and back.
-fn ordered(x: f64) -> i64 {
-    let b = x.to_bits() as i64;
-    b ^ (((b >> 63) as u64) >> 1) as i64
+/// A value kept for an episode's statistics: ordered as the number it stands for.
+trait Key: Copy + Ord {
+    fn value(self) -> f64;
 }
 
-fn unordered(k: i64) -> f64 {
-    f64::from_bits((k ^ (((k >> 63) as u64) >> 1) as i64) as u64)
+/// An f32 as the integer that orders as `f32::total_cmp` orders the floats, so that a
+/// selection compares integers.
+#[derive(Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+struct F32Key(i32);
+
+impl F32Key {
+    fn of(x: f32) -> F32Key {
+        let b = x.to_bits() as i32;
+        F32Key(b ^ (((b >> 31) as u32) >> 1) as i32)
+    }
+}
+
+impl Key for F32Key {
+    fn value(self) -> f64 {
+        let k = self.0;
+        f32::from_bits((k ^ (((k >> 31) as u32) >> 1) as i32) as u32) as f64
+    }
+}
+
+impl Key for i64 {
+    fn value(self) -> f64 {
+        self as f64
+    }
 }
 
 /// The value at fractional rank `h` given the values at ranks floor(h) and floor(h) + 1:
@@ -74,34 +93,9 @@ fn between(x: f64, next: Option<f64>, h: f64) -> f64 {
     }
 }
 
-/// [`QUANTILES`] of `v` (reordered in place).
-fn quantiles(v: &mut [f64]) -> [f64; 5] {
+/// [`QUANTILES`] of `v` (reordered in place), by selection.
+fn quantiles<K: Key>(v: &mut [K]) -> [f64; 5] {
     let n = v.len();
-    let (min, max) = v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    // Small integers (labels, indices): counted, exactly, rather than selected.
-    if max - min <= 4096.0 && v.iter().all(|x| x.fract() == 0.0) {
-        let mut counts = vec![0u64; (max - min) as usize + 1];
-        for &x in v.iter() {
-            counts[(x - min) as usize] += 1;
-        }
-        // The value of rank r (0-based) from the cumulative counts.
-        let at = |r: usize| {
-            let mut seen = 0u64;
-            for (i, &c) in counts.iter().enumerate() {
-                seen += c;
-                if seen > r as u64 {
-                    return min + i as f64;
-                }
-            }
-            max
-        };
-        return QUANTILES.map(|(q, _)| {
-            let h = (n - 1) as f64 * q;
-            let lo = h as usize;
-            between(at(lo), (lo + 1 < n).then(|| at(lo + 1)), h)
-        });
-    }
-    let mut keys: Vec<i64> = v.iter().map(|&x| ordered(x)).collect();
     let mut out = [0.0; 5];
     // Every value from the previous quantile's rank on is at least as large as it, so each
     // selection needs only that part.
@@ -109,77 +103,125 @@ fn quantiles(v: &mut [f64]) -> [f64; 5] {
     for (k, &(q, _)) in QUANTILES.iter().enumerate() {
         let h = (n - 1) as f64 * q;
         let lo = h as usize;
-        let (_, &mut x, right) = keys[from..].select_nth_unstable(lo - from);
+        let (_, &mut x, right) = v[from..].select_nth_unstable(lo - from);
         let next = (h > lo as f64).then(|| right.iter().copied().min()).flatten();
-        out[k] = between(unordered(x), next.map(unordered), h);
+        out[k] = between(x.value(), next.map(Key::value), h);
         from = lo;
     }
     out
 }
 
-/// One episode's values of one feature, component by component.
-struct Values64 {
-    per_component: Vec<Vec<f64>>,
+/// [`QUANTILES`] of integers spanning few values (labels, indices), counted.
+fn counted_quantiles(v: &[i64], min: i64, max: i64) -> [f64; 5] {
+    let n = v.len();
+    let mut counts = vec![0u64; (max - min) as usize + 1];
+    for &x in v {
+        counts[(x - min) as usize] += 1;
+    }
+    // The value of rank r (0-based) from the cumulative counts.
+    let at = |r: usize| {
+        let mut seen = 0u64;
+        for (i, &c) in counts.iter().enumerate() {
+            seen += c;
+            if seen > r as u64 {
+                return (min + i as i64) as f64;
+            }
+        }
+        max as f64
+    };
+    QUANTILES.map(|(q, _)| {
+        let h = (n - 1) as f64 * q;
+        let lo = h as usize;
+        between(at(lo), (lo + 1 < n).then(|| at(lo + 1)), h)
+    })
 }
 
-impl Values64 {
-    /// `v`: frames of `dims`-wide components (a set's frames hold several such groups);
-    /// frames not `seen` are skipped for a set.
-    fn add<T: Copy>(&mut self, v: &[T], f: impl Fn(T) -> f64, dims: usize, unordered: bool, seen: &[bool]) {
-        let per_frame = v.len() / seen.len().max(1);
-        for (frame, &was_seen) in v.chunks_exact(per_frame.max(1)).zip(seen) {
-            if unordered && !was_seen {
-                continue;
+/// min, max, mean, std and the quantiles of a non-empty `v` (reordered in place), in the
+/// order of [`Summary::KEYS`]; `counted` gives the quantiles instead of a selection where it
+/// can.
+fn summarise<K: Key>(v: &mut [K], counted: impl FnOnce(&[K], K, K) -> Option<[f64; 5]>) -> [f64; 9] {
+    let n = v.len() as f64;
+    let (mut min, mut max, mut sum, mut sum_sq) = (v[0], v[0], 0.0, 0.0);
+    for &k in v.iter() {
+        min = min.min(k);
+        max = max.max(k);
+        let x = k.value();
+        sum += x;
+        sum_sq += x * x;
+    }
+    let mean = sum / n;
+    let std = (sum_sq / n - mean * mean).max(0.0).sqrt();
+    let [q01, q10, q50, q90, q99] = counted(v, min, max).unwrap_or_else(|| quantiles(v));
+    [min.value(), max.value(), mean, std, q01, q10, q50, q90, q99]
+}
+
+/// One episode's values of one feature, component by component.
+enum Gathered {
+    Floats(Vec<Vec<F32Key>>),
+    Ints(Vec<Vec<i64>>),
+}
+
+/// Pushes `v`'s values onto `out`: `v` holds frames of `dims`-wide components (a set's frames
+/// hold several such groups); frames not `seen` are skipped for a set.
+fn gather<T: Copy, K>(out: &mut [Vec<K>], v: &[T], f: impl Fn(T) -> K, unordered: bool, seen: &[bool]) {
+    let dims = out.len();
+    let per_frame = v.len() / seen.len().max(1);
+    for (frame, &was_seen) in v.chunks_exact(per_frame.max(1)).zip(seen) {
+        if unordered && !was_seen {
+            continue;
+        }
+        for group in frame.chunks_exact(dims) {
+            for (d, &x) in group.iter().enumerate() {
+                out[d].push(f(x));
             }
-            for group in frame.chunks_exact(dims) {
-                for (d, &x) in group.iter().enumerate() {
-                    self.per_component[d].push(f(x));
-                }
-            }
+        }
+    }
+}
+
+impl Gathered {
+    /// Values per component, and components.
+    fn shape(&self) -> (usize, usize) {
+        match self {
+            Gathered::Floats(c) => (c[0].len(), c.len()),
+            Gathered::Ints(c) => (c[0].len(), c.len()),
         }
     }
 
     /// `count`: frames (a vector) or points (a set).
-    fn summary(mut self, count: u64) -> Summary {
-        let n = self.per_component.first().map_or(0, Vec::len);
-        let dims = self.per_component.len();
-        let mut s = Summary {
-            min: vec![0.0; dims],
-            max: vec![0.0; dims],
-            mean: vec![0.0; dims],
-            std: vec![0.0; dims],
-            count: [count],
-            q01: vec![0.0; dims],
-            q10: vec![0.0; dims],
-            q50: vec![0.0; dims],
-            q90: vec![0.0; dims],
-            q99: vec![0.0; dims],
+    fn summary(self, count: u64) -> Summary {
+        let (n, dims) = self.shape();
+        let per: Vec<[f64; 9]> = match self {
+            _ if n == 0 => vec![[0.0; 9]; dims],
+            Gathered::Floats(c) => c.into_iter().map(|mut v| summarise(&mut v, |_, _, _| None)).collect(),
+            Gathered::Ints(c) => c
+                .into_iter()
+                .map(|mut v| {
+                    summarise(&mut v, |v, min, max| {
+                        (max - min <= 4096).then(|| counted_quantiles(v, min, max))
+                    })
+                })
+                .collect(),
         };
-        if n == 0 {
-            return s;
+        let pick = |i: usize| -> Vec<f64> { per.iter().map(|p| p[i]).collect() };
+        Summary {
+            min: pick(0),
+            max: pick(1),
+            mean: pick(2),
+            std: pick(3),
+            count: [count],
+            q01: pick(4),
+            q10: pick(5),
+            q50: pick(6),
+            q90: pick(7),
+            q99: pick(8),
         }
-        for (d, v) in self.per_component.iter_mut().enumerate() {
-            let (mut min, mut max, mut sum, mut sum_sq) = (f64::INFINITY, f64::NEG_INFINITY, 0.0, 0.0);
-            for &x in v.iter() {
-                min = min.min(x);
-                max = max.max(x);
-                sum += x;
-                sum_sq += x * x;
-            }
-            let mean = sum / n as f64;
-            (s.min[d], s.max[d], s.mean[d]) = (min, max, mean);
-            s.std[d] = (sum_sq / n as f64 - mean * mean).max(0.0).sqrt();
-            let [q01, q10, q50, q90, q99] = quantiles(v);
-            (s.q01[d], s.q10[d], s.q50[d], s.q90[d], s.q99[d]) = (q01, q10, q50, q90, q99);
-        }
-        s
     }
 }
 
 /// One episode's statistics, gathered from its frames.
 pub struct Stats {
     features: Vec<(&'static str, bool, usize)>,
-    values: Vec<Values64>,
+    values: Vec<Gathered>,
     counts: Vec<u64>,
 }
 
@@ -196,9 +238,15 @@ fn components(features: &[Feature]) -> Vec<(&'static str, bool, usize)> {
 
 impl Stats {
     pub fn new(features: &[Feature]) -> Stats {
+        let values = features
+            .iter()
+            .zip(components(features))
+            .map(|(f, (_, _, d))| match f.dtype {
+                Dtype::Float32 => Gathered::Floats(vec![Vec::new(); d]),
+                Dtype::Int64 | Dtype::Int8 => Gathered::Ints(vec![Vec::new(); d]),
+            })
+            .collect();
         let features = components(features);
-        let values =
-            features.iter().map(|&(_, _, d)| Values64 { per_component: vec![Vec::new(); d] }).collect();
         let counts = vec![0; features.len()];
         Stats { features, values, counts }
     }
@@ -206,16 +254,18 @@ impl Stats {
     /// Adds an episode's frames from column `from` on (0 for the recorded ones, which a
     /// reading thread adds; their count for the bookkeeping that placing appends).
     pub fn add(&mut self, frames: &Frames, from: usize) {
-        for (((col, &(_, unordered, dims)), v), count) in
+        for (((col, &(_, unordered, _)), g), count) in
             frames.columns.iter().zip(&self.features).zip(&mut self.values).zip(&mut self.counts).skip(from)
         {
-            let before = v.per_component[0].len();
-            match col {
-                Values::F32(x) => v.add(x, |x| x as f64, dims, unordered, &frames.seen),
-                Values::I64(x) => v.add(x, |x| x as f64, dims, unordered, &frames.seen),
-                Values::I8(x) => v.add(x, |x| x as f64, dims, unordered, &frames.seen),
+            let before = g.shape().0;
+            let seen = &frames.seen;
+            match (col, &mut *g) {
+                (Values::F32(x), Gathered::Floats(out)) => gather(out, x, F32Key::of, unordered, seen),
+                (Values::I64(x), Gathered::Ints(out)) => gather(out, x, |x| x, unordered, seen),
+                (Values::I8(x), Gathered::Ints(out)) => gather(out, x, |x| x as i64, unordered, seen),
+                _ => unreachable!("a column's values are of its feature's dtype"),
             }
-            let added = (v.per_component[0].len() - before) as u64;
+            let added = (g.shape().0 - before) as u64;
             // A set counts points (LeRobot counts what it reduced over); a vector frames.
             *count += if unordered { added } else { frames.len as u64 };
         }
@@ -354,23 +404,28 @@ mod tests {
         assert_eq!(p.std, vec![1.0; 3]);
     }
 
-    /// Quantiles against a sort, on values with ties and in no order, for many lengths.
+    /// Quantiles against a sort, on values with ties and in no order, for many lengths: floats
+    /// (negative ones too), integers counted (a small range) and integers selected (a wide one).
     #[test]
     fn quantiles_interpolate_between_ranks_as_numpy_does() {
         for n in 1..60usize {
-            let v: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 0.5 * (i % 3) as f64).collect();
+            let v: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 6.5 * (i % 3) as f64).collect();
             let mut sorted = v.clone();
             sorted.sort_by(f64::total_cmp);
-            let s = Values64 { per_component: vec![v] }.summary(n as u64);
-            for (q, key) in QUANTILES {
-                let h = (n - 1) as f64 * q;
-                let (lo, t) = (h.floor() as usize, h - h.floor());
-                let want = if t > 0.0 { sorted[lo] + (sorted[lo + 1] - sorted[lo]) * t } else { sorted[lo] };
-                assert!(
-                    (s.get(key)[0] - want).abs() < 1e-12,
-                    "n {n} {key}: {} against {want}",
-                    s.get(key)[0]
-                );
+            let floats = Gathered::Floats(vec![v.iter().map(|&x| F32Key::of(x as f32)).collect()]);
+            let counted = Gathered::Ints(vec![v.iter().map(|&x| (x * 2.0) as i64).collect()]);
+            let selected = Gathered::Ints(vec![v.iter().map(|&x| (x * 2e6) as i64).collect()]);
+            for (scale, s) in [(1.0, floats), (2.0, counted), (2e6, selected)] {
+                let s = s.summary(n as u64);
+                assert_eq!((s.min[0], s.max[0]), (sorted[0] * scale, sorted[n - 1] * scale));
+                for (q, key) in QUANTILES {
+                    let h = (n - 1) as f64 * q;
+                    let (lo, t) = (h.floor() as usize, h - h.floor());
+                    let at = |i: usize| sorted[i] * scale;
+                    let want = if t > 0.0 { at(lo) + (at(lo + 1) - at(lo)) * t } else { at(lo) };
+                    let got = s.get(key)[0];
+                    assert!((got - want).abs() < 1e-9 * scale, "n {n} x{scale} {key}: {got} against {want}");
+                }
             }
         }
     }
