@@ -213,7 +213,8 @@ impl Camera {
             if zmin <= 1e-6 {
                 return None;
             }
-            edges.push(edge_lines([(a.0, a.1), (b.0, b.1), (cc.0, cc.1)]));
+            let lines = edge_lines([(a.0, a.1), (b.0, b.1), (cc.0, cc.1)]);
+            edges.push(lines.map_or(EDGE_ON, |l| std::array::from_fn(|k| l[k / 3][k % 3] as f32)));
             // The pixels whose centres (u + 0.5, v + 0.5) the projection may hold.
             let first = |x: f64| (x - 0.5 - EDGE_SLACK).ceil() as i32;
             let last = |x: f64| (x - 0.5 + EDGE_SLACK).floor() as i32;
@@ -370,17 +371,21 @@ const MAX_BINNED_TRIANGLES: usize = 4096;
 const DEPTH_SLACK: f32 = 1e-4;
 
 /// How far outside a triangle's projection, in pixels, a ray is still tested against it: the
-/// projection is computed in f64 and the ray test in f32, which differ by far less than this.
+/// projection is computed in f64, its edge lines kept in f32 (about 1e-4 px of rounding in an
+/// image of a few hundred pixels) and the ray test in f32, which differ by far less than this.
 const EDGE_SLACK: f64 = 0.01;
 
 /// A frame's object triangles: binned by pixel tile, and each one's projected edges.
 struct Triangles {
     bins: Bins,
-    /// Per triangle, its three edges as lines `a u + b v + c`, signed pixel distances positive
-    /// inside; `None` for a triangle seen edge on, which every ray through its box is tested
-    /// against.
-    edges: Vec<Option<[[f64; 3]; 3]>>,
+    /// Per triangle, its three edges as lines `a u + b v + c` (three numbers each, in turn),
+    /// signed pixel distances positive inside; [`EDGE_ON`] for a triangle seen edge on, which
+    /// every ray through its box is tested against.
+    edges: Vec<[f32; 9]>,
 }
+
+/// Edge lines that hold every pixel: 1 everywhere.
+const EDGE_ON: [f32; 9] = [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
 
 /// The edges of a projected triangle as lines whose value is the signed distance (pixels) of a
 /// point from the edge, positive on the triangle's side; `None` when it is seen edge on.
@@ -539,15 +544,19 @@ impl Tracer<'_> {
         let (Some(tris), Some(candidates)) = (&self.triangles, candidates) else {
             return self.mesh.cast_local_ray(ray, far, true);
         };
-        let (pu, pv) = (u as f64 + 0.5, v as f64 + 0.5);
+        let (pu, pv) = (u as f32 + 0.5, v as f32 + 0.5);
+        let slack = -EDGE_SLACK as f32;
         let mut best = f32::INFINITY;
         for &(i, zmin) in candidates {
             if zmin > best.min(far) + DEPTH_SLACK {
                 break;
             }
-            if let Some(lines) = &tris.edges[i as usize]
-                && lines.iter().any(|l| l[0] * pu + l[1] * pv + l[2] < -EDGE_SLACK)
-            {
+            let l = &tris.edges[i as usize];
+            // All three edges at once, without a branch each.
+            let outside = (l[0] * pu + l[1] * pv + l[2] < slack)
+                | (l[3] * pu + l[4] * pv + l[5] < slack)
+                | (l[6] * pu + l[7] * pv + l[8] < slack);
+            if outside {
                 continue;
             }
             let t = self.mesh.triangle(i);
