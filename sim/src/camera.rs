@@ -213,8 +213,7 @@ impl Camera {
             if zmin <= 1e-6 {
                 return None;
             }
-            let lines = edge_lines([(a.0, a.1), (b.0, b.1), (cc.0, cc.1)]);
-            edges.push(lines.map_or(EDGE_ON, |l| std::array::from_fn(|k| l[k / 3][k % 3] as f32)));
+            edges.push(edge_lines([(a.0, a.1), (b.0, b.1), (cc.0, cc.1)]));
             // The pixels whose centres (u + 0.5, v + 0.5) the projection may hold.
             let first = |x: f64| (x - 0.5 - EDGE_SLACK).ceil() as i32;
             let last = |x: f64| (x - 0.5 + EDGE_SLACK).floor() as i32;
@@ -388,20 +387,22 @@ struct Triangles {
 const EDGE_ON: [f32; 9] = [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
 
 /// The edges of a projected triangle as lines whose value is the signed distance (pixels) of a
-/// point from the edge, positive on the triangle's side; `None` when it is seen edge on.
-fn edge_lines(p: [(f64, f64); 3]) -> Option<[[f64; 3]; 3]> {
+/// point from the edge, positive on the triangle's side (computed in f64, kept in f32);
+/// [`EDGE_ON`] when it is seen edge on.
+fn edge_lines(p: [(f64, f64); 3]) -> [f32; 9] {
     let area2 = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
     if area2.abs() < 1e-6 {
-        return None;
+        return EDGE_ON;
     }
     let s = area2.signum();
-    Some(std::array::from_fn(|k| {
+    let lines: [[f64; 3]; 3] = std::array::from_fn(|k| {
         let (a, b) = (p[k], p[(k + 1) % 3]);
         let (ex, ey) = (b.0 - a.0, b.1 - a.1);
         let len = (ex * ex + ey * ey).sqrt();
         let (nu, nv) = (-s * ey / len, s * ex / len);
         [nu, nv, -(nu * a.0 + nv * a.1)]
-    }))
+    });
+    std::array::from_fn(|i| lines[i / 3][i % 3] as f32)
 }
 
 /// Items with a pixel box and a least depth, binned by the tiles of `area` that their boxes

@@ -51,6 +51,11 @@ impl Summary {
 
     /// The statistics of `Summary::get`, in the episodes table's column order.
     pub const KEYS: [&'static str; 9] = ["min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99"];
+
+    /// From the statistics in the order of [`Summary::KEYS`], and the count.
+    fn new([min, max, mean, std, q01, q10, q50, q90, q99]: [Vec<f64>; 9], count: u64) -> Summary {
+        Summary { min, max, mean, std, count: [count], q01, q10, q50, q90, q99 }
+    }
 }
 
 /// A value kept for an episode's statistics: ordered as the number it stands for.
@@ -202,19 +207,7 @@ impl Gathered {
                 })
                 .collect(),
         };
-        let pick = |i: usize| -> Vec<f64> { per.iter().map(|p| p[i]).collect() };
-        Summary {
-            min: pick(0),
-            max: pick(1),
-            mean: pick(2),
-            std: pick(3),
-            count: [count],
-            q01: pick(4),
-            q10: pick(5),
-            q50: pick(6),
-            q90: pick(7),
-            q99: pick(8),
-        }
+        Summary::new(std::array::from_fn(|i| per.iter().map(|p| p[i]).collect()), count)
     }
 }
 
@@ -238,15 +231,16 @@ fn components(features: &[Feature]) -> Vec<(&'static str, bool, usize)> {
 
 impl Stats {
     pub fn new(features: &[Feature]) -> Stats {
+        let components = components(features);
         let values = features
             .iter()
-            .zip(components(features))
-            .map(|(f, (_, _, d))| match f.dtype {
+            .zip(&components)
+            .map(|(f, &(_, _, d))| match f.dtype {
                 Dtype::Float32 => Gathered::Floats(vec![Vec::new(); d]),
                 Dtype::Int64 | Dtype::Int8 => Gathered::Ints(vec![Vec::new(); d]),
             })
             .collect();
-        let features = components(features);
+        let features = components;
         let counts = vec![0; features.len()];
         Stats { features, values, counts }
     }
@@ -344,20 +338,9 @@ impl Aggregate {
                     .zip(&mean)
                     .map(|(sq, m)| (sq - m * m).max(0.0).sqrt())
                     .collect();
-                let q = &self.weighted_quantiles[i];
-                let summary = Summary {
-                    min: or0(&self.min[i]),
-                    max: or0(&self.max[i]),
-                    mean,
-                    std,
-                    count: [n],
-                    q01: per(&q[0]),
-                    q10: per(&q[1]),
-                    q50: per(&q[2]),
-                    q90: per(&q[3]),
-                    q99: per(&q[4]),
-                };
-                (self.names[i], summary)
+                let [q01, q10, q50, q90, q99] = self.weighted_quantiles[i].each_ref().map(|q| per(q));
+                let stats = [or0(&self.min[i]), or0(&self.max[i]), mean, std, q01, q10, q50, q90, q99];
+                (self.names[i], Summary::new(stats, n))
             })
             .collect()
     }
