@@ -150,6 +150,7 @@ impl Expert {
         // (Not once the human is at rest: the arm is then near the object, and a grasp that
         // clears by more elsewhere costs a detour around it.)
         let first = if self.params.robust_margin > 0.0 && !at_rest(p) { 0 } else { 1 };
+        let mut chosen_pass = 4;
         for pass in first..4 {
             let threshold = match pass {
                 0 | 1 => check,
@@ -170,8 +171,19 @@ impl Expert {
                 }
             }
             if !goals.is_empty() {
+                chosen_pass = pass;
                 break;
             }
+        }
+        // At rest, where no candidate with a clear retreat can be reached: the reserve's
+        // grasps whose retreat clears come before one whose retreat runs into the hand.
+        if chosen_pass >= 2
+            && at_rest(p)
+            && self.params.ablations.reachable_clear_reserve
+            && !self.grasps.reserve.is_empty()
+            && self.draw_clear_reserve(p, target)
+        {
+            return self.plan(q, p, target, hold_off);
         }
         if goals.is_empty() {
             // (Once at most: the reserve and the leftovers are then spent.)

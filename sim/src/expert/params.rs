@@ -203,10 +203,31 @@ pub struct Ablations {
     /// can be followed (stepwise IK). Default true; off, the stand-off's IK alone decides, and
     /// the arm may reach a stand-off whose approach it cannot follow.
     pub reach_check: bool,
+    /// At rest, where no candidate whose retreat clears the hand can be reached, the reserve
+    /// grasps (left out by quality or centre of mass) whose retreat clears join before a
+    /// candidate whose retreat is blocked is taken. Default true; off, they join only where
+    /// no candidate's retreat clears at all.
+    #[serde(default = "yes")]
+    pub reachable_clear_reserve: bool,
+    /// The clear windows (the moments of the motion where a grasp's retreat would clear the
+    /// hand) count only grasps whose stand-off the arm can reach. Default true; off, any
+    /// grasp whose retreat clears counts.
+    #[serde(default = "yes")]
+    pub reachable_windows: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl Default for Ablations {
     fn default() -> Self {
-        Ablations { refine_to_arrival: true, timed_obstacles: true, reach_check: true }
+        Ablations {
+            refine_to_arrival: true,
+            timed_obstacles: true,
+            reach_check: true,
+            reachable_clear_reserve: true,
+            reachable_windows: true,
+        }
     }
 }

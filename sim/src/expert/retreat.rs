@@ -7,6 +7,7 @@ use super::{Candidate, Expert, STEP_DT, at_rest};
 use crate::grasps;
 use crate::math::Pose;
 use crate::policy::Privileged;
+use crate::robot::{self, IkOptions};
 
 impl Expert {
     /// `clear_at` over the whole scripted motion. Where no candidate's retreat clears at any
@@ -17,7 +18,16 @@ impl Expert {
         let tr = &p.scene.trajectory;
         let n = (tr.duration() / STEP_DT).ceil() as usize + 1;
         let clear = |set: &[Candidate]| -> Vec<bool> {
-            (0..n).map(|k| self.any_clear_in(set, &tr.object_pose(k as f64 * STEP_DT), &p.goal)).collect()
+            (0..n)
+                .map(|k| {
+                    let object = tr.object_pose(k as f64 * STEP_DT);
+                    if self.params.ablations.reachable_windows {
+                        self.any_clear_in_reach(set, &object, p)
+                    } else {
+                        self.any_clear_in(set, &object, &p.goal)
+                    }
+                })
+                .collect()
         };
         let clear_at = clear(&self.grasps.candidates);
         // (The candidates clear nowhere, so the reserve's steps are the union's. A reserve that
@@ -42,6 +52,14 @@ impl Expert {
         if !at_rest(p) || self.grasps.reserve.is_empty() || self.any_retreat_clear(target, &p.goal) {
             return;
         }
+        self.draw_clear_reserve(p, target);
+    }
+
+    /// The reserve grasps whose standard retreat clears the hand join the candidates, the
+    /// others go aside for `draw_on_leftover` (once: the reserve is then spent). Returns
+    /// whether any joined.
+    pub(super) fn draw_clear_reserve(&mut self, p: &Privileged, target: &Pose) -> bool {
+        let before = self.grasps.candidates.len();
         let check = self.params.retreat_check;
         let reserve = std::mem::take(&mut self.grasps.reserve);
         // Pairs of orientations stay together: candidates 2k and 2k + 1 share a grasp.
@@ -52,6 +70,7 @@ impl Expert {
                 self.grasps.leftover.extend_from_slice(pair);
             }
         }
+        self.grasps.candidates.len() > before
     }
 
     /// Once the human is at rest where no candidate can be reached, every grasp still held
@@ -106,6 +125,22 @@ impl Expert {
     /// Whether any candidate's retreat clears the hand with the object at `object`.
     pub(super) fn any_retreat_clear(&self, object: &Pose, goal: &Point3<f64>) -> bool {
         self.any_clear_in(&self.grasps.candidates, object, goal)
+    }
+
+    /// `any_clear_in`, counting only grasps whose stand-off the arm can reach in one of the
+    /// two orientations (IK from the ready pose, the gripper above the table): a window whose
+    /// only clear grasps are out of reach ends on a grasp whose retreat runs into the hand.
+    fn any_clear_in_reach(&self, set: &[Candidate], object: &Pose, p: &Privileged) -> bool {
+        let check = self.params.retreat_check;
+        let reaches = |c: &Candidate| {
+            let pose =
+                p.base.inverse() * (object * c.pose * Pose::translation(0.0, 0.0, -self.params.standoff));
+            let s = robot::solve_ik(&pose, &robot::READY, &IkOptions { restarts: 2, ..Default::default() });
+            s.converged && self.table_clear(&s.q, p)
+        };
+        set.chunks(2).any(|pair| {
+            self.retreat_clearance(&pair[0], object, &p.goal) >= check && pair.iter().any(reaches)
+        })
     }
 
     /// `any_retreat_clear` over the grasps `set` (pairs of orientations, as the candidates).

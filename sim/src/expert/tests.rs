@@ -160,6 +160,8 @@ fn where_no_candidate_ever_clears_the_reserve_joins_from_the_start() {
         e.state.clear_at.clear();
     };
     let p = privileged(&scene, 0.0, false);
+    // (B is out of the arm's reach: whether windows count reach is another test's.)
+    e.params.ablations.reachable_windows = false;
     setup(&mut e, vec![at(b_pose), at(b_pose)]);
     e.foresee_clear_windows(&p);
     assert_eq!(e.grasps.candidates.len(), 4, "B joins");
@@ -200,7 +202,9 @@ fn at_rest_with_no_candidate_in_reach_the_grasps_held_back_join() {
     let moving = on_the_base(&scene, 1.0, false);
     assert_eq!(e.plan(&q, &moving, &target, false), Planned::Failed);
     assert_eq!((e.grasps.candidates.len(), e.grasps.reserve.len() + e.grasps.leftover.len()), (2, n));
-    // At rest: the reserve and the leftovers join, and the plan ends on one of them.
+    // At rest: the reserve and the leftovers join, and the plan ends on one of them (the
+    // reserve's grasps whose retreat clears would join first: here without them).
+    e.params.ablations.reachable_clear_reserve = false;
     assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
     assert_eq!(e.grasps.candidates.len(), 2 + n);
     assert!(e.grasps.reserve.is_empty() && e.grasps.leftover.is_empty());
@@ -209,6 +213,81 @@ fn at_rest_with_no_candidate_in_reach_the_grasps_held_back_join() {
     e.grasps.candidates.truncate(2);
     e.state.grasp = None;
     assert_eq!(e.plan(&q, &p, &target, false), Planned::Failed);
+}
+
+#[test]
+fn at_rest_a_reserve_grasp_whose_retreat_clears_beats_a_blocked_candidate_in_reach() {
+    let (scene, mut e) = expert_on_a_scene();
+    let p = on_the_base(&scene, 1.0, true);
+    let target = p.object_pose;
+    let q = robot::READY;
+    let held = e.grasps.candidates.clone();
+    let closed = held[0].closed.clone();
+    let far = Candidate { pose: Pose::translation(10.0, 0.0, 0.0), closed };
+    let reaches =
+        |e: &Expert, i: usize| e.stand_off_ik(&q, &p, &target, i, e.params.standoff, false).is_some();
+    // A: a candidate pair in reach, with a finger 6 cm along its retreat, across it.
+    let a = (0..held.len()).step_by(2).find(|&i| reaches(&e, i)).expect("a grasp in reach");
+    let dir = target.rotation.inverse() * (p.goal.coords - target.translation.vector).normalize();
+    let across = dir.cross(&Vector3::x()).normalize();
+    let at = held[a].pose.translation.vector + dir * 0.06;
+    let (lo, hi) = (Point3::from(at - across * 0.03), Point3::from(at + across * 0.03));
+    let finger =
+        parry3d::shape::Capsule::new(crate::geometry::point(&lo), crate::geometry::point(&hi), 0.005);
+    e.shapes.hand_caps = vec![finger];
+    let check = e.params.retreat_check;
+    assert!(e.retreat_clearance(&held[a], &target, &p.goal) < check);
+    // B: another pair of the scene's in reach whose retreat misses the finger.
+    let b = (0..held.len())
+        .step_by(2)
+        .find(|&i| i != a && e.retreat_clearance(&held[i], &target, &p.goal) >= check && reaches(&e, i))
+        .expect("a grasp in reach whose retreat clears");
+    let setup = |e: &mut Expert| {
+        // The only candidate whose retreat clears is 10 m away, out of reach.
+        e.grasps.candidates = vec![far.clone(), far.clone(), held[a].clone(), held[a + 1].clone()];
+        e.grasps.reserve = vec![held[b].clone(), held[b + 1].clone()];
+        e.grasps.leftover.clear();
+        (e.state.grasp, e.state.blocked) = (None, Vec::new());
+    };
+    setup(&mut e);
+    assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
+    let chosen = e.current_grasp().expect("a grasp");
+    assert!(chosen == held[b].pose || chosen == held[b + 1].pose, "the reserve's B, not A: {chosen:?}");
+    assert!(e.grasps.reserve.is_empty());
+    // Without the mechanism the reserve stays out (a candidate clears) and the plan ends on A.
+    e.params.ablations.reachable_clear_reserve = false;
+    setup(&mut e);
+    assert_eq!(e.plan(&q, &p, &target, false), Planned::Optimised);
+    let chosen = e.current_grasp().expect("a grasp");
+    assert!(chosen == held[a].pose || chosen == held[a + 1].pose, "A: {chosen:?}");
+    assert_eq!(e.grasps.reserve.len(), 2);
+}
+
+#[test]
+fn clear_windows_count_only_grasps_in_reach() {
+    let (scene, mut e) = expert_on_a_scene();
+    let p = on_the_base(&scene, 0.0, false);
+    let held = e.grasps.candidates.clone();
+    let far = Candidate { pose: Pose::translation(10.0, 0.0, 0.0), closed: held[0].closed.clone() };
+    let windows = |e: &mut Expert, candidates: Vec<Candidate>| {
+        e.grasps.candidates = candidates;
+        e.grasps.reserve.clear();
+        e.shapes.hand_caps.clear();
+        e.state.clear_at.clear();
+        e.foresee_clear_windows(&p);
+        e.state.clear_at.iter().filter(|c| **c).count()
+    };
+    // With no hand to run into, every retreat clears; a grasp 10 m off is never in reach.
+    let n = windows(&mut e, held.clone());
+    assert!(n > 0, "the scene's grasps are in reach somewhere along the motion");
+    assert_eq!(windows(&mut e, vec![far.clone(), far.clone()]), 0);
+    let mut both = vec![far.clone(), far.clone()];
+    both.extend(held.iter().cloned());
+    assert_eq!(windows(&mut e, both), n);
+    // Without the mechanism, the grasp out of reach counts.
+    e.params.ablations.reachable_windows = false;
+    let all = windows(&mut e, vec![far.clone(), far]);
+    assert!(all > 0 && all == e.state.clear_at.len());
 }
 
 /// A hand pose `d` metres straight out from the base (and 30 cm up), approaching towards
