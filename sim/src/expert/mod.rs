@@ -178,7 +178,8 @@ impl Expert {
     }
 
     /// Per action step of the scripted motion: whether some candidate's standard retreat
-    /// would clear the hand there (diagnostics; empty before the first `act`).
+    /// would clear the hand there, with its stand-off in the arm's reach where
+    /// `reachable_windows` is on (diagnostics; empty before the first `act`).
     pub fn clear_windows(&self) -> &[bool] {
         &self.state.clear_at
     }

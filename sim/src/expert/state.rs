@@ -123,7 +123,8 @@ impl HandShapes {
 #[derive(Default)]
 pub(super) struct PlanState {
     /// Per action step of the scripted motion: whether some candidate's standard retreat
-    /// would clear the hand if the object were grasped there (filled at the first `act`).
+    /// would clear the hand if the object were grasped there, its stand-off in reach where
+    /// `reachable_windows` is on (filled at the first `act`).
     pub clear_at: Vec<bool>,
     /// The motion's landmark times, seconds.
     pub landmarks: Vec<f64>,
