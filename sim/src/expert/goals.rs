@@ -14,6 +14,12 @@ use crate::robot::{self, FINGER_MAX, IkOptions, Joints};
 use crate::scene::TABLE_HEIGHT;
 use crate::world::{TABLE_CENTRE, TABLE_HALF};
 
+/// `panda_hand` in the robot base frame `back` metres behind `grasp` (in the object frame)
+/// along its approach axis, with the object at `object`.
+pub(super) fn behind(p: &Privileged, object: &Pose, grasp: &Pose, back: f64) -> Pose {
+    p.base.inverse() * (object * grasp * Pose::translation(0.0, 0.0, -back))
+}
+
 impl Expert {
     /// Already on the approach of the current grasp (between the stand-off and the grasp,
     /// aligned with it): only the straight final approach is left to plan.
@@ -29,7 +35,7 @@ impl Expert {
     /// `panda_hand` in the robot base frame `back` metres behind candidate `i` along its
     /// approach axis, with the object at `object` (0: the grasp itself).
     pub(super) fn behind_grasp(&self, p: &Privileged, object: &Pose, i: usize, back: f64) -> Pose {
-        p.base.inverse() * (object * self.grasps.candidates[i].pose * Pose::translation(0.0, 0.0, -back))
+        behind(p, object, &self.grasps.candidates[i].pose, back)
     }
 
     /// The straight approach from the current configuration onto grasp `g`.
@@ -180,7 +186,6 @@ impl Expert {
         if chosen_pass >= 2
             && at_rest(p)
             && self.params.ablations.reachable_clear_reserve
-            && !self.grasps.reserve.is_empty()
             && self.draw_clear_reserve(p, target)
         {
             return self.plan(q, p, target, hold_off);

@@ -3,6 +3,7 @@
 
 use nalgebra::Point3;
 
+use super::goals::behind;
 use super::{Candidate, Expert, STEP_DT, at_rest};
 use crate::grasps;
 use crate::math::Pose;
@@ -133,8 +134,7 @@ impl Expert {
     fn any_clear_in_reach(&self, set: &[Candidate], object: &Pose, p: &Privileged) -> bool {
         let check = self.params.retreat_check;
         let reaches = |c: &Candidate| {
-            let pose =
-                p.base.inverse() * (object * c.pose * Pose::translation(0.0, 0.0, -self.params.standoff));
+            let pose = behind(p, object, &c.pose, self.params.standoff);
             let s = robot::solve_ik(&pose, &robot::READY, &IkOptions { restarts: 2, ..Default::default() });
             s.converged && self.table_clear(&s.q, p)
         };
