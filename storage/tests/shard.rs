@@ -5,8 +5,9 @@ mod common;
 use std::fs;
 use std::path::Path;
 
+use h2r_sim::episode::Phase;
 use h2r_storage::record::{CloudSource, Episode, Observations};
-use h2r_storage::shard::{ShardMeta, ShardOptions, ShardReader, ShardSet, ShardWriter, recover};
+use h2r_storage::shard::{CloudSteps, ShardMeta, ShardOptions, ShardReader, ShardSet, ShardWriter, recover};
 
 fn meta() -> ShardMeta {
     meta_with(Observations::Full)
@@ -117,6 +118,39 @@ fn compact_shards_store_no_clouds_and_give_them_back_re_rendered() {
         compact.bytes,
         full.bytes
     );
+}
+
+#[test]
+fn a_read_through_the_approach_re_renders_only_the_steps_up_to_its_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = [3, 11, 7].into_iter().map(common::episode).collect();
+    let path = dir.path().join("compact.mcap");
+    write_with(&path, &eps, Observations::Compact);
+    let r = ShardReader::open(&path).unwrap();
+    let mut skipped = 0;
+    for want in &eps {
+        let got = r.read_episode_with(want.seed(), CloudSteps::ThroughApproach).unwrap();
+        assert_eq!(got.clouds, CloudSource::Rendered);
+        let end = want.steps.iter().rposition(|s| s.phase == Phase::Approach).unwrap() + 1;
+        skipped += want.steps.len() - end;
+        for (i, (x, y)) in got.steps.iter().zip(&want.steps).enumerate() {
+            if i < end {
+                assert_eq!(
+                    (&x.cloud.points, &x.cloud.labels),
+                    (&y.cloud.points, &y.cloud.labels),
+                    "step {i}"
+                );
+            } else {
+                assert!(x.cloud.is_empty() && !y.cloud.is_empty(), "step {i} is not rendered");
+            }
+        }
+    }
+    assert!(skipped > 0, "some episode closes after approaching");
+    // A full shard gives every recorded cloud whichever steps are asked for.
+    let path = dir.path().join("full.mcap");
+    write(&path, &eps);
+    let r = ShardReader::open(&path).unwrap();
+    assert_same(&r.read_episode_with(3, CloudSteps::ThroughApproach).unwrap(), &eps[0]);
 }
 
 #[test]

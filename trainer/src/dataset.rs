@@ -17,7 +17,7 @@ use h2r_sim::math::Pose;
 use h2r_sim::policy::delta_components;
 use h2r_storage::index::IndexedEpisode;
 use h2r_storage::record::Episode;
-use h2r_storage::shard::ShardReader;
+use h2r_storage::shard::{CloudSteps, ShardReader};
 use sha2::{Digest, Sha256};
 
 use crate::flow::{FlowTracker, PastMotions};
@@ -239,11 +239,13 @@ fn load_shard(path: &Path, rows: &[&IndexedEpisode]) -> Result<Vec<EpisodeSteps>
     let reader = ShardReader::open(path)?;
     let mut out = Vec::with_capacity(rows.len());
     for r in rows {
-        let ep = reader.read_episode(r.seed as u64).map_err(|e| DatasetError::Missing {
-            seed: r.seed,
-            campaign: r.campaign.clone(),
-            path: path.to_path_buf(),
-            what: e.to_string(),
+        let ep = reader.read_episode_with(r.seed as u64, CloudSteps::ThroughApproach).map_err(|e| {
+            DatasetError::Missing {
+                seed: r.seed,
+                campaign: r.campaign.clone(),
+                path: path.to_path_buf(),
+                what: e.to_string(),
+            }
         })?;
         out.push(episode_steps(&r.campaign, &ep));
     }

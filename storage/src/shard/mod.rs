@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 pub use head::ShardHead;
-pub use reader::{SMALL_SHARD_BYTES, ShardReader, ShardStats, TopicStats, recover};
+pub use reader::{CloudSteps, SMALL_SHARD_BYTES, ShardReader, ShardStats, TopicStats, recover};
 pub use writer::{ShardInfo, ShardOptions, ShardSet, ShardWriter};
 
 /// Log time reserved per episode (episodes end by the 13 s limit).

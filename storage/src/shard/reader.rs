@@ -4,6 +4,7 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
 
+use h2r_sim::episode::Phase;
 use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use memmap2::Mmap;
@@ -242,18 +243,23 @@ impl ShardReader {
     }
 
     pub fn read_entry(&self, entry: &EpisodeEntry) -> Result<Episode> {
-        self.read_entry_with(entry, true)
+        self.read_entry_with(entry, CloudSteps::All)
     }
 
     /// The episode of `seed` without its clouds (none decoded, none re-rendered: every step's
     /// cloud is empty and [`Episode::clouds`] says [`CloudSource::Skipped`]).
     pub fn read_episode_without_clouds(&self, seed: u64) -> Result<Episode> {
-        self.read_entry_with(self.entry(seed)?, false)
+        self.read_entry_with(self.entry(seed)?, CloudSteps::None)
     }
 
-    fn read_entry_with(&self, entry: &EpisodeEntry, clouds: bool) -> Result<Episode> {
+    /// The episode of `seed` with the clouds of the steps `clouds` names.
+    pub fn read_episode_with(&self, seed: u64, clouds: CloudSteps) -> Result<Episode> {
+        self.read_entry_with(self.entry(seed)?, clouds)
+    }
+
+    fn read_entry_with(&self, entry: &EpisodeEntry, clouds: CloudSteps) -> Result<Episode> {
         let opts = IndexedReaderOptions::new().starting_at(entry.log_start).ending_before(entry.log_end + 1);
-        let mut asm = Assembler { skip_clouds: !clouds, ..Default::default() };
+        let mut asm = Assembler { clouds, ..Default::default() };
         self.indexed(opts, |topic, t, data| {
             asm.add(topic, t, data).map_err(|w| ShardError::invalid(&self.path, w))
         })?;
@@ -538,8 +544,24 @@ struct Assembler {
     geometry: Option<Geometry>,
     steps: BTreeMap<u64, PartialStep>,
     outcome: Option<h2rpb::EpisodeOutcome>,
-    /// Poses and actions only: recorded clouds are not decoded, compact ones not re-rendered.
-    skip_clouds: bool,
+    /// Which steps' clouds to give.
+    clouds: CloudSteps,
+}
+
+/// Which steps of an episode a read gives clouds for.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CloudSteps {
+    /// Every step's.
+    #[default]
+    All,
+    /// Those of the steps up to the last the policy acted in (phase `Approach`), the clouds a
+    /// learner's samples use: a compact shard's later steps are not re-rendered and keep an
+    /// empty cloud (a full shard's are decoded as recorded). The earlier steps' clouds are
+    /// the ones [`CloudSteps::All`] gives, since an empty view only repeats earlier steps.
+    ThroughApproach,
+    /// None: recorded clouds are not decoded, compact ones not re-rendered, every step's cloud
+    /// is empty and [`Episode::clouds`] says [`CloudSource::Skipped`].
+    None,
 }
 
 fn decode<M: Message + Default>(topic: &str, data: &[u8]) -> std::result::Result<M, String> {
@@ -566,7 +588,7 @@ impl Assembler {
             }
             TOPIC_STATE => self.steps.entry(t).or_default().state = Some(decode(topic, data)?),
             TOPIC_ACTION => self.steps.entry(t).or_default().action = Some(decode(topic, data)?),
-            TOPIC_CLOUD if self.skip_clouds => {}
+            TOPIC_CLOUD if self.clouds == CloudSteps::None => {}
             TOPIC_CLOUD => {
                 let c: fx::PointCloud = decode(topic, data)?;
                 let cloud = encode::cloud_of(&c)
@@ -628,12 +650,18 @@ impl Assembler {
                 cloud,
             });
         }
-        let clouds = if self.skip_clouds {
+        let clouds = if self.clouds == CloudSteps::None {
             CloudSource::Skipped
         } else if recorded || steps.is_empty() {
             CloudSource::Recorded
         } else {
-            crate::render::render_clouds(&info, self.geometry.as_ref(), &mut steps)?;
+            let through = match self.clouds {
+                CloudSteps::ThroughApproach => {
+                    steps.iter().rposition(|s| s.phase == Phase::Approach).map_or(0, |i| i + 1)
+                }
+                _ => steps.len(),
+            };
+            crate::render::render_clouds(&info, self.geometry.as_ref(), &mut steps[..through])?;
             CloudSource::Rendered
         };
         Ok(Episode { info, clouds, geometry: self.geometry, steps, outcome })
