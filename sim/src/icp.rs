@@ -1,11 +1,11 @@
 //! Point-to-point ICP (Besl and McKay): the rigid motion that carries one cloud onto another,
-//! by nearest neighbours (a k-d tree from `kiddo`) and the closed-form Kabsch step (SVD). The
+//! by nearest neighbours (an exact search of a uniform grid) and the closed-form Kabsch step (SVD). The
 //! learned policy's flow features use it on the object's and the hand's points between steps.
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 use crate::math::Pose;
+use crate::nearest::Grid;
 
 #[derive(Clone, Debug)]
 pub struct IcpOptions {
@@ -35,23 +35,13 @@ pub struct IcpResult {
 
 /// A target cloud prepared for repeated registration.
 pub struct IcpTarget {
-    tree: ImmutableKdTree<f64, 3>,
-    points: Vec<[f64; 3]>,
+    grid: Grid,
 }
 
 impl IcpTarget {
-    /// `None` for an empty cloud.
+    /// `None` for an empty cloud, or one with a coordinate that is not finite.
     pub fn new(points: &[[f64; 3]]) -> Option<IcpTarget> {
-        if points.is_empty() {
-            return None;
-        }
-        let tree = ImmutableKdTree::new_from_slice(points).ok()?;
-        Some(IcpTarget { tree, points: points.to_vec() })
-    }
-
-    fn nearest(&self, p: &[f64; 3]) -> (f64, usize) {
-        let n = self.tree.query(p).nearest_one::<SquaredEuclidean<f64>>().execute();
-        (n.distance, n.item as usize)
+        Some(IcpTarget { grid: Grid::new(points)? })
     }
 
     /// Registers `source` onto this target starting from `initial`.
@@ -61,6 +51,8 @@ impl IcpTarget {
         let mut rmse = f64::INFINITY;
         let mut inliers = 0;
         let mut iterations = 0;
+        // Each source point's last nearest target point: its next is usually the same.
+        let mut hints = vec![None; source.len()];
         let mut src = Vec::with_capacity(source.len());
         let mut dst = Vec::with_capacity(source.len());
         for it in 0..opts.max_iterations {
@@ -68,12 +60,12 @@ impl IcpTarget {
             src.clear();
             dst.clear();
             let mut sq = 0.0;
-            for p in source {
+            for (p, hint) in source.iter().zip(&mut hints) {
                 let q = t * Point3::from(*p);
-                let (d2, j) = self.nearest(&[q.x, q.y, q.z]);
-                if d2 <= max_d2 {
+                if let Some((d2, j)) = self.grid.nearest_within(&[q.x, q.y, q.z], max_d2, *hint) {
+                    *hint = Some(j);
                     src.push(q);
-                    dst.push(Point3::from(self.points[j]));
+                    dst.push(Point3::from(*self.grid.point(j)));
                     sq += d2;
                 }
             }

@@ -13,6 +13,7 @@ pub mod icp;
 pub mod import;
 pub mod math;
 pub mod mesh;
+pub mod nearest;
 pub mod objects;
 pub mod observer;
 pub mod policy;
