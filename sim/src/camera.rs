@@ -173,7 +173,10 @@ impl Camera {
                 (k as u32, c.rect, c.shape.segment.a.z.min(c.shape.segment.b.z) - c.shape.radius)
             }),
         );
+        let c = &self.config;
         Some(Tracer {
+            ray_u: (all.u0..=all.u1).map(|u| (u as f64 + 0.5 - c.cx) / c.fx).collect(),
+            ray_v: (all.v0..=all.v1).map(|v| (v as f64 + 0.5 - c.cy) / c.fy).collect(),
             config: &self.config,
             mesh: view.object_mesh,
             origin_obj: geometry::point(&Point3::from(cam_to_obj.translation.vector)),
@@ -307,6 +310,9 @@ struct Tracer<'a> {
     capsules: Bins,
     /// The pixels that can hit anything.
     all: Rect,
+    /// The rays' directions (d.z = 1) by column and by row of `all`: d.x and d.y.
+    ray_u: Vec<f64>,
+    ray_v: Vec<f64>,
 }
 
 /// A hand capsule in the camera frame, with what rules out a ray cheaply.
@@ -398,11 +404,18 @@ fn edge_lines(p: [(f64, f64); 3]) -> [f32; 9] {
     let lines: [[f64; 3]; 3] = std::array::from_fn(|k| {
         let (a, b) = (p[k], p[(k + 1) % 3]);
         let (ex, ey) = (b.0 - a.0, b.1 - a.1);
-        let len = (ex * ex + ey * ey).sqrt();
-        let (nu, nv) = (-s * ey / len, s * ex / len);
+        let per_len = s / (ex * ex + ey * ey).sqrt();
+        let (nu, nv) = (-ey * per_len, ex * per_len);
         [nu, nv, -(nu * a.0 + nv * a.1)]
     });
     std::array::from_fn(|i| lines[i / 3][i % 3] as f32)
+}
+
+/// An integer that orders as `f32::total_cmp` orders the depths.
+fn depth_key(z: f32) -> u32 {
+    let b = z.to_bits();
+    // Negative floats reversed, then the sign bit flipped so that they come first.
+    (b ^ ((((b as i32) >> 31) as u32) >> 1)) ^ 0x8000_0000
 }
 
 /// Items with a pixel box and a least depth, binned by the tiles of `area` that their boxes
@@ -422,8 +435,8 @@ impl Bins {
         let tile = |u: i32, u0: i32| ((u - u0) >> TILE_SHIFT) as usize;
         let cols = tile(area.u1, area.u0) + 1;
         let rows = tile(area.v1, area.v0) + 1;
-        // Each box as its tile range, the nearest first.
-        let mut spans: Vec<(f32, u32, [usize; 4])> = boxes
+        // Each box as its tile range (items come in increasing order).
+        let spans: Vec<(f32, u32, [usize; 4])> = boxes
             .filter_map(|(i, r, z)| {
                 let (u0, u1, v0, v1) =
                     (r.u0.max(area.u0), r.u1.min(area.u1), r.v0.max(area.v0), r.v1.min(area.v1));
@@ -432,9 +445,13 @@ impl Bins {
                 })
             })
             .collect();
-        spans.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // The nearest first, ties by item: one integer per span sorts faster than the spans.
+        let mut order: Vec<u64> =
+            spans.iter().enumerate().map(|(k, s)| (u64::from(depth_key(s.0)) << 32) | k as u64).collect();
+        order.sort_unstable();
+        let spans: Vec<&(f32, u32, [usize; 4])> = order.iter().map(|&o| &spans[o as u32 as usize]).collect();
         let mut starts = vec![0u32; cols * rows + 1];
-        for (_, _, [c0, c1, r0, r1]) in &spans {
+        for (_, _, [c0, c1, r0, r1]) in spans.iter().copied() {
             for r in *r0..=*r1 {
                 for c in *c0..=*c1 {
                     starts[r * cols + c + 1] += 1;
@@ -446,7 +463,7 @@ impl Bins {
         }
         let mut fill: Vec<u32> = starts[..cols * rows].to_vec();
         let mut items = vec![(0u32, 0f32); starts[cols * rows] as usize];
-        for (z, i, [c0, c1, r0, r1]) in &spans {
+        for (z, i, [c0, c1, r0, r1]) in spans.iter().copied() {
             for r in *r0..=*r1 {
                 for c in *c0..=*c1 {
                     let t = r * cols + c;
@@ -485,7 +502,8 @@ impl Tracer<'_> {
             return None;
         }
         // Ray through the pixel centre; with d.z = 1 the hit parameter is the depth.
-        let d = Vector3::new((u as f64 + 0.5 - c.cx) / c.fx, (v as f64 + 0.5 - c.cy) / c.fy, 1.0);
+        let d =
+            Vector3::new(self.ray_u[(u - self.all.u0) as usize], self.ray_v[(v - self.all.v0) as usize], 1.0);
         let mut best = f32::INFINITY;
         let mut label = Label::Object;
         if triangles.is_none_or(|t| !t.is_empty()) {
