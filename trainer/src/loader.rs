@@ -37,6 +37,21 @@ pub struct Batch {
 }
 
 impl Batch {
+    /// An empty batch with room for `size` samples of a network configured as `cfg`.
+    pub fn with_capacity(cfg: &ModelConfig, size: usize) -> Batch {
+        let (s1, s2) = (&cfg.sa1, &cfg.sa2);
+        Batch {
+            size: 0,
+            sa1: Vec::with_capacity(size * s1.centres * s1.samples * (3 + cfg.features.channels())),
+            sa2_index: Vec::with_capacity(size * s2.centres * s2.samples),
+            sa2_offset: Vec::with_capacity(size * s2.centres * s2.samples * 3),
+            centres2: Vec::with_capacity(size * s2.centres * 3),
+            proprio: Vec::with_capacity(size * sample::PROPRIO),
+            actions: Vec::with_capacity(size * 6),
+            future: Vec::with_capacity(size * FUTURE * 6),
+        }
+    }
+
     pub fn push(
         &mut self,
         cfg: &ModelConfig,
@@ -100,7 +115,7 @@ impl BatchMaker {
     }
 
     pub fn make(&mut self, b: u64) -> Batch {
-        let mut out = Batch::default();
+        let mut out = Batch::with_capacity(&self.cfg, self.batch);
         for slot in 0..self.batch {
             let i = self.at(b * self.batch as u64 + slot as u64);
             let mut rng = h2r_sim::rng::stream("trainer-points", &[self.seed, b, slot as u64]);

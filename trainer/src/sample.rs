@@ -99,34 +99,84 @@ pub fn proprio_input(cfg: &ModelConfig, obs: &ObservationView) -> [f32; PROPRIO]
     if cfg.proprioception { proprioception(obs) } else { [0.0; PROPRIO] }
 }
 
-fn dist2(a: &[f32], b: &[f32]) -> f32 {
-    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+/// Positions as three coordinate arrays, so that the searches' distance loops vectorise.
+pub struct Positions {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
 }
 
-/// Farthest-point sampling of `k` of the positions (each `stride` floats, xyz first), from
-/// the first: PointNet++'s centre choice.
-pub fn farthest_points(data: &[f32], stride: usize, k: usize) -> Vec<usize> {
-    let n = data.len() / stride;
+impl Positions {
+    /// The positions of `data`, one every `stride` floats (xyz first).
+    pub fn of(data: &[f32], stride: usize) -> Positions {
+        let rows = data.chunks_exact(stride);
+        Positions {
+            x: rows.clone().map(|p| p[0]).collect(),
+            y: rows.clone().map(|p| p[1]).collect(),
+            z: rows.map(|p| p[2]).collect(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.x.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.x.is_empty()
+    }
+
+    fn at(&self, i: usize) -> [f32; 3] {
+        [self.x[i], self.y[i], self.z[i]]
+    }
+}
+
+/// Lanes of the distance loops: eight f32s fill an AVX register.
+const LANES: usize = 8;
+
+/// Squared distances from point `from + j` to `c`, for `j` in 0..LANES.
+#[inline(always)]
+fn dist2_lanes(p: &Positions, from: usize, c: [f32; 3]) -> [f32; LANES] {
+    let (x, y, z) = (&p.x[from..from + LANES], &p.y[from..from + LANES], &p.z[from..from + LANES]);
+    std::array::from_fn(|j| (x[j] - c[0]).powi(2) + (y[j] - c[1]).powi(2) + (z[j] - c[2]).powi(2))
+}
+
+fn dist2(p: &Positions, i: usize, c: [f32; 3]) -> f32 {
+    (p.x[i] - c[0]).powi(2) + (p.y[i] - c[1]).powi(2) + (p.z[i] - c[2]).powi(2)
+}
+
+/// Farthest-point sampling of `k` of the positions, from the first: PointNet++'s centre
+/// choice (each next centre the first point farthest from those chosen).
+pub fn farthest_points(p: &Positions, k: usize) -> Vec<usize> {
+    let n = p.len();
     if n == 0 {
         return Vec::new();
     }
     let mut chosen = Vec::with_capacity(k);
     let mut best = vec![f32::INFINITY; n];
     let mut current = 0;
+    let whole = n - n % LANES;
     for _ in 0..k.min(n) {
         chosen.push(current);
-        let c = &data[current * stride..current * stride + 3];
-        let mut far = (0, -1.0f32);
-        for (i, b) in best.iter_mut().enumerate() {
-            let d = dist2(&data[i * stride..i * stride + 3], c);
+        let c = p.at(current);
+        // Each point's distance to the nearest centre, and the largest of them.
+        let mut top = [-1.0f32; LANES];
+        for from in (0..whole).step_by(LANES) {
+            let d = dist2_lanes(p, from, c);
+            let b = &mut best[from..from + LANES];
+            for j in 0..LANES {
+                b[j] = if d[j] < b[j] { d[j] } else { b[j] };
+                top[j] = if b[j] > top[j] { b[j] } else { top[j] };
+            }
+        }
+        let mut far = top.into_iter().fold(-1.0f32, |a, b| if b > a { b } else { a });
+        for (i, b) in best.iter_mut().enumerate().skip(whole) {
+            let d = dist2(p, i, c);
             if d < *b {
                 *b = d;
             }
-            if *b > far.1 {
-                far = (i, *b);
-            }
+            far = if *b > far { *b } else { far };
         }
-        current = far.0;
+        current = best.iter().position(|&b| b == far).unwrap_or(0);
     }
     // Fewer points than centres: repeat (the pooled features are the same either way).
     while chosen.len() < k {
@@ -137,18 +187,29 @@ pub fn farthest_points(data: &[f32], stride: usize, k: usize) -> Vec<usize> {
 
 /// Ball query: for each centre, the first `k` points within `radius` in order, padded with the
 /// first one found (the centre itself is always within).
-pub fn ball_query(data: &[f32], stride: usize, centres: &[usize], radius: f32, k: usize) -> Vec<usize> {
-    let n = data.len() / stride;
+pub fn ball_query(p: &Positions, centres: &[usize], radius: f32, k: usize) -> Vec<usize> {
+    let n = p.len();
+    let whole = n - n % LANES;
     let r2 = radius * radius;
     let mut out = Vec::with_capacity(centres.len() * k);
     for &c in centres {
-        let cp = &data[c * stride..c * stride + 3];
+        let cp = p.at(c);
         let start = out.len();
-        for i in 0..n {
+        let mut from = 0;
+        while from < whole && out.len() - start < k {
+            let d = dist2_lanes(p, from, cp);
+            let mut within = d.iter().enumerate().fold(0u32, |m, (j, &dj)| m | (u32::from(dj <= r2) << j));
+            while within != 0 && out.len() - start < k {
+                out.push(from + within.trailing_zeros() as usize);
+                within &= within - 1;
+            }
+            from += LANES;
+        }
+        for i in whole..n {
             if out.len() - start == k {
                 break;
             }
-            if dist2(&data[i * stride..i * stride + 3], cp) <= r2 {
+            if dist2(p, i, cp) <= r2 {
                 out.push(i);
             }
         }
@@ -163,9 +224,9 @@ pub fn group(cfg: &ModelConfig, features: &[f32]) -> Grouped {
     let c = cfg.features.channels();
     let (s1, s2) = (&cfg.sa1, &cfg.sa2);
     // The positions alone, packed: the searches below touch them many times.
-    let xyz: Vec<f32> = features.chunks_exact(c).flat_map(|p| [p[0], p[1], p[2]]).collect();
-    let centres1 = farthest_points(&xyz, 3, s1.centres);
-    let members = ball_query(&xyz, 3, &centres1, s1.radius, s1.samples);
+    let xyz = Positions::of(features, c);
+    let centres1 = farthest_points(&xyz, s1.centres);
+    let members = ball_query(&xyz, &centres1, s1.radius, s1.samples);
     let mut sa1 = Vec::with_capacity(s1.centres * s1.samples * (3 + c));
     for (g, &centre) in centres1.iter().enumerate() {
         let cp = &features[centre * c..centre * c + 3];
@@ -176,8 +237,9 @@ pub fn group(cfg: &ModelConfig, features: &[f32]) -> Grouped {
         }
     }
     let xyz1: Vec<f32> = centres1.iter().flat_map(|&i| features[i * c..i * c + 3].iter().copied()).collect();
-    let centres2 = farthest_points(&xyz1, 3, s2.centres);
-    let members2 = ball_query(&xyz1, 3, &centres2, s2.radius, s2.samples);
+    let level1 = Positions::of(&xyz1, 3);
+    let centres2 = farthest_points(&level1, s2.centres);
+    let members2 = ball_query(&level1, &centres2, s2.radius, s2.samples);
     let mut sa2_offset = Vec::with_capacity(members2.len() * 3);
     for (g, &centre) in centres2.iter().enumerate() {
         let cp = &xyz1[centre * 3..centre * 3 + 3];
@@ -203,12 +265,67 @@ mod tests {
     fn farthest_points_spread_out_and_ball_query_stays_within_the_radius() {
         // Points on a line at 0, 0.01, ..., 0.99 (stride 4: xyz + one feature).
         let data: Vec<f32> = (0..100).flat_map(|i| [i as f32 * 0.01, 0.0, 0.0, 7.0]).collect();
-        let c = farthest_points(&data, 4, 3);
+        let p = Positions::of(&data, 4);
+        let c = farthest_points(&p, 3);
         assert_eq!(c, vec![0, 99, 49]);
-        let b = ball_query(&data, 4, &c, 0.025, 4);
+        let b = ball_query(&p, &c, 0.025, 4);
         assert_eq!(&b[..4], &[0, 1, 2, 0]); // three within 2.5 cm of 0, padded with the first
         assert_eq!(&b[4..8], &[97, 98, 99, 97]);
         assert_eq!(&b[8..12], &[47, 48, 49, 50]);
+    }
+
+    /// The searches as plain loops over packed xyz rows: what the lane-wise ones must match.
+    fn plain_farthest(xyz: &[[f32; 3]], k: usize) -> Vec<usize> {
+        let d2 = |a: &[f32; 3], b: &[f32; 3]| {
+            (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+        };
+        let mut best = vec![f32::INFINITY; xyz.len()];
+        let (mut chosen, mut current) = (Vec::new(), 0);
+        for _ in 0..k.min(xyz.len()) {
+            chosen.push(current);
+            let mut far = (0, -1.0f32);
+            for (i, b) in best.iter_mut().enumerate() {
+                *b = b.min(d2(&xyz[i], &xyz[current]));
+                if *b > far.1 {
+                    far = (i, *b);
+                }
+            }
+            current = far.0;
+        }
+        chosen
+    }
+
+    fn plain_ball(xyz: &[[f32; 3]], centres: &[usize], r: f32, k: usize) -> Vec<Vec<usize>> {
+        let d2 = |a: &[f32; 3], b: &[f32; 3]| {
+            (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)
+        };
+        centres
+            .iter()
+            .map(|&c| (0..xyz.len()).filter(|&i| d2(&xyz[i], &xyz[c]) <= r * r).take(k).collect())
+            .collect()
+    }
+
+    #[test]
+    fn the_lane_wise_searches_pick_what_plain_loops_pick() {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for n in [1, 7, 8, 9, 100, 511, 512, 1024] {
+            // Clustered points with exact repeats, as resampled clouds have.
+            let mut xyz: Vec<[f32; 3]> =
+                (0..n).map(|_| std::array::from_fn(|_| r.random_range(-0.05..0.05))).collect();
+            for i in (0..n).step_by(5) {
+                xyz[i] = xyz[i / 2];
+            }
+            let p = Positions::of(xyz.as_flattened(), 3);
+            let k = 32.min(n);
+            let centres = farthest_points(&p, k);
+            assert_eq!(centres, plain_farthest(&xyz, k), "{n} points");
+            let members = ball_query(&p, &centres, 0.02, 16);
+            for (g, want) in plain_ball(&xyz, &centres, 0.02, 16).iter().enumerate() {
+                let got = &members[g * 16..(g + 1) * 16];
+                assert_eq!(&got[..want.len()], &want[..], "{n} points, centre {g}");
+                assert!(got[want.len()..].iter().all(|&i| i == want[0]), "padded with the first");
+            }
+        }
     }
 
     #[test]
