@@ -101,19 +101,27 @@ fn between(x: f64, next: Option<f64>, h: f64) -> f64 {
 /// [`QUANTILES`] of `v` (reordered in place), by selection.
 fn quantiles<K: Key>(v: &mut [K]) -> [f64; 5] {
     let n = v.len();
-    let mut out = [0.0; 5];
-    // Every value from the previous quantile's rank on is at least as large as it, so each
-    // selection needs only that part.
-    let mut from = 0;
-    for (k, &(q, _)) in QUANTILES.iter().enumerate() {
-        let h = (n - 1) as f64 * q;
-        let lo = h as usize;
-        let (_, &mut x, right) = v[from..].select_nth_unstable(lo - from);
-        let next = (h > lo as f64).then(|| right.iter().copied().min()).flatten();
-        out[k] = between(x.value(), next.map(Key::value), h);
-        from = lo;
-    }
-    out
+    let h = QUANTILES.map(|(q, _)| (n - 1) as f64 * q);
+    let ranks = h.map(|h| h as usize);
+    place(v, &ranks, 0);
+    std::array::from_fn(|k| {
+        let lo = ranks[k];
+        // The next value lies between this rank and the next placed one (or the end).
+        let upto = ranks.iter().copied().find(|&r| r > lo).unwrap_or(n - 1);
+        let next = (h[k] > lo as f64).then(|| v[lo + 1..=upto].iter().copied().min()).flatten();
+        between(v[lo].value(), next.map(Key::value), h[k])
+    })
+}
+
+/// Puts the values of the increasing `ranks` at their places in `v` (which starts at rank
+/// `base`), the middle rank first, so that each further selection needs only the part between
+/// two placed ranks.
+fn place<K: Ord>(v: &mut [K], ranks: &[usize], base: usize) {
+    let Some(&r) = ranks.get(ranks.len() / 2) else { return };
+    v.select_nth_unstable(r - base);
+    let (left, right) = v.split_at_mut(r - base);
+    place(left, &ranks[..ranks.partition_point(|&x| x < r)], base);
+    place(&mut right[1..], &ranks[ranks.partition_point(|&x| x <= r)..], r + 1);
 }
 
 /// [`QUANTILES`] of integers spanning few values (labels, indices), counted.
@@ -391,7 +399,7 @@ mod tests {
     /// (negative ones too), integers counted (a small range) and integers selected (a wide one).
     #[test]
     fn quantiles_interpolate_between_ranks_as_numpy_does() {
-        for n in 1..60usize {
+        for n in (1..60usize).chain([200, 1001]) {
             let v: Vec<f64> = (0..n).map(|i| ((i * 7919) % 13) as f64 - 6.5 * (i % 3) as f64).collect();
             let mut sorted = v.clone();
             sorted.sort_by(f64::total_cmp);
