@@ -1,6 +1,7 @@
 //! Point-to-point ICP (Besl and McKay): the rigid motion that carries one cloud onto another,
-//! by nearest neighbours (an exact search of a uniform grid) and the closed-form Kabsch step (SVD). The
-//! learned policy's flow features use it on the object's and the hand's points between steps.
+//! by nearest neighbours (an exact search of a uniform grid, `nearest`) and the closed-form
+//! Kabsch step (SVD). The learned policy's flow features use it on the object's and the hand's
+//! points between steps.
 
 use nalgebra::{Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
