@@ -180,7 +180,6 @@ pub fn grasp_set(object: &Object) -> GraspSet {
 pub fn grasp_set_with(object: &Object, params: &GraspParams) -> GraspSet {
     let s = Sampler::new(object);
     let mut r = rng::stream("grasps", &[object.index]);
-    let cone = params.mu.atan();
     let mut grasps: Vec<Grasp> = Vec::new();
     let mut samples = 0;
     for round in 0..2 {
@@ -189,13 +188,62 @@ pub fn grasp_set_with(object: &Object, params: &GraspParams) -> GraspSet {
             _ if grasps.len() < params.few => params.deep_depth,
             _ => break,
         };
+        samples += s.sample(params, depth, params.target, &mut r, &mut grasps, |_| true);
+    }
+    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
+    GraspSet { object_index: object.index, grasps, samples }
+}
+
+/// Grasps of `object` beyond `known` (its set's grasps that already clear the hand) whose
+/// open gripper stays `margin` clear of the human hand's `hand` capsules (object frame), until
+/// `wanted` clear ones are known: for a hand wrapped round a small object, where few of the
+/// set's grasps clear it. Drawn from the stream of `key` (deterministic), at the set's depth
+/// and then at the fingertips' (`deep_depth`: the palm further back, off the hand's fingers),
+/// best first.
+pub fn grasps_clear_of(
+    object: &Object,
+    params: &GraspParams,
+    hand: &[HandCapsule],
+    margin: f64,
+    known: &[Grasp],
+    wanted: usize,
+    key: &[u64],
+) -> Vec<Grasp> {
+    let s = Sampler::new(object);
+    let caps = inflated(hand, margin);
+    let mut r = rng::stream("grasps-clear-of-hand", key);
+    let mut grasps = known.to_vec();
+    for depth in [params.depth, params.deep_depth] {
+        if grasps.len() >= wanted {
+            break;
+        }
+        s.sample(params, depth, wanted, &mut r, &mut grasps, |pose| !touches(&s.gripper, pose, &caps));
+    }
+    let mut extra = grasps.split_off(known.len());
+    extra.sort_by(|a, b| b.score.total_cmp(&a.score));
+    extra
+}
+
+impl Sampler<'_> {
+    /// Draws up to `max_samples` antipodal grasps with the contacts `depth` along the hand's z,
+    /// appending to `grasps` those that `keep` accepts and that differ from every grasp there,
+    /// until it holds `target`. Returns the samples drawn.
+    fn sample<R: Rng>(
+        &self,
+        params: &GraspParams,
+        depth: (f64, f64),
+        target: usize,
+        r: &mut R,
+        grasps: &mut Vec<Grasp>,
+        keep: impl Fn(&Pose) -> bool,
+    ) -> usize {
+        let cone = params.mu.atan();
         let mut drawn = 0;
-        while drawn < params.max_samples && grasps.len() < params.target {
+        while drawn < params.max_samples && grasps.len() < target {
             drawn += 1;
-            samples += 1;
-            let (p1, n1) = s.surface_point(&mut r);
+            let (p1, n1) = self.surface_point(r);
             let d = -n1;
-            let Some((width, p2, n2)) = s.through(&p1, &d) else { continue };
+            let Some((width, p2, n2)) = self.through(&p1, &d) else { continue };
             if !(0.003..=MAX_WIDTH).contains(&width) {
                 continue;
             }
@@ -214,23 +262,22 @@ pub fn grasp_set_with(object: &Object, params: &GraspParams) -> GraspSet {
             let pose = Pose::from_parts(Translation3::from(centre.coords - z * depth), rot);
             // The open gripper must miss the object, with a margin in front of the palm: a palm
             // resting on the surface pushes the object as the fingers close.
-            if s.collides(&pose) || s.collides(&(pose * Pose::translation(0.0, 0.0, PALM_CLEARANCE))) {
+            if self.collides(&pose) || self.collides(&(pose * Pose::translation(0.0, 0.0, PALM_CLEARANCE))) {
                 continue;
             }
-            if grasps.iter().any(|g| same_grasp(&g.pose, &pose, params.distinct)) {
+            if !keep(&pose) || grasps.iter().any(|g| same_grasp(&g.pose, &pose, params.distinct)) {
                 continue;
             }
             let x = rot * Vector3::x();
-            let area = s.contact_area(&p1, &d, width, &x, &z);
+            let area = self.contact_area(&p1, &d, width, &x, &z);
             let align_score = ((align - cone.cos()) / (1.0 - cone.cos())).clamp(0.0, 1.0);
             let com = (centre.coords - y * y.dot(&centre.coords)).norm();
             let com_score = (1.0 - com / 0.05).clamp(0.0, 1.0);
             let score = 0.5 * align_score + 0.3 * area + 0.2 * com_score;
             grasps.push(Grasp { pose, width, score, contacts: [p1, p2] });
         }
+        drawn
     }
-    grasps.sort_by(|a, b| b.score.total_cmp(&a.score));
-    GraspSet { object_index: object.index, grasps, samples }
 }
 
 /// Two grasps are the same if their positions and orientations are close, counting the

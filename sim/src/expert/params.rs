@@ -39,6 +39,11 @@ pub struct ExpertParams {
     /// Weight of approaching from the goal's side in the grasp order. Default 0.1 (0: distance
     /// only).
     pub retreat_preference: f64,
+    /// Where fewer of the object's grasps than this clear the human hand (by `hand_margin`),
+    /// more are sampled for the scene until this many do, or 10,000 samples at each of two
+    /// depths are spent: a hand wrapped round a small object leaves few of its 150 grasps
+    /// clear. Default 10 (0: the object's set only).
+    pub min_clear_grasps: usize,
     /// Grasps whose closing line passes farther than this from the object's centre of mass are
     /// left out (they join only as a reserve), metres. Default 0.02. Larger admits grasps that
     /// let heavy objects turn.
@@ -146,6 +151,7 @@ impl Default for ExpertParams {
             grasp_tolerance: (0.006, 0.1),
             retreat_preference: 0.1,
             max_com_distance: 0.02,
+            min_clear_grasps: 10,
             retreat_check: 0.2,
             retreat_margin: 0.0,
             keep_away: 0.1,

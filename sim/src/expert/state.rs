@@ -39,21 +39,37 @@ pub(super) struct GraspPool {
 }
 
 impl GraspPool {
-    /// Grasps clear of the hand (with `hand_margin` if any are, else touching-clear), of
-    /// those the better half by quality, and of those the ones whose closing line passes
+    /// Grasps clear of the hand (with `hand_margin` if any are, else touching-clear; where
+    /// fewer than `min_clear_grasps` of the object's set are, the ones sampled for this
+    /// scene's hand after them), of those the better half by quality, and of those the ones whose closing line passes
     /// within `max_com_distance` of the centre of mass (at least the ten nearest): a grasp far
     /// from the centre of mass of a long object twists out of the fingers.
     pub fn for_scene(scene: &Scene, params: &ExpertParams) -> GraspPool {
-        let grasps = &scene.grasps;
         let hand = scene.hand.capsules_in_object();
-        let mut clear = grasps.clear_of_hand(&hand, params.hand_margin);
+        let mut grasps = scene.grasps.grasps.clone();
+        let set = &scene.grasps;
+        let mut clear = set.clear_of_hand(&hand, params.hand_margin);
+        if clear.len() < params.min_clear_grasps {
+            let known: Vec<grasps::Grasp> = clear.iter().map(|&i| grasps[i].clone()).collect();
+            let extra = grasps::grasps_clear_of(
+                &scene.object,
+                &grasps::GraspParams::default(),
+                &hand,
+                params.hand_margin,
+                &known,
+                params.min_clear_grasps,
+                &[scene.index.scene_id],
+            );
+            clear.extend(grasps.len()..grasps.len() + extra.len());
+            grasps.extend(extra);
+        }
         if clear.is_empty() {
-            clear = grasps.clear_of_hand(&hand, 0.0);
+            clear = set.clear_of_hand(&hand, 0.0);
         }
         let all_clear = clear.clone();
         let keep = clear.len().div_ceil(2).max(clear.len().min(10));
         clear.truncate(keep);
-        let com = |i: &usize| grasps.grasps[*i].com_distance();
+        let com = |i: &usize| grasps[*i].com_distance();
         let near: Vec<usize> = clear.iter().copied().filter(|i| com(i) <= params.max_com_distance).collect();
         let chosen = if near.len() >= 10 {
             near
@@ -67,7 +83,7 @@ impl GraspPool {
             UnitQuaternion::from_axis_angle(&nalgebra::Vector3::z_axis(), std::f64::consts::PI),
         );
         let both_ways = |i: &usize| {
-            let g = &grasps.grasps[*i];
+            let g = &grasps[*i];
             let closed = Arc::new(robot::gripper_compound((g.width / 2.0).min(FINGER_MAX)));
             [Candidate { pose: g.pose, closed: closed.clone() }, Candidate { pose: g.pose * flip, closed }]
         };

@@ -1076,3 +1076,39 @@ fn a_timed_destination_plan_ends_no_sooner_than_the_motion() {
     assert!(delayed[..left - 3].iter().all(|w| w[..7] == a), "held at the start, then at L");
     assert!(delayed[left - 3][..7] != a);
 }
+
+#[test]
+fn where_the_hand_leaves_few_grasps_clear_more_are_sampled_clear_of_it() {
+    let preset = Preset::by_name("t0").unwrap();
+    // A hand wrapped round the object: one of its set's 150 grasps clears the hand.
+    let scene = synthesize(&preset, 13140, &ObjectSource::Procedural).unwrap();
+    let hand = scene.hand.capsules_in_object();
+    let params = ExpertParams::default();
+    assert_eq!(scene.grasps.clear_of_hand(&hand, params.hand_margin).len(), 1);
+    let pool = GraspPool::for_scene(&scene, &params);
+    // Each grasp in both orientations.
+    assert!(pool.candidates.len() >= 2 * params.min_clear_grasps, "{}", pool.candidates.len());
+    let open = robot::gripper_compound(FINGER_MAX);
+    let caps = crate::grasps::inflated(&hand, params.hand_margin);
+    assert!(pool.candidates.iter().all(|c| !crate::grasps::touches(&open, &c.pose, &caps)));
+    // The same scene gives the same grasps.
+    let again = GraspPool::for_scene(&scene, &params);
+    let poses = |p: &GraspPool| p.candidates.iter().map(|c| c.pose.to_homogeneous()).collect::<Vec<_>>();
+    assert_eq!(poses(&pool), poses(&again));
+    // Without the sampling, that one grasp is all there is to aim at.
+    let off = GraspPool::for_scene(&scene, &ExpertParams { min_clear_grasps: 0, ..Default::default() });
+    assert_eq!(off.candidates.len(), 2);
+    assert!(off.reserve.is_empty());
+}
+
+#[test]
+fn a_scene_whose_hand_leaves_enough_grasps_clear_keeps_the_objects_set() {
+    let (scene, e) = expert_on_a_scene();
+    let params = ExpertParams::default();
+    let clear = scene.grasps.clear_of_hand(&scene.hand.capsules_in_object(), params.hand_margin);
+    assert!(clear.len() >= params.min_clear_grasps);
+    let off = GraspPool::for_scene(&scene, &ExpertParams { min_clear_grasps: 0, ..Default::default() });
+    let poses = |c: &[Candidate]| c.iter().map(|c| c.pose.to_homogeneous()).collect::<Vec<_>>();
+    assert_eq!(poses(&e.grasps.candidates), poses(&off.candidates));
+    assert_eq!(poses(&e.grasps.reserve), poses(&off.reserve));
+}
