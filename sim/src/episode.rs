@@ -140,6 +140,8 @@ pub fn run_episode(scene: Arc<Scene>, policy: &mut dyn Policy, opts: &EpisodeOpt
                     human_stopped: world.playback.stopped_at().is_some(),
                     base: *world.base(),
                     goal: cfg.goal,
+                    goal_radius: cfg.goal_radius,
+                    retreat_step: cfg.retreat_step,
                 });
                 let obs = Observation {
                     time: world.time(),

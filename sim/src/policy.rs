@@ -43,6 +43,10 @@ pub struct Privileged<'a> {
     pub base: Pose,
     /// Where the standard retreat takes the object.
     pub goal: nalgebra::Point3<f64>,
+    /// How near `goal` the hand must come for success, and the standard retreat's step
+    /// towards it per action (metres).
+    pub goal_radius: f64,
+    pub retreat_step: f64,
 }
 
 /// How the arm should move this step.

@@ -117,6 +117,8 @@ fn opening_the_gripper_after_release_drops_the_object() {
                 human_stopped: true,
                 base: *world.base(),
                 goal: cfg.goal,
+                goal_radius: cfg.goal_radius,
+                retreat_step: cfg.retreat_step,
             }),
         };
         let a = policy.act(&obs);

@@ -198,10 +198,7 @@ impl Expert {
                 Planned::Failed
             };
         }
-        // Start from the goal nearest in joint space: the arm's travel is what takes time, and
-        // the task-space order above does not see it (a wrist turned the other way is close
-        // in task space and far in joint space).
-        goals.sort_by(|a, b| robot::joint_distance(q, &a.0).total_cmp(&robot::joint_distance(q, &b.0)));
+        self.order_goals(q, p, target, &mut goals);
         let configs: Vec<Joints> = goals.iter().map(|g| g.0).collect();
         let obstacles = self.timed_obstacles(q, &configs[0], p, target);
         let r = optimise_among(q, &configs, 0, &obstacles, &self.params.chomp);
@@ -216,6 +213,26 @@ impl Expert {
         }
         self.set_plan(&path, grasp, p);
         Planned::Optimised
+    }
+
+    /// Sorts IK goals (configuration, candidate, stand-off) by the action steps they take:
+    /// the travel from `q` at L (a wrist turned the other way is close in task space and far
+    /// in joint space) plus the standard retreat's from the grasp, with the object at
+    /// `target`, to within the goal radius (3 cm a step, about the arm's pace at L). The
+    /// optimiser starts from the first.
+    pub(super) fn order_goals(
+        &self,
+        q: &Joints,
+        p: &Privileged,
+        target: &Pose,
+        goals: &mut [(Joints, usize, f64)],
+    ) {
+        let steps = |g: &(Joints, usize, f64)| {
+            let at = target * self.grasps.candidates[g.1].pose;
+            let retreat = ((at.translation.vector - p.goal.coords).norm() - p.goal_radius).max(0.0);
+            robot::joint_distance(q, &g.0) / self.params.step_length + retreat / p.retreat_step
+        };
+        goals.sort_by(|a, b| steps(a).total_cmp(&steps(b)));
     }
 
     /// A goal for candidate `i` with the object at `target`: the IK of its stand-off `back`

@@ -94,6 +94,8 @@ fn privileged(scene: &Scene, tau: f64, stopped: bool) -> Privileged<'_> {
         human_stopped: stopped,
         base: Pose::identity(),
         goal: Point3::new(0.61, -0.2, 1.25),
+        goal_radius: 0.15,
+        retreat_step: 0.03,
     }
 }
 
@@ -1111,4 +1113,32 @@ fn a_scene_whose_hand_leaves_enough_grasps_clear_keeps_the_objects_set() {
     let poses = |c: &[Candidate]| c.iter().map(|c| c.pose.to_homogeneous()).collect::<Vec<_>>();
     assert_eq!(poses(&e.grasps.candidates), poses(&off.candidates));
     assert_eq!(poses(&e.grasps.reserve), poses(&off.reserve));
+}
+
+#[test]
+fn goals_are_ordered_by_the_travel_and_the_retreat_they_take() {
+    let (scene, mut e) = expert_on_a_scene();
+    let p = privileged(&scene, 0.0, true);
+    // The object at the retreat's goal; candidate 0 puts the hand 0.45 m off it (10 retreat
+    // steps beyond the 0.15 radius), candidate 1 on it (none).
+    let target = Pose::translation(p.goal.x, p.goal.y, p.goal.z);
+    let closed = Arc::new(robot::gripper_compound(0.01));
+    e.grasps.candidates = vec![
+        Candidate { pose: Pose::translation(0.0, 0.45, 0.0), closed: closed.clone() },
+        Candidate { pose: Pose::identity(), closed },
+    ];
+    let q = READY;
+    let moved = |steps: f64| {
+        let mut g = q;
+        g[0] += steps * e.params.step_length;
+        g
+    };
+    // Two steps of travel and ten of retreat come after five of travel and none of retreat.
+    let mut goals = vec![(moved(2.0), 0, 0.08), (moved(5.0), 1, 0.08)];
+    e.order_goals(&q, &p, &target, &mut goals);
+    assert_eq!(goals.iter().map(|g| g.1).collect::<Vec<_>>(), vec![1, 0]);
+    // Against thirteen steps of travel, two and ten are fewer.
+    let mut goals = vec![(moved(2.0), 0, 0.08), (moved(13.0), 1, 0.08)];
+    e.order_goals(&q, &p, &target, &mut goals);
+    assert_eq!(goals.iter().map(|g| g.1).collect::<Vec<_>>(), vec![0, 1]);
 }
