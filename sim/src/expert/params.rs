@@ -43,6 +43,7 @@ pub struct ExpertParams {
     /// more are sampled for the scene until this many do, or 10,000 samples at each of two
     /// depths are spent: a hand wrapped round a small object leaves few of its 150 grasps
     /// clear. Default 10 (0: the object's set only).
+    #[serde(default = "ten")]
     pub min_clear_grasps: usize,
     /// Grasps whose closing line passes farther than this from the object's centre of mass are
     /// left out (they join only as a reserve), metres. Default 0.02. Larger admits grasps that
@@ -224,6 +225,10 @@ pub struct Ablations {
 
 fn yes() -> bool {
     true
+}
+
+fn ten() -> usize {
+    10
 }
 
 impl Default for Ablations {

@@ -1142,3 +1142,11 @@ fn goals_are_ordered_by_the_travel_and_the_retreat_they_take() {
     e.order_goals(&q, &p, &target, &mut goals);
     assert_eq!(goals.iter().map(|g| g.1).collect::<Vec<_>>(), vec![0, 1]);
 }
+
+#[test]
+fn parameters_written_before_the_clear_grasp_sampling_read_with_it_on() {
+    let mut old = serde_json::to_value(ExpertParams::default()).unwrap();
+    old.as_object_mut().unwrap().remove("min_clear_grasps");
+    let read: ExpertParams = serde_json::from_value(old).unwrap();
+    assert_eq!(read.min_clear_grasps, ExpertParams::default().min_clear_grasps);
+}
