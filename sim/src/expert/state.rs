@@ -2,6 +2,7 @@
 //! and the hand's shapes (fixed for an episode, built by `reset`), the plan it follows (changed
 //! by every plan), and what it reports (diagnostics).
 
+use std::borrow::Cow;
 use std::sync::Arc;
 
 use nalgebra::{Translation3, UnitQuaternion};
@@ -41,13 +42,15 @@ pub(super) struct GraspPool {
 impl GraspPool {
     /// Grasps clear of the hand (with `hand_margin` if any are, else touching-clear; where
     /// fewer than `min_clear_grasps` of the object's set are, the ones sampled for this
-    /// scene's hand after them), of those the better half by quality, and of those the ones whose closing line passes
-    /// within `max_com_distance` of the centre of mass (at least the ten nearest): a grasp far
-    /// from the centre of mass of a long object twists out of the fingers.
+    /// scene's hand after them), of those the better half by quality, and of those the ones
+    /// whose closing line passes within `max_com_distance` of the centre of mass (at least the
+    /// ten nearest): a grasp far from the centre of mass of a long object twists out of the
+    /// fingers.
     pub fn for_scene(scene: &Scene, params: &ExpertParams) -> GraspPool {
         let hand = scene.hand.capsules_in_object();
-        let mut grasps = scene.grasps.grasps.clone();
         let set = &scene.grasps;
+        // (Copied only where grasps are sampled: most scenes use the object's set as it is.)
+        let mut grasps: Cow<[grasps::Grasp]> = Cow::Borrowed(&set.grasps);
         let mut clear = set.clear_of_hand(&hand, params.hand_margin);
         if clear.len() < params.min_clear_grasps {
             let known: Vec<grasps::Grasp> = clear.iter().map(|&i| grasps[i].clone()).collect();
@@ -61,7 +64,7 @@ impl GraspPool {
                 &[scene.index.scene_id],
             );
             clear.extend(grasps.len()..grasps.len() + extra.len());
-            grasps.extend(extra);
+            grasps.to_mut().extend(extra);
         }
         if clear.is_empty() {
             clear = set.clear_of_hand(&hand, 0.0);
