@@ -28,6 +28,15 @@ pub struct SimConfig {
     /// turn out of the grip.
     #[serde(default = "pad_torsion")]
     pub finger_torsion: f64,
+    /// The pads' friction coefficient against the object's slide along them: each finger
+    /// holding the object resists the slide with at most this times `finger_force` newtons
+    /// along each of the pad's two directions (see `world::twist`). Default 0.5, the least of
+    /// the objects' own coefficients (0.5-1.0): at 20 N a finger it holds 2 kg. 0 leaves only
+    /// rapier's contacts, through which a held object creeps towards the fingertips under a
+    /// steady load, and objects of 0.6 kg or more slide out; it is also what a configuration
+    /// written before this setting existed reads as, so its episodes run as they did.
+    #[serde(default)]
+    pub finger_slip_friction: f64,
     /// How long a release or success condition must hold, seconds. Default 0.1 (HandoverSim's).
     pub hold_time: f64,
     /// GenH2R's release on drift: the object this far from its scripted pose is let go,
@@ -57,6 +66,7 @@ impl Default for SimConfig {
             finger_force: 20.0,
             finger_pads: true,
             finger_torsion: pad_torsion(),
+            finger_slip_friction: pad_slip_friction(),
             hold_time: 0.1,
             drift_release: 0.03,
             goal: Point3::new(0.61, -0.20, 1.25),
@@ -76,6 +86,10 @@ fn pads_on() -> bool {
 /// the grip's mu of about 1.4 make 0.0047 m. MuJoCo's default torsional friction is 0.005.
 fn pad_torsion() -> f64 {
     0.005
+}
+
+fn pad_slip_friction() -> f64 {
+    0.5
 }
 
 impl SimConfig {
@@ -121,5 +135,23 @@ impl Default for CameraConfig {
             far: 2.0,
             points: 1024,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_configuration_written_before_the_slip_friction_reads_without_it() {
+        let on = SimConfig::default();
+        assert!(on.finger_slip_friction > 0.0);
+        let mut json = serde_json::to_value(&on).unwrap();
+        json.as_object_mut().unwrap().remove("finger_slip_friction");
+        let old: SimConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(old.finger_slip_friction, 0.0);
+        assert_eq!(SimConfig { finger_slip_friction: on.finger_slip_friction, ..old }, on);
+        let back: SimConfig = serde_json::from_str(&serde_json::to_string(&on).unwrap()).unwrap();
+        assert_eq!(back, on);
     }
 }

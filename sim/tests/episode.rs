@@ -283,8 +283,13 @@ fn the_pads_hold_what_bare_fingers_let_turn_out() {
         let scene = static_scene(object, IN_FRONT);
         let mut held = [false; 2];
         for (k, pads) in [false, true].into_iter().enumerate() {
-            // (Without the pads' torsional friction: these are the contacts' own hold.)
-            let config = SimConfig { finger_pads: pads, finger_torsion: 0.0, ..Default::default() };
+            // (Without the pads' torsional and slip friction: these are the contacts' own hold.)
+            let config = SimConfig {
+                finger_pads: pads,
+                finger_torsion: 0.0,
+                finger_slip_friction: 0.0,
+                ..Default::default()
+            };
             let options = EpisodeOptions { record: false, config };
             let r = run_episode(scene.clone(), &mut ScriptedGrasp::off_centre(), &options);
             held[k] = r.outcome.status == Status::Success;
@@ -339,7 +344,9 @@ fn the_pads_torsional_friction_holds_an_object_that_their_contacts_let_turn() {
         let scene = static_scene(object, IN_FRONT);
         let mut turns = [0.0; 2];
         for (k, torsion) in [0.0, SimConfig::default().finger_torsion].into_iter().enumerate() {
-            let config = SimConfig { finger_torsion: torsion, ..Default::default() };
+            // (Without the slip friction, whose joint would also resist the turn.)
+            let config =
+                SimConfig { finger_torsion: torsion, finger_slip_friction: 0.0, ..Default::default() };
             let r = run_episode(
                 scene.clone(),
                 &mut ScriptedGrasp::off_centre(),
@@ -352,4 +359,44 @@ fn the_pads_torsional_friction_holds_an_object_that_their_contacts_let_turn() {
         assert!(turns[0] > 0.3, "object {object}: turned {} rad without the torsion", turns[0]);
         assert!(turns[1] < 0.15, "object {object}: turned {} rad with the torsion", turns[1]);
     }
+}
+
+// A reachable spot 0.4 m from the goal, so that the retreat carries the object a while.
+const FAR_FROM_GOAL: [f64; 3] = [0.61, 0.15, 1.05];
+
+/// The scripted grasp's outcome on static object `object` at `FAR_FROM_GOAL`, made `mass`
+/// kilograms, with the pads' slip friction `slip`.
+fn held_as(object: u64, mass: f64, slip: f64) -> Status {
+    let mut scene = (*static_scene(object, FAR_FROM_GOAL)).clone();
+    let mut body = (*scene.object).clone();
+    body.mass = mass;
+    scene.object = Arc::new(body);
+    let config = SimConfig { finger_slip_friction: slip, ..Default::default() };
+    let r = run_episode(
+        Arc::new(scene),
+        &mut ScriptedGrasp::default(),
+        &EpisodeOptions { record: false, config },
+    );
+    r.outcome.status
+}
+
+#[test]
+fn the_pads_slip_friction_holds_what_the_finger_force_can_and_no_more() {
+    // The scripted grasp on the static objects of 0..16 that it carries to the goal at 50 g,
+    // made 0.8 kg: through rapier's contacts alone the object creeps along the pads and 4 of
+    // 11 slide out in the retreat; the slip friction (0.5 x 20 N a finger) holds all but one.
+    // Made 5 kg, more than the friction holds (2 kg), every one falls.
+    let slip = SimConfig::default().finger_slip_friction;
+    let carried: Vec<u64> = (0u64..16).filter(|&o| held_as(o, 0.05, slip) == Status::Success).collect();
+    assert!(carried.len() >= 8, "only {carried:?} carried at 50 g: no test");
+    let drops = |mass: f64, slip: f64| -> Vec<u64> {
+        carried.iter().copied().filter(|&o| held_as(o, mass, slip) == Status::ObjectDrop).collect()
+    };
+    let (without, with) = (drops(0.8, 0.0), drops(0.8, slip));
+    assert!(without.len() >= 3, "0.8 kg without the slip friction: only {without:?} dropped");
+    assert!(
+        with.len() <= 1 && with.len() < without.len(),
+        "0.8 kg: {with:?} dropped with it, {without:?} without"
+    );
+    assert_eq!(drops(5.0, slip), carried, "5 kg: what the friction cannot hold falls");
 }

@@ -99,7 +99,7 @@ pub struct World {
     /// Each finger's pad contacts: small balls on its inner face, in the pad box.
     pad_colliders: [Vec<ColliderHandle>; 2],
     finger_joints: [ImpulseJointHandle; 2],
-    /// Each finger's torsional-friction joint to the object while it squeezes it (`twist`).
+    /// Each finger's friction joint to the object while it squeezes it (`twist`).
     twist_joints: [Option<ImpulseJointHandle>; 2],
     /// Whether each finger touched the object after the last physics step (the rules'
     /// contacts, kept for `twist` so the next step need not query them again).
@@ -480,7 +480,7 @@ impl World {
         if self.gripper == Gripper::Close {
             self.drive_fingers();
         }
-        self.update_twist_friction();
+        self.update_pad_friction();
         self.physics.step();
         self.frame += 1;
         self.apply_rules(&scripted);

@@ -1,16 +1,21 @@
-//! The pads' torsional friction. A rubber patch pressed on the object resists the object's
-//! turn about the closing axis up to a torque in proportion to the squeeze: the soft-finger
-//! contact model (MuJoCo's torsional friction, PyBullet's spinning friction). Rapier's
-//! contacts resist a turn about their normal only between points of one manifold, and how
-//! the squeeze splits among a finger's points is the solver's pick of a statically
-//! indeterminate load: often one pad ball carries most of it, and the object turns about that
-//! ball almost freely (on t0 test scene 3780, at 20 N on each finger, 0.4 kg held 5 cm off
-//! its centre of mass turned 2.8 rad in 0.7 s and fell).
+//! The pads' friction, where rapier's contacts let a held object move. A rubber patch pressed
+//! on the object resists the object's turn about the closing axis up to a torque in
+//! proportion to the squeeze: the soft-finger contact model (MuJoCo's torsional friction,
+//! PyBullet's spinning friction). Rapier's contacts resist a turn about their normal only
+//! between points of one manifold, and how the squeeze splits among a finger's points is the
+//! solver's pick of a statically indeterminate load: often one pad ball carries most of it,
+//! and the object turns about that ball almost freely (on t0 test scene 3780, at 20 N on each
+//! finger, 0.4 kg held 5 cm off its centre of mass turned 2.8 rad in 0.7 s and fell). Their
+//! friction along the pads is not static either: a held object creeps under a steady load
+//! (on t0 train scene 15340 a 53 g box slid 1.5 cm towards the fingertips in 1.2 s of the
+//! retreat and fell; every object of 0.6 kg or more on train scenes 0..1000 slid out).
 //!
 //! Each finger touching the object while the gripper closes gets a joint to it with no axis
-//! locked and one velocity motor about the finger's closing axis: target relative speed zero,
-//! at most `finger_torsion * finger_force` of torque. That is Coulomb friction about the
-//! normal, solved together with the contacts; it goes when the finger loses the object.
+//! locked and velocity motors, target relative speed zero: about the finger's closing axis at
+//! most `finger_torsion * finger_force` of torque, and along each of the pad's two directions
+//! at most `finger_slip_friction * finger_force` of force. That is Coulomb friction about and
+//! along the pad at the specified squeeze, solved together with the contacts; it goes when
+//! the finger loses the object.
 
 use rapier3d::prelude::*;
 
@@ -20,12 +25,17 @@ use super::{Gripper, World};
 /// decides once the object turns at all (2 mrad/s at the cap of 0.1 N m).
 const DAMPING: f32 = 50.0;
 
+/// The slide motors' damping (N s / m): likewise, the force cap decides once the object
+/// slides at all (5 mm/s at the cap of 10 N).
+const SLIP_DAMPING: f32 = 2000.0;
+
 impl World {
-    /// Adds or removes each finger's torsional-friction joint to match its contact with the
+    /// Adds or removes each finger's friction joint to match its contact with the
     /// object; before each physics step.
-    pub(super) fn update_twist_friction(&mut self) {
+    pub(super) fn update_pad_friction(&mut self) {
         let torque = (self.config.finger_torsion * self.config.finger_force) as f32;
-        let squeezing = self.gripper == Gripper::Close && torque > 0.0;
+        let slip = (self.config.finger_slip_friction * self.config.finger_force) as f32;
+        let squeezing = self.gripper == Gripper::Close && (torque > 0.0 || slip > 0.0);
         for i in 0..2 {
             let touching = squeezing && self.finger_touch[i];
             match (touching, self.twist_joints[i]) {
@@ -41,6 +51,12 @@ impl World {
                         .motor_model(JointAxis::AngX, MotorModel::ForceBased)
                         .motor_velocity(JointAxis::AngX, 0.0, DAMPING)
                         .motor_max_force(JointAxis::AngX, torque)
+                        .motor_model(JointAxis::LinY, MotorModel::ForceBased)
+                        .motor_velocity(JointAxis::LinY, 0.0, SLIP_DAMPING)
+                        .motor_max_force(JointAxis::LinY, slip)
+                        .motor_model(JointAxis::LinZ, MotorModel::ForceBased)
+                        .motor_velocity(JointAxis::LinZ, 0.0, SLIP_DAMPING)
+                        .motor_max_force(JointAxis::LinZ, slip)
                         .contacts_enabled(true);
                     let j = self.physics.impulse_joints.insert(finger, self.object_body, joint, true);
                     self.twist_joints[i] = Some(j);
