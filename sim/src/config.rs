@@ -23,14 +23,14 @@ pub struct SimConfig {
     #[serde(default = "pads_on")]
     pub finger_pads: bool,
     /// The pads' torsional friction coefficient, metres: the most torque about the closing
-    /// axis per newton of squeeze (see `world::twist`). Default 0.005 (a 5 mm patch; MuJoCo's
+    /// axis per newton of squeeze (see `world::pad_friction`). Default 0.005 (a 5 mm patch; MuJoCo's
     /// default). 0 leaves only rapier's contacts, and objects held off their centre of mass
     /// turn out of the grip.
     #[serde(default = "pad_torsion")]
     pub finger_torsion: f64,
     /// The pads' friction coefficient against the object's slide along them: each finger
     /// holding the object resists the slide with at most this times `finger_force` newtons
-    /// along each of the pad's two directions (see `world::twist`). Default 0.5, the least of
+    /// along each of the pad's two directions (see `world::pad_friction`). Default 0.5, the least of
     /// the objects' own coefficients (0.5-1.0): at 20 N a finger it holds 2 kg. 0 leaves only
     /// rapier's contacts, through which a held object creeps towards the fingertips under a
     /// steady load, and objects of 0.6 kg or more slide out; it is also what a configuration

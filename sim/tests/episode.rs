@@ -339,7 +339,7 @@ fn the_pads_torsional_friction_holds_an_object_that_their_contacts_let_turn() {
     // 0.09-0.14 N m, inside the 0.2 N m that the two pads' torsional friction holds (0.005 m x
     // 20 N each): rapier's contacts alone let the object turn about the pad point that carries
     // most of the squeeze (0.48-2.8 rad, object 74 falls); with the torsion it stays within
-    // 0.11 rad (`world::twist`).
+    // 0.11 rad (`world::pad_friction`).
     for object in [8u64, 27, 29, 74] {
         let scene = static_scene(object, IN_FRONT);
         let mut turns = [0.0; 2];

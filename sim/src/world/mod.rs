@@ -6,8 +6,8 @@
 //! release and outcome rules.
 
 mod contacts;
+mod pad_friction;
 mod pads;
-mod twist;
 
 use std::sync::Arc;
 
@@ -99,10 +99,10 @@ pub struct World {
     /// Each finger's pad contacts: small balls on its inner face, in the pad box.
     pad_colliders: [Vec<ColliderHandle>; 2],
     finger_joints: [ImpulseJointHandle; 2],
-    /// Each finger's friction joint to the object while it squeezes it (`twist`).
-    twist_joints: [Option<ImpulseJointHandle>; 2],
+    /// Each finger's friction joint to the object while it squeezes it (`pad_friction`).
+    friction_joints: [Option<ImpulseJointHandle>; 2],
     /// Whether each finger touched the object after the last physics step (the rules'
-    /// contacts, kept for `twist` so the next step need not query them again).
+    /// contacts, kept for `pad_friction` so the next step need not query them again).
     finger_touch: [bool; 2],
     hand_caps: Vec<HandCapsule>,
     /// Arm joint positions and the controller's targets.
@@ -302,7 +302,7 @@ impl World {
             qd: [0.0; 7],
             gripper: Gripper::Open,
             finger_target: FINGER_MAX,
-            twist_joints: [None, None],
+            friction_joints: [None, None],
             finger_touch: [false; 2],
             frame: 0,
             pad_frames: 0,

@@ -38,32 +38,34 @@ impl World {
         let squeezing = self.gripper == Gripper::Close && (torque > 0.0 || slip > 0.0);
         for i in 0..2 {
             let touching = squeezing && self.finger_touch[i];
-            match (touching, self.twist_joints[i]) {
+            match (touching, self.friction_joints[i]) {
                 (true, None) => {
                     let finger = self.finger_bodies[i];
                     let at = *self.physics.bodies[finger].position();
                     let object = *self.physics.bodies[self.object_body].position();
                     // The joint's x axis along the finger's y, its closing axis.
                     let frame1 = Pose::rotation(Vector::Z * std::f32::consts::FRAC_PI_2);
-                    let joint = GenericJointBuilder::new(JointAxesMask::empty())
+                    let mut joint = GenericJointBuilder::new(JointAxesMask::empty())
                         .local_frame1(frame1)
                         .local_frame2(object.inverse() * at * frame1)
-                        .motor_model(JointAxis::AngX, MotorModel::ForceBased)
-                        .motor_velocity(JointAxis::AngX, 0.0, DAMPING)
-                        .motor_max_force(JointAxis::AngX, torque)
-                        .motor_model(JointAxis::LinY, MotorModel::ForceBased)
-                        .motor_velocity(JointAxis::LinY, 0.0, SLIP_DAMPING)
-                        .motor_max_force(JointAxis::LinY, slip)
-                        .motor_model(JointAxis::LinZ, MotorModel::ForceBased)
-                        .motor_velocity(JointAxis::LinZ, 0.0, SLIP_DAMPING)
-                        .motor_max_force(JointAxis::LinZ, slip)
                         .contacts_enabled(true);
+                    let motors = [
+                        (JointAxis::AngX, DAMPING, torque),
+                        (JointAxis::LinY, SLIP_DAMPING, slip),
+                        (JointAxis::LinZ, SLIP_DAMPING, slip),
+                    ];
+                    for (axis, damping, cap) in motors {
+                        joint = joint
+                            .motor_model(axis, MotorModel::ForceBased)
+                            .motor_velocity(axis, 0.0, damping)
+                            .motor_max_force(axis, cap);
+                    }
                     let j = self.physics.impulse_joints.insert(finger, self.object_body, joint, true);
-                    self.twist_joints[i] = Some(j);
+                    self.friction_joints[i] = Some(j);
                 }
                 (false, Some(j)) => {
                     self.physics.impulse_joints.remove(j, true);
-                    self.twist_joints[i] = None;
+                    self.friction_joints[i] = None;
                 }
                 _ => {}
             }
