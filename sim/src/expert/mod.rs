@@ -225,6 +225,7 @@ impl Policy for Expert {
     /// replan if due and follow the plan.
     fn act(&mut self, obs: &Observation) -> Action {
         let Some(p) = &obs.privileged else { return Action::hold() };
+        self.shapes.place(&(p.object_pose.inverse() * p.hand_pose));
         if self.state.clear_at.is_empty() && self.params.variant.foresight() {
             self.foresee_clear_windows(p);
         }

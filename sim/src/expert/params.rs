@@ -17,9 +17,9 @@ pub struct ExpertParams {
     /// Replanning period P, in action steps (0.13 s each). Default 5. Smaller replans more
     /// often (slower, follows the object more closely).
     pub period: usize,
-    /// Eq. 3's constant step length L over the 9-D joint vector, radians. Default 0.11 (its
-    /// end-effector steps stay under the learned policy's 0.06 m action bound). Larger moves
-    /// the arm faster along each plan (and makes the resampled path coarser).
+    /// Eq. 3's constant step length L over the 9-D joint vector, radians. Default 0.12. Larger
+    /// moves the arm faster along each plan (and makes the resampled path coarser: past about
+    /// 0.12 the end-effector steps outgrow the learned policy's 0.06 m action bound).
     pub step_length: f64,
     /// Candidate grasps considered per plan, nearest first. Default 100.
     pub max_grasps: usize,
@@ -59,7 +59,8 @@ pub struct ExpertParams {
     /// Action steps of clear retreat looked ahead for the hold-off. Default 3.
     pub hold_off_steps: usize,
     /// Margin by which the closed gripper must clear the hand along the retreat check, metres.
-    /// Default 0.
+    /// Default 0.0005, the simulator's contact tolerance (`SimConfig::contact_tolerance`): a
+    /// gap that small already counts as a touch. Larger passes over more grasps.
     pub retreat_margin: f64,
     /// While holding off: when the tip comes within the human's stop distance plus this of the
     /// object, step back rather than make the human stop where no retreat is clear, metres.
@@ -143,7 +144,7 @@ impl Default for ExpertParams {
         ExpertParams {
             variant: Variant::Landmark,
             period: 5,
-            step_length: 0.11,
+            step_length: 0.12,
             max_grasps: 100,
             max_goals: 12,
             standoff: 0.08,
@@ -154,7 +155,7 @@ impl Default for ExpertParams {
             max_com_distance: 0.02,
             min_clear_grasps: 10,
             retreat_check: 0.2,
-            retreat_margin: 0.0,
+            retreat_margin: 0.0005,
             keep_away: 0.1,
             step_back: 0.03,
             guard_unclear: 0.1,

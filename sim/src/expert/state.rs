@@ -9,6 +9,7 @@ use nalgebra::{Translation3, UnitQuaternion};
 
 use super::{ExpertParams, LUNGE_HAND_MARGIN, landmarks};
 use crate::grasps;
+use crate::hand::{self, HandCapsule};
 use crate::math::Pose;
 use crate::robot::{self, FINGER_MAX, Joints};
 use crate::scene::{Scene, SurfaceProximity};
@@ -99,7 +100,7 @@ impl GraspPool {
 }
 
 /// The shapes the expert's clearance checks place: the human hand's capsules in the object
-/// frame (rigid there) at three margins, the open gripper and the object's surface.
+/// frame at three margins, the open gripper and the object's surface.
 pub(super) struct HandShapes {
     /// The hand's capsules `retreat_margin` fatter: what a standard retreat must clear.
     pub hand_caps: Vec<parry3d::shape::Capsule>,
@@ -112,6 +113,11 @@ pub(super) struct HandShapes {
     pub open: parry3d::shape::Compound,
     /// The object's surface as the human's stop rule measures it.
     pub surface: SurfaceProximity,
+    /// The hand's capsules in the hand frame, and the margins the three sets add.
+    hand: Vec<HandCapsule>,
+    margins: [f64; 3],
+    /// The hand in the object frame the capsules are placed at.
+    placed_at: Option<Pose>,
 }
 
 impl HandShapes {
@@ -123,18 +129,52 @@ impl HandShapes {
             robust_caps: Vec::new(),
             open: robot::gripper_compound(FINGER_MAX),
             surface: SurfaceProximity::default(),
+            hand: Vec::new(),
+            margins: [0.0; 3],
+            placed_at: None,
         }
     }
 
+    /// The shapes with the hand where the scene holds it on the object (until `place` moves it).
     pub fn for_scene(scene: &Scene, params: &ExpertParams) -> HandShapes {
-        let hand = scene.hand.capsules_in_object();
-        HandShapes {
-            hand_caps: grasps::inflated(&hand, params.retreat_margin),
-            lunge_caps: grasps::inflated(&hand, params.retreat_margin + LUNGE_HAND_MARGIN),
-            robust_caps: grasps::inflated(&hand, params.retreat_margin + params.robust_margin),
+        let m = params.retreat_margin;
+        let mut shapes = HandShapes {
             surface: SurfaceProximity::new(&scene.object),
+            hand: scene.hand.capsules(),
+            margins: [m, m + LUNGE_HAND_MARGIN, m + params.robust_margin],
             ..HandShapes::empty()
+        };
+        shapes.place(&scene.hand.object_to_hand);
+        shapes
+    }
+
+    /// Places the hand's capsules at `hand_in_object` (the hand's pose in the object frame).
+    /// The simulated object hangs a few millimetres off its script in the human's spring-held
+    /// grip while the hand follows the script: checks made with the hand rigid on the object
+    /// as the scene places it miss a retreat that grazes the hand by that much.
+    pub fn place(&mut self, hand_in_object: &Pose) {
+        // (Unmoved but for rounding: the shapes stay as they are.)
+        if self.placed_at.is_some_and(|at| {
+            (at.translation.vector - hand_in_object.translation.vector).norm() < 1e-9
+                && at.rotation.angle_to(&hand_in_object.rotation) < 1e-9
+        }) {
+            return;
         }
+        let hand = hand::transform(&self.hand, hand_in_object);
+        let [retreat, lunge, robust] = self.margins;
+        self.hand_caps = grasps::inflated(&hand, retreat);
+        self.lunge_caps = grasps::inflated(&hand, lunge);
+        self.robust_caps = grasps::inflated(&hand, robust);
+        self.placed_at = Some(*hand_in_object);
+    }
+
+    /// No hand at all, wherever it is placed (tests of situations without one).
+    #[cfg(test)]
+    pub fn remove_hand(&mut self) {
+        self.hand.clear();
+        self.hand_caps.clear();
+        self.lunge_caps.clear();
+        self.robust_caps.clear();
     }
 }
 

@@ -323,10 +323,41 @@ fn reach_along(base: &Pose, grasp_at: impl Fn(f64) -> Pose) -> f64 {
 fn with_one_grasp(e: &mut Expert) {
     let c = Candidate { pose: Pose::identity(), closed: Arc::new(robot::gripper_compound(0.01)) };
     (e.grasps.candidates, e.grasps.reserve, e.grasps.leftover) = (vec![c.clone(), c], Vec::new(), Vec::new());
-    e.shapes.hand_caps.clear();
-    e.shapes.lunge_caps.clear();
-    e.shapes.robust_caps.clear();
+    e.shapes.remove_hand();
     e.state.blocked.clear();
+}
+
+#[test]
+fn the_retreat_is_checked_against_the_hand_where_it_is_not_where_the_scene_put_it() {
+    let (scene, mut e) = expert_on_a_scene();
+    let cloud = crate::camera::PointCloud::default();
+    let check = e.params.retreat_check;
+    let p = on_the_base(&scene, 1.0, true);
+    let (goal, object) = (p.goal, p.object_pose);
+    // A candidate whose retreat clears the hand as the scene holds it.
+    let c = e
+        .grasps
+        .candidates
+        .iter()
+        .find(|c| e.retreat_clearance(c, &object, &goal) >= check)
+        .expect("a clear candidate")
+        .clone();
+    // The hand moved (the object off its script in the human's grip) so that one of its
+    // capsules lies across that retreat 0.1 m out.
+    let grasp = object * c.pose;
+    let dir = (goal.coords - grasp.translation.vector).normalize();
+    let across = grasp.translation.vector + dir * 0.1;
+    let cap = scene.hand.capsules()[0];
+    let mid = p.hand_pose * nalgebra::center(&cap.a, &cap.b);
+    let moved =
+        Pose::from_parts(Translation3::from(across - mid.coords), UnitQuaternion::identity()) * p.hand_pose;
+    let ee = object * Pose::translation(0.0, 0.0, -0.3);
+    e.act(&observed(0, ee, &cloud, Some(on_the_base(&scene, 1.0, true))));
+    assert_eq!(e.retreat_clearance(&c, &object, &goal), check, "the hand where the scene holds it");
+    let p = Privileged { hand_pose: moved, ..on_the_base(&scene, 1.0, true) };
+    e.act(&observed(1, ee, &cloud, Some(p)));
+    let seen = e.retreat_clearance(&c, &object, &goal);
+    assert!(seen <= 0.1, "the hand moved across the retreat: clearance {seen}");
 }
 
 #[test]
