@@ -1,5 +1,6 @@
 //! The expert's parameters and their defaults (the measurements behind each default are in
-//! `docs/experiments/2026-12-20-expert-parameters.md`).
+//! `docs/experiments/`: `2026-12-20-expert-parameters.md` and the later `*-expert-*` records,
+//! the latest of which holds the current figures).
 
 use serde::{Deserialize, Serialize};
 
@@ -18,8 +19,9 @@ pub struct ExpertParams {
     /// often (slower, follows the object more closely).
     pub period: usize,
     /// Eq. 3's constant step length L over the 9-D joint vector, radians. Default 0.12. Larger
-    /// moves the arm faster along each plan (and makes the resampled path coarser: past about
-    /// 0.12 the end-effector steps outgrow the learned policy's 0.06 m action bound).
+    /// moves the arm faster along each plan and makes the resampled path coarser: at 0.12
+    /// about 2 % of the approach's end-effector steps exceed the learned policy's 0.06 m action
+    /// bound (at most 0.08 m), at 0.11 about 1 %.
     pub step_length: f64,
     /// Candidate grasps considered per plan, nearest first. Default 100.
     pub max_grasps: usize,
