@@ -3,9 +3,10 @@
 //!
 //! Only rays that can hit something are cast: the object's box and every hand capsule's box
 //! are projected into the image first, and a pixel is traced only against what covers it.
-//! Each frame bins the object's triangles and the capsules by the pixel tiles their projected
-//! boxes cover, nearest first, so a ray tests the few that can be in front (the result is the
-//! one a full ray cast gives, bit for bit: the same triangle and capsule tests decide it).
+//! Each frame bins the object's triangles by the pixel tiles their projected boxes cover, and
+//! marks the capsules' boxes by column and row, nearest first, so a ray tests the few that can
+//! be in front (the result is the one a full ray cast gives, bit for bit: the same triangle and
+//! capsule tests decide it).
 
 use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
 use parry3d::query::details::local_ray_intersection_with_triangle;
@@ -167,12 +168,7 @@ impl Camera {
         }
         let all = rect?;
         let triangles = obj_rect.and_then(|area| self.bin_triangles(view.object_mesh, &obj_in_cam, area));
-        let capsules = Bins::new(
-            all,
-            caps.iter().enumerate().map(|(k, c)| {
-                (k as u32, c.rect, c.shape.segment.a.z.min(c.shape.segment.b.z) - c.shape.radius)
-            }),
-        );
+        let (caps, capsules) = CapsuleMasks::new(caps, all);
         let c = &self.config;
         Some(Tracer {
             ray_u: (all.u0..=all.u1).map(|u| (u as f64 + 0.5 - c.cx) / c.fx).collect(),
@@ -252,17 +248,33 @@ impl Camera {
     /// the object fills the image and a full capture traced up to 50,000 rays for 1,024 points.
     pub fn capture_sample<R: Rng>(&self, hand_pose: &Pose, view: &View, n: usize, rng: &mut R) -> PointCloud {
         let Some(t) = self.tracer(hand_pose, view) else { return PointCloud::default() };
-        let width = (t.all.u1 - t.all.u0 + 1) as u32;
+        let (width, height) = ((t.all.u1 - t.all.u0 + 1) as u32, (t.all.v1 - t.all.v0 + 1) as u32);
+        let (u0, v0) = (t.all.u0, t.all.v0);
         PIXELS.with_borrow_mut(|pixels| {
             pixels.clear();
-            pixels.extend(0..width * (t.all.v1 - t.all.v0 + 1) as u32);
-            Self::walk(&t, pixels, width, n, rng)
+            // The k-th pixel of the rectangle in raster order, as its row and column in 16 bits
+            // each (no division per pixel), or as k for a wider image.
+            if width <= 1 << 16 && height <= 1 << 16 {
+                for row in 0..height {
+                    pixels.extend((0..width).map(|col| (row << 16) | col));
+                }
+                Self::walk(&t, pixels, n, rng, |p| ((p & 0xffff) as i32 + u0, (p >> 16) as i32 + v0))
+            } else {
+                pixels.extend(0..width * height);
+                Self::walk(&t, pixels, n, rng, |p| ((p % width) as i32 + u0, (p / width) as i32 + v0))
+            }
         })
     }
 
-    /// [`Camera::capture_sample`]'s walk over `pixels` (indices into the tracer's rectangle,
-    /// `width` wide).
-    fn walk<R: Rng>(t: &Tracer, pixels: &mut [u32], width: u32, n: usize, rng: &mut R) -> PointCloud {
+    /// [`Camera::capture_sample`]'s walk over `pixels`, the tracer's rectangle in raster order
+    /// with `at` giving a pixel's coordinates.
+    fn walk<R: Rng>(
+        t: &Tracer,
+        pixels: &mut [u32],
+        n: usize,
+        rng: &mut R,
+        at: impl Fn(u32) -> (i32, i32),
+    ) -> PointCloud {
         let mut cloud = PointCloud::default();
         // A Fisher-Yates shuffle, drawn only as far as it is walked.
         for i in 0..pixels.len() {
@@ -271,7 +283,7 @@ impl Camera {
             }
             let j = rng.random_range(i..pixels.len());
             pixels.swap(i, j);
-            let (u, v) = ((pixels[i] % width) as i32 + t.all.u0, (pixels[i] / width) as i32 + t.all.v0);
+            let (u, v) = at(pixels[i]);
             if let Some((p, label)) = t.trace(u, v) {
                 cloud.points.push(p);
                 cloud.labels.push(label as u8);
@@ -305,9 +317,10 @@ struct Tracer<'a> {
     obj_rect: Option<Rect>,
     /// The object's triangles by pixel tile, nearest first; `None`: cast through the BVH.
     triangles: Option<Triangles>,
+    /// Nearest first.
     caps: Vec<Cap>,
-    /// Indices into `caps` by pixel tile, nearest first.
-    capsules: Bins,
+    /// Which of `caps` each pixel's ray may meet.
+    capsules: CapsuleMasks,
     /// The pixels that can hit anything.
     all: Rect,
     /// The rays' directions (d.z = 1) by column and by row of `all`: d.x and d.y.
@@ -327,6 +340,8 @@ struct Cap {
     aa: f64,
     /// (radius + [`CAPSULE_SLACK`])^2.
     reach2: f64,
+    /// The least depth of a point of the capsule.
+    zmin: f32,
 }
 
 /// How much farther than its radius from a capsule's segment a ray may pass and still be
@@ -337,8 +352,10 @@ impl Cap {
     fn new(a: Vector3<f64>, b: Vector3<f64>, radius: f64, rect: Rect) -> Cap {
         let e = b - a;
         let reach = radius + CAPSULE_SLACK;
+        let shape = Capsule::new(geometry::point(&a.into()), geometry::point(&b.into()), radius as f32);
         Cap {
-            shape: Capsule::new(geometry::point(&a.into()), geometry::point(&b.into()), radius as f32),
+            zmin: shape.segment.a.z.min(shape.segment.b.z) - shape.radius,
+            shape,
             rect,
             a,
             e,
@@ -367,6 +384,9 @@ impl Cap {
 
 /// Pixels per side of a tile of [`Bins`], as a power of two.
 const TILE_SHIFT: u32 = 2;
+
+/// Candidates edge-tested at once (at most 32).
+const CHUNK: usize = 16;
 
 /// Meshes with more triangles than this are ray cast through their BVH rather than binned.
 const MAX_BINNED_TRIANGLES: usize = 4096;
@@ -416,6 +436,47 @@ fn depth_key(z: f32) -> u32 {
     let b = z.to_bits();
     // Negative floats reversed, then the sign bit flipped so that they come first.
     (b ^ ((((b as i32) >> 31) as u32) >> 1)) ^ 0x8000_0000
+}
+
+/// Per column and per row of the traced rectangle, a bit for each capsule whose pixel box
+/// holds it (64 capsules a word): a pixel's capsules are its column's and its row's in common.
+struct CapsuleMasks {
+    area: Rect,
+    words: usize,
+    /// `words` words per column of `area`, then per row.
+    columns: Vec<u64>,
+    rows: Vec<u64>,
+}
+
+impl CapsuleMasks {
+    /// The capsules nearest first (by least depth, ties in the given order) and their masks.
+    fn new(caps: Vec<Cap>, area: Rect) -> (Vec<Cap>, CapsuleMasks) {
+        let mut caps: Vec<(u32, Cap)> = caps.into_iter().map(|c| (depth_key(c.zmin), c)).collect();
+        caps.sort_by_key(|c| c.0);
+        let caps: Vec<Cap> = caps.into_iter().map(|c| c.1).collect();
+        let words = caps.len().div_ceil(64).max(1);
+        let (w, h) = ((area.u1 - area.u0 + 1) as usize, (area.v1 - area.v0 + 1) as usize);
+        let mut columns = vec![0u64; w * words];
+        let mut rows = vec![0u64; h * words];
+        for (k, c) in caps.iter().enumerate() {
+            let bit = 1u64 << (k % 64);
+            let r = &c.rect;
+            for u in r.u0.max(area.u0)..=r.u1.min(area.u1) {
+                columns[(u - area.u0) as usize * words + k / 64] |= bit;
+            }
+            for v in r.v0.max(area.v0)..=r.v1.min(area.v1) {
+                rows[(v - area.v0) as usize * words + k / 64] |= bit;
+            }
+        }
+        (caps, CapsuleMasks { area, words, columns, rows })
+    }
+
+    /// The capsules whose boxes hold pixel (u, v), a pixel of the area.
+    fn at(&self, u: i32, v: i32) -> impl Iterator<Item = u64> + Clone + '_ {
+        let c = (u - self.area.u0) as usize * self.words;
+        let r = (v - self.area.v0) as usize * self.words;
+        self.columns[c..c + self.words].iter().zip(&self.rows[r..r + self.words]).map(|(a, b)| a & b)
+    }
 }
 
 /// Items with a pixel box and a least depth, binned by the tiles of `area` that their boxes
@@ -498,7 +559,7 @@ impl Tracer<'_> {
             (None, true) => None,
         };
         let capsules = self.capsules.at(u, v);
-        if triangles.is_some_and(|t| t.is_empty()) && capsules.is_empty() {
+        if triangles.is_some_and(|t| t.is_empty()) && capsules.clone().all(|w| w == 0) {
             return None;
         }
         // Ray through the pixel centre; with d.z = 1 the hit parameter is the depth.
@@ -514,18 +575,20 @@ impl Tracer<'_> {
         }
         let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
         let mut dn = None;
-        for &(k, zmin) in capsules {
-            if zmin > best.min(far) + DEPTH_SLACK {
-                break;
-            }
-            let cap = &self.caps[k as usize];
-            if cap.rect.contains(u, v)
-                && cap.may_meet(dn.get_or_insert_with(|| d.normalize()))
-                && let Some(t) = cap.shape.cast_local_ray(&ray, best.min(far), true)
-                && t < best
-            {
-                best = t;
-                label = Label::Hand;
+        'words: for (w, mut bits) in capsules.into_iter().enumerate() {
+            while bits != 0 {
+                let cap = &self.caps[w * 64 + bits.trailing_zeros() as usize];
+                bits &= bits - 1;
+                if cap.zmin > best.min(far) + DEPTH_SLACK {
+                    break 'words;
+                }
+                if cap.may_meet(dn.get_or_insert_with(|| d.normalize()))
+                    && let Some(t) = cap.shape.cast_local_ray(&ray, best.min(far), true)
+                    && t < best
+                {
+                    best = t;
+                    label = Label::Hand;
+                }
             }
         }
         let depth = best as f64;
@@ -566,24 +629,34 @@ impl Tracer<'_> {
         let (pu, pv) = (u as f32 + 0.5, v as f32 + 0.5);
         let slack = -EDGE_SLACK as f32;
         let mut best = f32::INFINITY;
-        for &(i, zmin) in candidates {
-            if zmin > best.min(far) + DEPTH_SLACK {
+        // Candidates in chunks: the edge tests of a chunk without a branch each, then the
+        // triangle tests of those whose projection holds the pixel, nearest first.
+        'chunks: for chunk in candidates.chunks(CHUNK) {
+            if chunk[0].1 > best.min(far) + DEPTH_SLACK {
                 break;
             }
-            let l = &tris.edges[i as usize];
-            // All three edges at once, without a branch each.
-            let outside = (l[0] * pu + l[1] * pv + l[2] < slack)
-                | (l[3] * pu + l[4] * pv + l[5] < slack)
-                | (l[6] * pu + l[7] * pv + l[8] < slack);
-            if outside {
-                continue;
+            let mut inside = 0u32;
+            for (j, &(i, _)) in chunk.iter().enumerate() {
+                let l = &tris.edges[i as usize];
+                let outside = (l[0] * pu + l[1] * pv + l[2] < slack)
+                    | (l[3] * pu + l[4] * pv + l[5] < slack)
+                    | (l[6] * pu + l[7] * pv + l[8] < slack);
+                inside |= u32::from(!outside) << j;
             }
-            let t = self.mesh.triangle(i);
-            if let Some((hit, _)) = local_ray_intersection_with_triangle(t.a, t.b, t.c, ray)
-                && hit.time_of_impact <= far
-                && hit.time_of_impact < best
-            {
-                best = hit.time_of_impact;
+            while inside != 0 {
+                let (i, zmin) = chunk[inside.trailing_zeros() as usize];
+                inside &= inside - 1;
+                // Depths only grow along the list: the candidates skipped were no nearer.
+                if zmin > best.min(far) + DEPTH_SLACK {
+                    break 'chunks;
+                }
+                let t = self.mesh.triangle(i);
+                if let Some((hit, _)) = local_ray_intersection_with_triangle(t.a, t.b, t.c, ray)
+                    && hit.time_of_impact <= far
+                    && hit.time_of_impact < best
+                {
+                    best = hit.time_of_impact;
+                }
             }
         }
         (best < far).then_some(best)
@@ -732,6 +805,79 @@ mod tests {
         }
         assert!(families.len() >= 4, "families seen: {families:?}");
         assert!(pixels > 50_000, "{pixels} hits compared");
+    }
+
+    /// Every pixel's nearest hit found by casting every capsule and the whole mesh, with no
+    /// culling, in raster order: what [`Camera::capture`] must give.
+    fn capture_uncull(camera: &Camera, hand: &Pose, view: &View) -> PointCloud {
+        let mut cloud = PointCloud::default();
+        let Some(t) = camera.tracer(hand, view) else { return cloud };
+        let c = &camera.config;
+        let far = c.far as f32;
+        for v in 0..c.height as i32 {
+            for u in 0..c.width as i32 {
+                let d = Vector3::new((u as f64 + 0.5 - c.cx) / c.fx, (v as f64 + 0.5 - c.cy) / c.fy, 1.0);
+                let ray = Ray::new(t.origin_obj, geometry::vec(&(t.cam_to_obj.rotation * d)));
+                let mut best = t.mesh.cast_local_ray(&ray, far, true).unwrap_or(f32::INFINITY);
+                let mut label = Label::Object;
+                let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
+                for cap in &t.caps {
+                    if let Some(h) = cap.shape.cast_local_ray(&ray, far, true)
+                        && h < best
+                    {
+                        (best, label) = (h, Label::Hand);
+                    }
+                }
+                let depth = best as f64;
+                if best.is_finite() && depth >= c.near && depth <= c.far {
+                    let p = t.cam_to_hand * Point3::from(d * depth);
+                    cloud.points.push([p.x as f32, p.y as f32, p.z as f32]);
+                    cloud.labels.push(label as u8);
+                }
+            }
+        }
+        cloud
+    }
+
+    /// The capsules' culling (pixel boxes, the line test, nearest first) changes no pixel: a
+    /// whole hand of 19 capsules holding an object, near and far, turned every way.
+    #[test]
+    fn culled_capsules_give_every_capsule_cast_bit_for_bit() {
+        let camera = Camera::new(CameraConfig::default());
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut hits = [0usize; 2];
+        for index in 0..12u64 {
+            let object = crate::objects::procedural(index);
+            let tm = geometry::trimesh(&object.mesh).unwrap();
+            let depth = r.random_range(0.1..0.6);
+            let mut turn = || {
+                UnitQuaternion::from_euler_angles(
+                    r.random_range(-3.1..3.1),
+                    r.random_range(-3.1..3.1),
+                    r.random_range(-3.1..3.1),
+                )
+            };
+            let (obj_turn, hand_turn) = (turn(), turn());
+            let at = |dx: f64, z: f64| Translation3::from((cam * Point3::new(dx, 0.0, z)).coords);
+            let pose = Pose::from_parts(at(0.0, depth), cam.rotation * obj_turn);
+            let human = Pose::from_parts(at(0.05, depth * 0.95), cam.rotation * hand_turn);
+            let side = if index % 2 == 0 { crate::hand::Side::Left } else { crate::hand::Side::Right };
+            let caps =
+                crate::hand::transform(&crate::hand::capsules(side, 1.0, &[0.2, 0.5, 0.7, 0.3, 1.0]), &human);
+            let view = View {
+                object_mesh: &tm,
+                object_bounds: object.mesh.bounds(),
+                object_pose: pose,
+                hand: &caps,
+            };
+            let culled = camera.capture(&hand, &view);
+            assert_eq!(culled, capture_uncull(&camera, &hand, &view), "scene {index} at {depth:.3} m");
+            hits[0] += culled.count(Label::Object);
+            hits[1] += culled.count(Label::Hand);
+        }
+        assert!(hits.iter().all(|&h| h > 5_000), "object and hand hits compared: {hits:?}");
     }
 
     #[test]
