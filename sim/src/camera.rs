@@ -94,6 +94,10 @@ impl Rect {
     fn contains(&self, u: i32, v: i32) -> bool {
         u >= self.u0 && u <= self.u1 && v >= self.v0 && v <= self.v1
     }
+
+    fn union(&self, r: &Rect) -> Rect {
+        Rect { u0: self.u0.min(r.u0), u1: self.u1.max(r.u1), v0: self.v0.min(r.v0), v1: self.v1.max(r.v1) }
+    }
 }
 
 pub struct Camera {
@@ -154,17 +158,21 @@ impl Camera {
                 let b = world_to_cam * k.b;
                 let r = Vector3::repeat(k.radius);
                 let rect = self.project(&box_corners(&(a.inf(&b) - r), &(a.sup(&b) + r)))?;
-                Some(Cap::new(a.coords, b.coords, k.radius, rect))
+                // The capsule is the convex hull of its end spheres, and (in front of the
+                // camera) so is its image of theirs; an end wholly nearer than the near plane
+                // keeps the whole box.
+                let end = |c: &Point3<f64>| self.project(&box_corners(&(c - r), &(c + r)));
+                let tight = match (end(&a), end(&b)) {
+                    (Some(p), Some(q)) => p.union(&q),
+                    _ => rect,
+                };
+                Some(Cap::new(a.coords, b.coords, k.radius, rect, tight))
             })
             .collect();
+        // The pixels drawn from: a pure function of the boxes, as the recorded clouds were drawn.
         let mut rect: Option<Rect> = obj_rect;
         for Cap { rect: r, .. } in &caps {
-            rect = Some(match rect {
-                None => *r,
-                Some(q) => {
-                    Rect { u0: q.u0.min(r.u0), u1: q.u1.max(r.u1), v0: q.v0.min(r.v0), v1: q.v1.max(r.v1) }
-                }
-            });
+            rect = Some(rect.map_or(*r, |q| q.union(r)));
         }
         let all = rect?;
         let triangles = obj_rect.and_then(|area| self.bin_triangles(view.object_mesh, &obj_in_cam, area));
@@ -331,7 +339,10 @@ struct Tracer<'a> {
 /// A hand capsule in the camera frame, with what rules out a ray cheaply.
 struct Cap {
     shape: Capsule,
+    /// The pixels of its box's image.
     rect: Rect,
+    /// The pixels its image may hold (within `rect`).
+    tight: Rect,
     /// Its segment's start `a` and extent `e = b - a`, with |e|^2, a.e, |a|^2.
     a: Vector3<f64>,
     e: Vector3<f64>,
@@ -349,7 +360,7 @@ struct Cap {
 const CAPSULE_SLACK: f64 = 1e-5;
 
 impl Cap {
-    fn new(a: Vector3<f64>, b: Vector3<f64>, radius: f64, rect: Rect) -> Cap {
+    fn new(a: Vector3<f64>, b: Vector3<f64>, radius: f64, rect: Rect, tight: Rect) -> Cap {
         let e = b - a;
         let reach = radius + CAPSULE_SLACK;
         let shape = Capsule::new(geometry::point(&a.into()), geometry::point(&b.into()), radius as f32);
@@ -357,6 +368,7 @@ impl Cap {
             zmin: shape.segment.a.z.min(shape.segment.b.z) - shape.radius,
             shape,
             rect,
+            tight,
             a,
             e,
             ee: e.norm_squared(),
@@ -438,8 +450,9 @@ fn depth_key(z: f32) -> u32 {
     (b ^ ((((b as i32) >> 31) as u32) >> 1)) ^ 0x8000_0000
 }
 
-/// Per column and per row of the traced rectangle, a bit for each capsule whose pixel box
-/// holds it (64 capsules a word): a pixel's capsules are its column's and its row's in common.
+/// Per column and per row of the traced rectangle, a bit for each capsule whose image's box
+/// (`Cap::tight`) holds it (64 capsules a word): a pixel's capsules are its column's and its
+/// row's in common.
 struct CapsuleMasks {
     area: Rect,
     words: usize,
@@ -460,7 +473,7 @@ impl CapsuleMasks {
         let mut rows = vec![0u64; h * words];
         for (k, c) in caps.iter().enumerate() {
             let bit = 1u64 << (k % 64);
-            let r = &c.rect;
+            let r = &c.tight;
             for u in r.u0.max(area.u0)..=r.u1.min(area.u1) {
                 columns[(u - area.u0) as usize * words + k / 64] |= bit;
             }
