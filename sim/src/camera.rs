@@ -463,10 +463,8 @@ struct CapsuleMasks {
 
 impl CapsuleMasks {
     /// The capsules nearest first (by least depth, ties in the given order) and their masks.
-    fn new(caps: Vec<Cap>, area: Rect) -> (Vec<Cap>, CapsuleMasks) {
-        let mut caps: Vec<(u32, Cap)> = caps.into_iter().map(|c| (depth_key(c.zmin), c)).collect();
-        caps.sort_by_key(|c| c.0);
-        let caps: Vec<Cap> = caps.into_iter().map(|c| c.1).collect();
+    fn new(mut caps: Vec<Cap>, area: Rect) -> (Vec<Cap>, CapsuleMasks) {
+        caps.sort_by_key(|c| depth_key(c.zmin));
         let words = caps.len().div_ceil(64).max(1);
         let (w, h) = ((area.u1 - area.u0 + 1) as usize, (area.v1 - area.v0 + 1) as usize);
         let mut columns = vec![0u64; w * words];
@@ -484,7 +482,7 @@ impl CapsuleMasks {
         (caps, CapsuleMasks { area, words, columns, rows })
     }
 
-    /// The capsules whose boxes hold pixel (u, v), a pixel of the area.
+    /// The capsules whose images' boxes hold pixel (u, v), a pixel of the area, as words of bits.
     fn at(&self, u: i32, v: i32) -> impl Iterator<Item = u64> + Clone + '_ {
         let c = (u - self.area.u0) as usize * self.words;
         let r = (v - self.area.v0) as usize * self.words;
