@@ -131,10 +131,10 @@ impl Camera {
             vmax = vmax.max(v);
         }
         let r = Rect {
-            u0: (umin.floor() as i32 - 1).max(0),
-            u1: (umax.ceil() as i32 + 1).min(full.u1),
-            v0: (vmin.floor() as i32 - 1).max(0),
-            v1: (vmax.ceil() as i32 + 1).min(full.v1),
+            u0: (floor_i32(umin) - 1).max(0),
+            u1: (ceil_i32(umax) + 1).min(full.u1),
+            v0: (floor_i32(vmin) - 1).max(0),
+            v1: (ceil_i32(vmax) + 1).min(full.v1),
         };
         (r.u0 <= r.u1 && r.v0 <= r.v1).then_some(r)
     }
@@ -222,8 +222,8 @@ impl Camera {
             }
             edges.push(edge_lines([(a.0, a.1), (b.0, b.1), (cc.0, cc.1)]));
             // The pixels whose centres (u + 0.5, v + 0.5) the projection may hold.
-            let first = |x: f64| (x - 0.5 - EDGE_SLACK).ceil() as i32;
-            let last = |x: f64| (x - 0.5 + EDGE_SLACK).floor() as i32;
+            let first = |x: f64| ceil_i32(x - 0.5 - EDGE_SLACK);
+            let last = |x: f64| floor_i32(x - 0.5 + EDGE_SLACK);
             let rect = Rect {
                 u0: first(a.0.min(b.0).min(cc.0)),
                 u1: last(a.0.max(b.0).max(cc.0)),
@@ -416,17 +416,18 @@ const EDGE_SLACK: f64 = 0.01;
 struct Triangles {
     bins: Bins,
     /// Per triangle, its three edges as lines `a u + b v + c` (three numbers each, in turn),
-    /// signed pixel distances positive inside; [`EDGE_ON`] for a triangle seen edge on, which
-    /// every ray through its box is tested against.
+    /// negative only well outside ([`edge_lines`]); [`EDGE_ON`] for a triangle seen edge on,
+    /// which every ray through its box is tested against.
     edges: Vec<[f32; 9]>,
 }
 
 /// Edge lines that hold every pixel: 1 everywhere.
 const EDGE_ON: [f32; 9] = [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
 
-/// The edges of a projected triangle as lines whose value is the signed distance (pixels) of a
-/// point from the edge, positive on the triangle's side (computed in f64, kept in f32);
-/// [`EDGE_ON`] when it is seen edge on.
+/// The edges of a projected triangle as lines `a u + b v + c` that are negative only for
+/// points more than [`EDGE_SLACK`] pixels outside the triangle (computed in f64, kept in f32);
+/// [`EDGE_ON`] when it is seen edge on. A line is the edge's normal scaled by its length,
+/// with the slack scaled by |ex| + |ey| (at least the length): no square root per edge.
 fn edge_lines(p: [(f64, f64); 3]) -> [f32; 9] {
     let area2 = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
     if area2.abs() < 1e-6 {
@@ -436,11 +437,23 @@ fn edge_lines(p: [(f64, f64); 3]) -> [f32; 9] {
     let lines: [[f64; 3]; 3] = std::array::from_fn(|k| {
         let (a, b) = (p[k], p[(k + 1) % 3]);
         let (ex, ey) = (b.0 - a.0, b.1 - a.1);
-        let per_len = s / (ex * ex + ey * ey).sqrt();
-        let (nu, nv) = (-ey * per_len, ex * per_len);
-        [nu, nv, -(nu * a.0 + nv * a.1)]
+        let (nu, nv) = (-ey * s, ex * s);
+        [nu, nv, EDGE_SLACK * (ex.abs() + ey.abs()) - (nu * a.0 + nv * a.1)]
     });
     std::array::from_fn(|i| lines[i / 3][i % 3] as f32)
+}
+
+/// `x.floor() as i32` (saturating, NaN to 0) without a call to `floor`, which x86-64's
+/// baseline instruction set lacks.
+fn floor_i32(x: f64) -> i32 {
+    let i = x as i32;
+    i.saturating_sub(i32::from(f64::from(i) > x))
+}
+
+/// `x.ceil() as i32` (saturating, NaN to 0) without a call to `ceil`.
+fn ceil_i32(x: f64) -> i32 {
+    let i = x as i32;
+    i.saturating_add(i32::from(f64::from(i) < x))
 }
 
 /// An integer that orders as `f32::total_cmp` orders the depths.
@@ -638,7 +651,6 @@ impl Tracer<'_> {
             return self.mesh.cast_local_ray(ray, far, true);
         };
         let (pu, pv) = (u as f32 + 0.5, v as f32 + 0.5);
-        let slack = -EDGE_SLACK as f32;
         let mut best = f32::INFINITY;
         // Candidates in chunks: the edge tests of a chunk without a branch each, then the
         // triangle tests of those whose projection holds the pixel, nearest first.
@@ -649,9 +661,9 @@ impl Tracer<'_> {
             let mut inside = 0u32;
             for (j, &(i, _)) in chunk.iter().enumerate() {
                 let l = &tris.edges[i as usize];
-                let outside = (l[0] * pu + l[1] * pv + l[2] < slack)
-                    | (l[3] * pu + l[4] * pv + l[5] < slack)
-                    | (l[6] * pu + l[7] * pv + l[8] < slack);
+                let outside = (l[0] * pu + l[1] * pv + l[2] < 0.0)
+                    | (l[3] * pu + l[4] * pv + l[5] < 0.0)
+                    | (l[6] * pu + l[7] * pv + l[8] < 0.0);
                 inside |= u32::from(!outside) << j;
             }
             while inside != 0 {
@@ -889,6 +901,34 @@ mod tests {
             hits[1] += culled.count(Label::Hand);
         }
         assert!(hits.iter().all(|&h| h > 5_000), "object and hand hits compared: {hits:?}");
+    }
+
+    #[test]
+    fn floor_and_ceil_to_i32_match_the_float_functions() {
+        use rand::{Rng, SeedableRng};
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let special = [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.0f64.powi(31) - 0.5,
+            -(2.0f64.powi(31)) - 0.5,
+            3e9,
+            -3e9,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+        ];
+        let random = (0..10_000).map(|_| r.random_range(-300.0..300.0));
+        for x in special.into_iter().chain(random) {
+            assert_eq!(floor_i32(x), x.floor() as i32, "floor of {x}");
+            assert_eq!(ceil_i32(x), x.ceil() as i32, "ceil of {x}");
+        }
     }
 
     #[test]
