@@ -105,10 +105,11 @@ impl Grid {
         (cells, starts)
     }
 
-    /// The cell coordinate along axis `a` of `x`, clamped into the grid.
+    /// The cell coordinate along axis `a` of `x`, clamped into the grid (NaN to 0). Through
+    /// i64, which x86-64 converts to in one instruction (to usize it takes about ten).
     #[inline(always)]
     fn coord(&self, x: f64, a: usize) -> usize {
-        (((x - self.lo[a]) * self.inv).max(0.0) as usize).min(self.dims[a] - 1)
+        (((x - self.lo[a]) * self.inv) as i64).clamp(0, self.dims[a] as i64 - 1) as usize
     }
 
     /// The cell coordinates of `p` moved by `by` along every axis, clamped into the grid.
