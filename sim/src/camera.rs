@@ -830,6 +830,43 @@ mod tests {
         assert!(pixels > 50_000, "{pixels} hits compared");
     }
 
+    /// A triangle with a corner just in front of the camera's plane projects that corner up to
+    /// a million pixels away; its edges still cross the image as lines whose f32 rounding is
+    /// far below the slack, so the binned tracer finds every hit the whole-mesh cast does.
+    #[test]
+    fn a_triangle_reaching_almost_to_the_camera_is_traced_bit_for_bit() {
+        use rand::Rng;
+        let config = CameraConfig::default();
+        let camera = Camera::new(config.clone());
+        let hand = Pose::identity();
+        let cam = hand * mount();
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let mut hits = 0;
+        for case in 0..40 {
+            let near = Point3::new(
+                r.random_range(-0.03..0.03),
+                r.random_range(-0.03..0.03),
+                r.random_range(2e-6..2e-5),
+            );
+            let far = |r: &mut rand_chacha::ChaCha8Rng| {
+                Point3::new(
+                    r.random_range(-0.08..0.08),
+                    r.random_range(-0.08..0.08),
+                    r.random_range(0.1..0.4),
+                )
+            };
+            let mesh = Mesh { vertices: vec![near, far(&mut r), far(&mut r)], triangles: vec![[0, 1, 2]] };
+            let tm = geometry::trimesh(&mesh).unwrap();
+            let view = View { object_mesh: &tm, object_bounds: mesh.bounds(), object_pose: cam, hand: &[] };
+            let binned = camera.capture(&hand, &view);
+            let whole = camera.capture_through_bvh(&hand, &view);
+            assert_eq!(binned.len(), whole.len(), "case {case}: hits");
+            assert_eq!(binned, whole, "case {case}");
+            hits += binned.len();
+        }
+        assert!(hits > 50_000, "{hits} hits compared");
+    }
+
     /// Every pixel's nearest hit found by casting every capsule and the whole mesh, with no
     /// culling, in raster order: what [`Camera::capture`] must give.
     fn capture_uncull(camera: &Camera, hand: &Pose, view: &View) -> PointCloud {
