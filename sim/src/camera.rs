@@ -942,7 +942,7 @@ mod tests {
 
     #[test]
     fn floor_and_ceil_to_i32_match_the_float_functions() {
-        use rand::{Rng, SeedableRng};
+        use rand::Rng;
         let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let special = [
             0.0,
