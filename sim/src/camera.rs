@@ -254,6 +254,8 @@ impl Camera {
     /// GenH2R resample it (a uniform choice without replacement, or every hit plus random
     /// repeats when there are fewer), but tracing pixels in a random order and stopping at the `n`-th hit: close up,
     /// the object fills the image and a full capture traced up to 50,000 rays for 1,024 points.
+    /// The cloud is a pure function of the frame and `rng`'s stream; `rng` may be left a draw
+    /// past the last one the cloud used.
     pub fn capture_sample<R: Rng>(&self, hand_pose: &Pose, view: &View, n: usize, rng: &mut R) -> PointCloud {
         let Some(t) = self.tracer(hand_pose, view) else { return PointCloud::default() };
         let (width, height) = ((t.all.u1 - t.all.u0 + 1) as u32, (t.all.v1 - t.all.v0 + 1) as u32);
@@ -284,13 +286,21 @@ impl Camera {
         at: impl Fn(u32) -> (i32, i32),
     ) -> PointCloud {
         let mut cloud = PointCloud::default();
-        // A Fisher-Yates shuffle, drawn only as far as it is walked.
-        for i in 0..pixels.len() {
+        let len = pixels.len();
+        // A Fisher-Yates shuffle, drawn only as far as it is walked. Each swap's partner is
+        // drawn one pixel ahead and fetched into the cache while the pixel before is traced:
+        // a close-up frame's buffer is larger than the first-level cache, and the order
+        // defeats its prefetcher.
+        let mut next = (len > 0).then(|| rng.random_range(0..len));
+        for i in 0..len {
             if cloud.len() == n {
                 return cloud;
             }
-            let j = rng.random_range(i..pixels.len());
-            pixels.swap(i, j);
+            pixels.swap(i, next.unwrap_or(i));
+            next = (i + 1 < len).then(|| rng.random_range(i + 1..len));
+            if let Some(k) = next {
+                prefetch(&pixels[k]);
+            }
             let (u, v) = at(pixels[i]);
             if let Some((p, label)) = t.trace(u, v) {
                 cloud.points.push(p);
@@ -307,6 +317,19 @@ impl Camera {
         }
         cloud
     }
+}
+
+/// A hint to bring `x` into the cache; it changes nothing else.
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE is part of the x86-64 baseline; a prefetch reads nothing into the program.
+    unsafe {
+        use core::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast());
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
 }
 
 thread_local! {
@@ -378,19 +401,20 @@ impl Cap {
         }
     }
 
-    /// Whether the line through the camera's centre along unit `n` comes within the radius
-    /// (and the slack) of the segment; a ray that does not can only miss the capsule.
-    fn may_meet(&self, n: &Vector3<f64>) -> bool {
-        // The squared distance from the line to a + t e is A t^2 + 2 B t + C, least at
-        // t = -B / A within [0, 1].
-        let (an, en) = (self.a.dot(n), self.e.dot(n));
-        let a2 = self.ee - en * en;
-        let b = self.ae - an * en;
-        let c = self.aa - an * an;
-        let t = if a2 > 0.0 { (-b / a2).clamp(0.0, 1.0) } else { 0.0 };
-        let at_t = (a2 * t + 2.0 * b) * t + c;
-        // With A = 0 (the segment along the line) every t is as near as t = 0.
-        at_t <= self.reach2
+    /// Whether the line through the camera's centre along `d` (|d|^2 = `dd`) comes within the
+    /// radius (and the slack) of the segment; a ray that does not can only miss the capsule.
+    fn may_meet(&self, d: &Vector3<f64>, dd: f64) -> bool {
+        // The squared distance from the line to a + t e, times |d|^2, is A t^2 + 2 B t + C:
+        // scaled so that d needs no normalising. Its least value over [0, 1] is within reach
+        // when an end is, or when the least value C - B^2 / A at t = -B / A is and that t lies
+        // inside; compared without a division or a branch (the answers come in no order a
+        // predictor learns).
+        let (ad, ed) = (self.a.dot(d), self.e.dot(d));
+        let a2 = self.ee * dd - ed * ed;
+        let b = self.ae * dd - ad * ed;
+        let c = self.aa * dd - ad * ad;
+        let reach = self.reach2 * dd;
+        (c <= reach) | (a2 + 2.0 * b + c <= reach) | ((b < 0.0) & (-b < a2) & (a2 * (c - reach) <= b * b))
     }
 }
 
@@ -415,23 +439,94 @@ const EDGE_SLACK: f64 = 0.01;
 /// A frame's object triangles: binned by pixel tile, and each one's projected edges.
 struct Triangles {
     bins: Bins,
-    /// Per triangle, its three edges as lines `a u + b v + c` (three numbers each, in turn),
-    /// negative only well outside ([`edge_lines`]); [`EDGE_ON`] for a triangle seen edge on,
+    /// Per triangle, its three edges as lines `a u + b v + c`, negative only well outside
+    /// ([`edge_lines`]); [`edge_on`] for a triangle seen edge on,
     /// which every ray through its box is tested against.
-    edges: Vec<[f32; 9]>,
+    edges: Vec<EdgeLines>,
+}
+
+/// A triangle's three edge lines `a u + b v + c` as lanes: the three `a`s, the three `b`s and
+/// the three `c`s, each padded to four so that one vector operation tests all three edges
+/// (the fourth line is 0 u + 0 v + 1, never negative). Per lane the same f32 products and
+/// sums as a line evaluated on its own, so the test is the same bit for bit.
+#[derive(Clone, Copy)]
+struct EdgeLines {
+    a: lanes::F32x4,
+    b: lanes::F32x4,
+    c: lanes::F32x4,
+}
+
+impl EdgeLines {
+    fn new(a: [f32; 4], b: [f32; 4], c: [f32; 4]) -> EdgeLines {
+        EdgeLines { a: lanes::from(a), b: lanes::from(b), c: lanes::from(c) }
+    }
+
+    /// Whether a line is negative at (u, v): the point lies outside.
+    #[inline(always)]
+    fn outside(&self, u: f32, v: f32) -> bool {
+        lanes::any_negative(self.a, self.b, self.c, u, v)
+    }
+}
+
+// Four f32 lanes: SSE on x86-64 (part of its baseline), plain arrays elsewhere.
+#[cfg(not(target_arch = "x86_64"))]
+use portable as lanes;
+#[cfg(target_arch = "x86_64")]
+use sse as lanes;
+
+#[cfg(target_arch = "x86_64")]
+mod sse {
+    use core::arch::x86_64::{
+        __m128, _mm_add_ps, _mm_cmplt_ps, _mm_movemask_ps, _mm_mul_ps, _mm_set1_ps, _mm_setr_ps,
+        _mm_setzero_ps,
+    };
+
+    pub type F32x4 = __m128;
+
+    pub fn from(x: [f32; 4]) -> F32x4 {
+        // SAFETY: SSE is part of the x86-64 baseline every build targets.
+        unsafe { _mm_setr_ps(x[0], x[1], x[2], x[3]) }
+    }
+
+    /// Whether a lane of `a u + b v + c` is negative (NaN is not).
+    #[inline(always)]
+    pub fn any_negative(a: F32x4, b: F32x4, c: F32x4, u: f32, v: f32) -> bool {
+        // SAFETY: as in `from`; register arithmetic only.
+        unsafe {
+            let l = _mm_add_ps(_mm_add_ps(_mm_mul_ps(a, _mm_set1_ps(u)), _mm_mul_ps(b, _mm_set1_ps(v))), c);
+            _mm_movemask_ps(_mm_cmplt_ps(l, _mm_setzero_ps())) != 0
+        }
+    }
+}
+
+#[cfg(any(test, not(target_arch = "x86_64")))]
+mod portable {
+    pub type F32x4 = [f32; 4];
+
+    pub fn from(x: [f32; 4]) -> F32x4 {
+        x
+    }
+
+    /// Whether a lane of `a u + b v + c` is negative (NaN is not).
+    #[inline(always)]
+    pub fn any_negative(a: F32x4, b: F32x4, c: F32x4, u: f32, v: f32) -> bool {
+        (0..4).any(|k| a[k] * u + b[k] * v + c[k] < 0.0)
+    }
 }
 
 /// Edge lines that hold every pixel: 1 everywhere.
-const EDGE_ON: [f32; 9] = [0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0];
+fn edge_on() -> EdgeLines {
+    EdgeLines::new([0.0; 4], [0.0; 4], [1.0; 4])
+}
 
 /// The edges of a projected triangle as lines `a u + b v + c` that are negative only for
 /// points more than [`EDGE_SLACK`] pixels outside the triangle (computed in f64, kept in f32);
-/// [`EDGE_ON`] when it is seen edge on. A line is the edge's normal scaled by its length,
+/// [`edge_on`] when it is seen edge on. A line is the edge's normal scaled by its length,
 /// with the slack scaled by |ex| + |ey| (at least the length): no square root per edge.
-fn edge_lines(p: [(f64, f64); 3]) -> [f32; 9] {
+fn edge_lines(p: [(f64, f64); 3]) -> EdgeLines {
     let area2 = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[1].1 - p[0].1) * (p[2].0 - p[0].0);
     if area2.abs() < 1e-6 {
-        return EDGE_ON;
+        return edge_on();
     }
     let s = area2.signum();
     let lines: [[f64; 3]; 3] = std::array::from_fn(|k| {
@@ -440,7 +535,8 @@ fn edge_lines(p: [(f64, f64); 3]) -> [f32; 9] {
         let (nu, nv) = (-ey * s, ex * s);
         [nu, nv, EDGE_SLACK * (ex.abs() + ey.abs()) - (nu * a.0 + nv * a.1)]
     });
-    std::array::from_fn(|i| lines[i / 3][i % 3] as f32)
+    let lane = |j: usize, pad: f32| std::array::from_fn(|k| if k < 3 { lines[k][j] as f32 } else { pad });
+    EdgeLines::new(lane(0, 0.0), lane(1, 0.0), lane(2, 1.0))
 }
 
 /// `x.floor() as i32` (saturating, NaN to 0) without a call to `floor`, which x86-64's
@@ -598,7 +694,7 @@ impl Tracer<'_> {
             }
         }
         let ray = Ray::new(parry3d::math::Vector::ZERO, geometry::vec(&d));
-        let mut dn = None;
+        let dd = d.norm_squared();
         'words: for (w, mut bits) in capsules.into_iter().enumerate() {
             while bits != 0 {
                 let cap = &self.caps[w * 64 + bits.trailing_zeros() as usize];
@@ -606,7 +702,7 @@ impl Tracer<'_> {
                 if cap.zmin > best.min(far) + DEPTH_SLACK {
                     break 'words;
                 }
-                if cap.may_meet(dn.get_or_insert_with(|| d.normalize()))
+                if cap.may_meet(&d, dd)
                     && let Some(t) = cap.shape.cast_local_ray(&ray, best.min(far), true)
                     && t < best
                 {
@@ -660,11 +756,7 @@ impl Tracer<'_> {
             }
             let mut inside = 0u32;
             for (j, &(i, _)) in chunk.iter().enumerate() {
-                let l = &tris.edges[i as usize];
-                let outside = (l[0] * pu + l[1] * pv + l[2] < 0.0)
-                    | (l[3] * pu + l[4] * pv + l[5] < 0.0)
-                    | (l[6] * pu + l[7] * pv + l[8] < 0.0);
-                inside |= u32::from(!outside) << j;
+                inside |= u32::from(!tris.edges[i as usize].outside(pu, pv)) << j;
             }
             while inside != 0 {
                 let (i, zmin) = chunk[inside.trailing_zeros() as usize];
@@ -938,6 +1030,38 @@ mod tests {
             hits[1] += culled.count(Label::Hand);
         }
         assert!(hits.iter().all(|&h| h > 5_000), "object and hand hits compared: {hits:?}");
+    }
+
+    /// The SSE edge test and the portable one agree, so a build for another architecture
+    /// draws the same clouds.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_vector_edge_test_is_the_scalar_one() {
+        let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let special = [0.0, -0.0, 1e-30, -1e-30, 1.0, -1.0, 0.5, f32::NAN];
+        let pick = |r: &mut rand_chacha::ChaCha8Rng| {
+            if r.random_bool(0.2) {
+                special[r.random_range(0..special.len())]
+            } else {
+                r.random_range(-300.0f32..300.0)
+            }
+        };
+        let mut outside = 0;
+        for _ in 0..100_000 {
+            let l: [[f32; 4]; 3] = std::array::from_fn(|_| std::array::from_fn(|_| pick(&mut r)));
+            let (u, v) = (pick(&mut r), pick(&mut r));
+            let want = portable::any_negative(
+                portable::from(l[0]),
+                portable::from(l[1]),
+                portable::from(l[2]),
+                u,
+                v,
+            );
+            let got = sse::any_negative(sse::from(l[0]), sse::from(l[1]), sse::from(l[2]), u, v);
+            assert_eq!(got, want, "{l:?} at ({u}, {v})");
+            outside += usize::from(want);
+        }
+        assert!((10_000..90_000).contains(&outside), "both answers drawn: {outside}");
     }
 
     #[test]

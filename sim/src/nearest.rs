@@ -187,9 +187,8 @@ impl Grid {
         let (a, b) = (self.starts[from] as usize, self.starts[to + 1] as usize);
         for (p, i) in &self.points[a..b] {
             let d = dist2(p, q);
-            if d < best.0 {
-                *best = (d, *i);
-            }
+            // A query's nearer points come in no order a predictor learns.
+            *best = std::hint::select_unpredictable(d < best.0, (d, *i), *best);
         }
     }
 }
