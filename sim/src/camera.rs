@@ -285,7 +285,7 @@ impl Camera {
         rng: &mut R,
         at: impl Fn(u32) -> (i32, i32),
     ) -> PointCloud {
-        let mut cloud = PointCloud::default();
+        let mut cloud = PointCloud { points: Vec::with_capacity(n), labels: Vec::with_capacity(n) };
         let len = pixels.len();
         // A Fisher-Yates shuffle, drawn only as far as it is walked. Each swap's partner is
         // drawn one pixel ahead and fetched into the cache while the pixel before is traced:

@@ -31,7 +31,9 @@ pub struct Observer {
     bounds: (Point3<f64>, Point3<f64>),
     /// The hand's capsules in the hand frame.
     capsules: Vec<HandCapsule>,
-    last_world: Option<PointCloud>,
+    /// The last non-empty cloud and the end-effector pose (world) of its frame; moved into the
+    /// world only when a view is empty, which few are.
+    last: Option<(PointCloud, Pose)>,
     scene_id: u64,
 }
 
@@ -49,7 +51,7 @@ impl Observer {
             mesh: geometry::trimesh(mesh).ok_or(ObserverError::EmptyMesh)?,
             bounds: mesh.bounds(),
             capsules,
-            last_world: None,
+            last: None,
             scene_id,
         })
     }
@@ -65,9 +67,11 @@ impl Observer {
         let mut r = rng::stream("camera", &[self.scene_id, u64::from(step)]);
         let cloud = self.camera.capture_sample(ee, &view, self.camera.config.points, &mut r);
         if cloud.is_empty() {
-            return self.last_world.as_ref().map(|w| w.transformed(&ee.inverse())).unwrap_or_default();
+            return (self.last.as_ref())
+                .map(|(last, at)| last.transformed(at).transformed(&ee.inverse()))
+                .unwrap_or_default();
         }
-        self.last_world = Some(cloud.transformed(ee));
+        self.last = Some((cloud.clone(), *ee));
         cloud
     }
 }
@@ -112,6 +116,35 @@ mod tests {
             assert_eq!(cloud, drawn(&[scene.index.scene_id, u64::from(step)]));
             assert_ne!(cloud, drawn(&[scene.index.scene_id, u64::from(step) + 1]), "another step's order");
             assert_ne!(cloud, drawn(&[scene.index.scene_id + 1, u64::from(step)]), "another scene's order");
+        }
+    }
+
+    /// A view with nothing in it repeats the last cloud seen, where it was in the world, in
+    /// the current end-effector frame; before any cloud, it is empty.
+    #[test]
+    fn an_empty_view_repeats_the_last_cloud_moved_into_the_current_frame() {
+        let preset = Preset::by_name("t0").unwrap();
+        let scene = synthesize(&preset, 7, &ObjectSource::Procedural).unwrap();
+        let config = CameraConfig::default();
+        let ee = robot::base_pose() * robot::fk_link(&robot::READY, Link::Hand, 0.04);
+        let at = ee * crate::camera::mount() * Point3::new(0.0, 0.0, 0.3);
+        let object = Pose::translation(at.x, at.y, at.z);
+        let hand_pose = object * scene.hand.object_to_hand;
+        // Far behind the camera: nothing in view.
+        let behind = ee * crate::camera::mount() * Point3::new(0.0, 0.0, -5.0);
+        let away = Pose::translation(behind.x, behind.y, behind.z);
+        let away_hand = away * scene.hand.object_to_hand;
+        let mut observer =
+            Observer::new(&scene.object.mesh, scene.hand.capsules(), config, scene.index.scene_id).unwrap();
+        assert!(observer.observe(0, &ee, &away, &away_hand).is_empty(), "nothing seen yet");
+        let seen = observer.observe(1, &ee, &object, &hand_pose);
+        assert!(!seen.is_empty());
+        let moved = Pose::translation(0.02, -0.01, 0.03) * ee;
+        let want = seen.transformed(&ee).transformed(&moved.inverse());
+        for step in 2..4 {
+            let repeat = observer.observe(step, &moved, &away, &away_hand);
+            assert_eq!(repeat, want, "step {step}");
+            assert_ne!(repeat, seen, "moved into the new frame");
         }
     }
 }
