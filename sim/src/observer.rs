@@ -83,18 +83,25 @@ mod tests {
     use crate::robot::{self, Link};
     use crate::scene::{Preset, synthesize};
 
+    /// A t0 scene and, for a hand in the ready pose, where the object lies `depth` metres along
+    /// the camera's axis (negative: behind it) with the hand that holds it: (scene, ee,
+    /// object, hand).
+    fn in_front(seed: u64, depth: f64) -> (crate::scene::Scene, Pose, Pose, Pose) {
+        let scene = synthesize(&Preset::by_name("t0").unwrap(), seed, &ObjectSource::Procedural).unwrap();
+        let ee = robot::base_pose() * robot::fk_link(&robot::READY, Link::Hand, 0.04);
+        let at = ee * crate::camera::mount() * Point3::new(0.0, 0.0, depth);
+        let object = Pose::translation(at.x, at.y, at.z);
+        let hand_pose = object * scene.hand.object_to_hand;
+        (scene, ee, object, hand_pose)
+    }
+
     /// The pixel order is drawn from the `camera` stream of (scene id, step) and from nothing
     /// else: a reader that knows only those re-renders the cloud.
     #[test]
     fn the_pixel_order_is_the_camera_stream_of_scene_and_step() {
-        let preset = Preset::by_name("t0").unwrap();
-        let scene = synthesize(&preset, 42, &ObjectSource::Procedural).unwrap();
         let config = CameraConfig::default();
         // The object 0.3 m in front of the camera, the hand where the scene holds it.
-        let ee = robot::base_pose() * robot::fk_link(&robot::READY, Link::Hand, 0.04);
-        let at = ee * crate::camera::mount() * Point3::new(0.0, 0.0, 0.3);
-        let object = Pose::translation(at.x, at.y, at.z);
-        let hand_pose = object * scene.hand.object_to_hand;
+        let (scene, ee, object, hand_pose) = in_front(42, 0.3);
         let mut observer =
             Observer::new(&scene.object.mesh, scene.hand.capsules(), config.clone(), scene.index.scene_id)
                 .unwrap();
@@ -123,17 +130,10 @@ mod tests {
     /// the current end-effector frame; before any cloud, it is empty.
     #[test]
     fn an_empty_view_repeats_the_last_cloud_moved_into_the_current_frame() {
-        let preset = Preset::by_name("t0").unwrap();
-        let scene = synthesize(&preset, 7, &ObjectSource::Procedural).unwrap();
         let config = CameraConfig::default();
-        let ee = robot::base_pose() * robot::fk_link(&robot::READY, Link::Hand, 0.04);
-        let at = ee * crate::camera::mount() * Point3::new(0.0, 0.0, 0.3);
-        let object = Pose::translation(at.x, at.y, at.z);
-        let hand_pose = object * scene.hand.object_to_hand;
+        let (scene, ee, object, hand_pose) = in_front(7, 0.3);
         // Far behind the camera: nothing in view.
-        let behind = ee * crate::camera::mount() * Point3::new(0.0, 0.0, -5.0);
-        let away = Pose::translation(behind.x, behind.y, behind.z);
-        let away_hand = away * scene.hand.object_to_hand;
+        let (_, _, away, away_hand) = in_front(7, -5.0);
         let mut observer =
             Observer::new(&scene.object.mesh, scene.hand.capsules(), config, scene.index.scene_id).unwrap();
         assert!(observer.observe(0, &ee, &away, &away_hand).is_empty(), "nothing seen yet");
