@@ -67,9 +67,8 @@ impl Observer {
         let mut r = rng::stream("camera", &[self.scene_id, u64::from(step)]);
         let cloud = self.camera.capture_sample(ee, &view, self.camera.config.points, &mut r);
         if cloud.is_empty() {
-            return (self.last.as_ref())
-                .map(|(last, at)| last.transformed(at).transformed(&ee.inverse()))
-                .unwrap_or_default();
+            let last = self.last.as_ref();
+            return last.map(|(c, at)| c.transformed(at).transformed(&ee.inverse())).unwrap_or_default();
         }
         self.last = Some((cloud.clone(), *ee));
         cloud
