@@ -291,15 +291,15 @@ impl Camera {
         // drawn one pixel ahead and fetched into the cache while the pixel before is traced:
         // a close-up frame's buffer is larger than the first-level cache, and the order
         // defeats its prefetcher.
-        let mut next = (len > 0).then(|| rng.random_range(0..len));
+        let mut partner = if len > 0 { rng.random_range(0..len) } else { 0 };
         for i in 0..len {
             if cloud.len() == n {
                 return cloud;
             }
-            pixels.swap(i, next.unwrap_or(i));
-            next = (i + 1 < len).then(|| rng.random_range(i + 1..len));
-            if let Some(k) = next {
-                prefetch(&pixels[k]);
+            pixels.swap(i, partner);
+            if i + 1 < len {
+                partner = rng.random_range(i + 1..len);
+                prefetch(&pixels[partner]);
             }
             let (u, v) = at(pixels[i]);
             if let Some((p, label)) = t.trace(u, v) {
