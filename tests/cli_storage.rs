@@ -115,6 +115,9 @@ fn bad_input_is_named() {
     fs::write(&garbage, b"not a shard").unwrap();
     let err = fails(&["shard", "inspect", garbage.to_str().unwrap()]);
     assert!(err.contains("g.mcap") && err.contains("magic"), "{err}");
+    // The cause once, not once per error that wraps it.
+    let err = fails(&["shard", "inspect", dir.path().join("missing.mcap").to_str().unwrap()]);
+    assert!(err.contains("missing.mcap") && err.matches("No such file").count() == 1, "{err}");
     let err = fails(&["episode", "--seed", "1", "--record", dir.path().join("x.txt").to_str().unwrap()]);
     assert!(err.contains("must end in .mcap"), "{err}");
     let err = fails(&["episode", "--seed", "1", "--record", "/nonexistent/dir/x.mcap"]);
