@@ -121,3 +121,36 @@ fn a_shard_of_the_previous_format_still_reads_verifies_and_trains() {
     assert_eq!(t["episodes"], 1);
     assert!(t["samples"].as_u64().unwrap() > 4, "{t}");
 }
+
+#[test]
+fn the_intake_bench_streams_both_layouts_through_real_coordinators() {
+    let v = json(&[
+        "bench",
+        "lease",
+        "--intake",
+        "--units",
+        "3",
+        "--seeds-per-unit",
+        "2",
+        "--workers",
+        "2",
+        "--format",
+        "json",
+    ]);
+    let (c, f) = (&v["compact"], &v["full"]);
+    assert_eq!(
+        (c["observations"].as_str(), f["observations"].as_str()),
+        (Some("compact"), Some("full")),
+        "{v}"
+    );
+    // The same episodes: the full layout's clouds make it several times larger.
+    let bytes = |i: &serde_json::Value| i["shard_bytes"].as_u64().unwrap();
+    assert!(bytes(c) > 0 && 4 * bytes(c) < bytes(f), "{v}");
+    for i in [c, f] {
+        for k in ["coordinator_cpu_ms_per_unit", "units_per_second", "mb_per_cpu_second", "mb_per_second"] {
+            assert!(i[k].as_f64().is_some_and(|x| x > 0.0 && x.is_finite()), "{k}: {v}");
+        }
+    }
+    let err = fails(&["bench", "lease", "--intake", "--store", "s3://b/p"]);
+    assert!(err.contains("--store") && err.contains("--intake"), "{err}");
+}

@@ -15,9 +15,10 @@ use crate::output::{Format, print_json};
 
 #[derive(clap::Args, Debug)]
 pub struct LeaseArgs {
-    /// Units (of one seed each) to cycle through.
-    #[arg(long, default_value_t = 2000)]
-    units: u64,
+    /// Units to cycle through: 2,000 of one seed each by default; with `--store` or
+    /// `--intake`, 100 of `--seeds-per-unit` seeds (a full 32-episode shard is 13 MB).
+    #[arg(long)]
+    units: Option<u64>,
     /// Simulated workers (concurrent clients).
     #[arg(long, default_value_t = 8)]
     workers: usize,
@@ -27,8 +28,13 @@ pub struct LeaseArgs {
     /// its own process.
     #[arg(long)]
     store: Option<String>,
-    /// Episodes per unit's shard for `--store` (copies of one real scripted episode; 32 is
-    /// `campaign create`'s default unit).
+    /// Measure the coordinator's intake of real-sized shards of `--seeds-per-unit` episodes
+    /// streamed through it, compact against full: its CPU per unit, and the shard megabytes it
+    /// takes in per second of its CPU and of wall time; each coordinator its own process.
+    #[arg(long, conflicts_with = "store")]
+    intake: bool,
+    /// Episodes per unit's shard for `--store` and `--intake` (copies of one real scripted
+    /// episode; 32 is `campaign create`'s default unit).
     #[arg(long, default_value_t = 32)]
     seeds_per_unit: u64,
     #[arg(long, value_enum, default_value_t)]
@@ -110,12 +116,39 @@ fn tiny_shard(
 }
 
 pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
-    if let Some(url) = &a.store {
+    let real_shards = a.store.is_some() || a.intake;
+    let units = a.units.unwrap_or(if real_shards { 100 } else { 2000 });
+    if real_shards {
         anyhow::ensure!(
-            a.seeds_per_unit >= 1 && a.units >= 1,
+            a.seeds_per_unit >= 1 && units >= 1,
             "--units and --seeds-per-unit must be at least 1"
         );
-        let r = super::bench_store::store_bench(url, a.units, a.seeds_per_unit, a.workers)?;
+    }
+    if a.intake {
+        let r = super::bench_store::intake_bench(units, a.seeds_per_unit, a.workers)?;
+        if a.format == Format::Json {
+            return print_json(&r);
+        }
+        println!(
+            "{} units of {} episodes streamed through the coordinator by {} simulated workers:",
+            r.units, r.seeds_per_unit, r.workers
+        );
+        for i in [&r.compact, &r.full] {
+            println!(
+                "  {:<7} {:>6} KB shards, coordinator CPU {:.2} ms a unit, {:.1} MB per CPU second, \
+                 {:.1} MB/s, {:.0} units/s",
+                i.observations.name(),
+                i.shard_bytes / 1000,
+                i.coordinator_cpu_ms_per_unit,
+                i.mb_per_cpu_second,
+                i.mb_per_second,
+                i.units_per_second
+            );
+        }
+        return Ok(());
+    }
+    if let Some(url) = &a.store {
+        let r = super::bench_store::store_bench(url, units, a.seeds_per_unit, a.workers)?;
         if a.format == Format::Json {
             return print_json(&r);
         }
@@ -150,13 +183,13 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             observations: Default::default(),
         };
         let create = |s| pb::CreateCampaignRequest { spec: Some(h2r_coordinator::service::spec_to(&s)) };
-        let lease_spec = spec("lease", a.units, 1);
+        let lease_spec = spec("lease", units, 1);
         admin.create_campaign(create(lease_spec.clone())).await?;
         let scratch = dir.path().join("scratch");
         std::fs::create_dir_all(&scratch)?;
         // The workers' shards are made before the clock starts: this measures the coordinator.
         let shards: Arc<Vec<(h2r_proto::Bytes, String)>> = Arc::new(
-            (0..a.units).map(|s| tiny_shard(&scratch, &lease_spec, s)).collect::<anyhow::Result<_>>()?,
+            (0..units).map(|s| tiny_shard(&scratch, &lease_spec, s)).collect::<anyhow::Result<_>>()?,
         );
         let done = Arc::new(AtomicU64::new(0));
         let (start, cpu_start) = (Instant::now(), cpu_seconds());
@@ -207,15 +240,15 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
             t.await??;
         }
         let seconds = start.elapsed().as_secs_f64();
-        let cpu_ms_per_cycle = (cpu_seconds() - cpu_start) * 1e3 / a.units as f64;
-        anyhow::ensure!(done.load(Ordering::Relaxed) == a.units, "every unit completed once");
+        let cpu_ms_per_cycle = (cpu_seconds() - cpu_start) * 1e3 / units as f64;
+        anyhow::ensure!(done.load(Ordering::Relaxed) == units, "every unit completed once");
         let t = Instant::now();
         admin.create_campaign(create(spec("million", 1_000_000, 32))).await?;
         let create_1m_campaign_ms = t.elapsed().as_secs_f64() * 1e3;
         let rep = LeaseBench {
-            units: a.units,
+            units,
             workers: a.workers,
-            cycles_per_second: a.units as f64 / seconds,
+            cycles_per_second: units as f64 / seconds,
             seconds,
             cpu_ms_per_cycle,
             shard_bytes: shards.first().map_or(0, |s| s.0.len() as u64),

@@ -1,6 +1,8 @@
 //! `h2r bench lease --store s3://...`: the coordinator's CPU per completed unit when workers
-//! stream shards through it (to its disk) and when they upload to an S3 store themselves, each
-//! coordinator a process of its own whose CPU time is read from /proc; real-sized shards.
+//! stream shards through it (to its disk) and when they upload to an S3 store themselves; and
+//! `h2r bench lease --intake`: its intake of streamed shards in the compact layout against the
+//! full one. Each coordinator is a process of its own whose CPU time is read from /proc;
+//! real-sized shards.
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -9,7 +11,7 @@ use std::time::Instant;
 
 use h2r_proto::v1 as pb;
 use h2r_storage::campaign::CampaignSpec;
-use h2r_storage::record::Episode;
+use h2r_storage::record::{Episode, Observations};
 use h2r_storage::shard::{ShardMeta, ShardOptions, ShardWriter, UnitRange};
 use h2r_storage::store::Store;
 use serde::Serialize;
@@ -61,6 +63,66 @@ impl Coordinator {
     fn cpu_seconds(&self) -> f64 {
         super::bench_service::cpu_seconds_of(&self.0.id().to_string())
     }
+}
+
+/// The coordinator's intake of one layout's shards.
+#[derive(Serialize)]
+pub struct Intake {
+    pub observations: Observations,
+    /// Mean shard size, bytes.
+    pub shard_bytes: u64,
+    pub coordinator_cpu_ms_per_unit: f64,
+    pub units_per_second: f64,
+    /// Shard bytes taken in per second of the coordinator's CPU time, in MB (10^6 bytes).
+    pub mb_per_cpu_second: f64,
+    /// Shard bytes taken in per second of wall time, in MB.
+    pub mb_per_second: f64,
+}
+
+#[derive(Serialize)]
+pub struct IntakeBench {
+    pub units: u64,
+    pub seeds_per_unit: u64,
+    pub workers: usize,
+    pub compact: Intake,
+    pub full: Intake,
+}
+
+/// A campaign of `units` units of `seeds_per_unit` scripted `t0` seeds.
+fn bench_spec(name: &str, units: u64, seeds_per_unit: u64, observations: Observations) -> CampaignSpec {
+    CampaignSpec {
+        name: name.into(),
+        preset: "t0".into(),
+        planner: "scripted".into(),
+        planner_params: "{}".into(),
+        seed_start: 0,
+        seed_end: units * seeds_per_unit,
+        unit_size: seeds_per_unit,
+        observations,
+    }
+}
+
+/// One real scripted episode (scene 0 of `t0`), recorded with its clouds: every episode of
+/// the benches' shards is a copy of it.
+fn template() -> anyhow::Result<Episode> {
+    let preset = h2r_sim::scene::Preset::by_name("t0").map_err(anyhow::Error::msg)?;
+    let scene = std::sync::Arc::new(
+        h2r_sim::scene::synthesize(&preset, 0, &h2r_sim::objects::ObjectSource::Procedural)
+            .map_err(anyhow::Error::msg)?,
+    );
+    let opts = h2r_sim::episode::EpisodeOptions::default();
+    let r =
+        h2r_sim::episode::run_episode(scene.clone(), &mut h2r_sim::scripted::ScriptedGrasp::default(), &opts);
+    Ok(h2r_storage::record::from_sim(&scene, &r, &opts.config, &Default::default()))
+}
+
+/// Every unit's shard of `spec` and its SHA-256, written under `dir`.
+fn unit_shards(
+    dir: &Path,
+    spec: &CampaignSpec,
+    template: &Episode,
+) -> anyhow::Result<Vec<(Vec<u8>, String)>> {
+    (0..spec.units()).map(|u| unit_shard(dir, spec, u, template)).collect()
 }
 
 /// Unit `unit`'s shard of `spec`: copies of one real episode, renumbered to the unit's seeds.
@@ -157,29 +219,10 @@ async fn cycle(
 
 pub fn store_bench(url: &str, units: u64, seeds_per_unit: u64, workers: usize) -> anyhow::Result<StoreBench> {
     let dir = tempfile::tempdir()?;
-    let spec = CampaignSpec {
-        name: "store-bench".into(),
-        preset: "t0".into(),
-        planner: "scripted".into(),
-        planner_params: "{}".into(),
-        seed_start: 0,
-        seed_end: units * seeds_per_unit,
-        unit_size: seeds_per_unit,
-        observations: Default::default(),
-    };
-    // One real scripted episode, as the shards' every episode (compact: as workers write them).
-    let preset = h2r_sim::scene::Preset::by_name("t0").map_err(anyhow::Error::msg)?;
-    let scene = std::sync::Arc::new(
-        h2r_sim::scene::synthesize(&preset, 0, &h2r_sim::objects::ObjectSource::Procedural)
-            .map_err(anyhow::Error::msg)?,
-    );
-    let opts = h2r_sim::episode::EpisodeOptions::default();
-    let r =
-        h2r_sim::episode::run_episode(scene.clone(), &mut h2r_sim::scripted::ScriptedGrasp::default(), &opts);
-    let template = h2r_storage::record::from_sim(&scene, &r, &opts.config, &Default::default());
-    let shards: Vec<(Vec<u8>, String)> =
-        (0..units).map(|u| unit_shard(dir.path(), &spec, u, &template)).collect::<anyhow::Result<_>>()?;
-    let shard_bytes = shards.iter().map(|s| s.0.len() as u64).sum::<u64>() / units.max(1);
+    // Compact, as workers write them.
+    let spec = bench_spec("store-bench", units, seeds_per_unit, Observations::Compact);
+    let shards = unit_shards(dir.path(), &spec, &template()?)?;
+    let shard_bytes = mean_bytes(&shards);
     super::block_on_multi(async {
         let streamed = {
             let c = Coordinator::start(&dir.path().join("streamed"), None)?;
@@ -198,4 +241,37 @@ pub fn store_bench(url: &str, units: u64, seeds_per_unit: u64, workers: usize) -
             store,
         })
     })
+}
+
+/// The mean size of `shards`, bytes.
+fn mean_bytes(shards: &[(Vec<u8>, String)]) -> u64 {
+    shards.iter().map(|s| s.0.len() as u64).sum::<u64>() / (shards.len() as u64).max(1)
+}
+
+pub fn intake_bench(units: u64, seeds_per_unit: u64, workers: usize) -> anyhow::Result<IntakeBench> {
+    let dir = tempfile::tempdir()?;
+    let template = template()?;
+    let intake = |observations: Observations| -> anyhow::Result<Intake> {
+        let sub = dir.path().join(observations.name());
+        std::fs::create_dir_all(&sub)?;
+        let spec = bench_spec("intake-bench", units, seeds_per_unit, observations);
+        let shards = unit_shards(&sub, &spec, &template)?;
+        let shard_bytes = mean_bytes(&shards);
+        let f = super::block_on_multi(async {
+            let c = Coordinator::start(&sub.join("data"), None)?;
+            cycle(&c, &spec, &shards, workers, None).await
+        })?;
+        let mb_per_unit = shard_bytes as f64 / 1e6;
+        Ok(Intake {
+            observations,
+            shard_bytes,
+            mb_per_cpu_second: mb_per_unit * 1e3 / f.coordinator_cpu_ms_per_unit,
+            mb_per_second: mb_per_unit * f.units_per_second,
+            coordinator_cpu_ms_per_unit: f.coordinator_cpu_ms_per_unit,
+            units_per_second: f.units_per_second,
+        })
+    };
+    let compact = intake(Observations::Compact)?;
+    let full = intake(Observations::Full)?;
+    Ok(IntakeBench { units, seeds_per_unit, workers, compact, full })
 }
