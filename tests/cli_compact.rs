@@ -1,7 +1,8 @@
 //! Compact shards (no clouds stored) against full ones, through the CLI: the same clouds,
 //! re-rendered; the official MCAP reader decodes both; `shard render` writes the full layout
-//! back for viewers; and a shard of the format before compact ones still reads, verifies and
-//! trains.
+//! back for viewers; training on either layout gives the same model; a shard of the format
+//! before compact ones still reads, verifies and trains; the coordinator's intake bench
+//! streams both.
 
 mod common;
 
@@ -153,4 +154,44 @@ fn the_intake_bench_streams_both_layouts_through_real_coordinators() {
     }
     let err = fails(&["bench", "lease", "--intake", "--store", "s3://b/p"]);
     assert!(err.contains("--store") && err.contains("--intake"), "{err}");
+}
+
+#[test]
+fn training_on_compact_shards_gives_the_model_full_shards_give() {
+    let tmp = tempfile::tempdir().unwrap();
+    let train = |observations: &str| {
+        let (data, out) = (tmp.path().join(observations), tmp.path().join(format!("{observations}-model")));
+        let d = data.to_str().unwrap();
+        json(&[
+            "generate",
+            "--out",
+            d,
+            "--seeds",
+            "0..4",
+            "--observations",
+            observations,
+            "--format",
+            "json",
+        ]);
+        let t = json(&[
+            "train",
+            "--data",
+            d,
+            "--out",
+            out.to_str().unwrap(),
+            "--query",
+            "status=success",
+            "--iterations",
+            "2",
+            "--batch",
+            "8",
+            "--format",
+            "json",
+        ]);
+        assert!(t["samples"].as_u64().unwrap() > 8, "{t}");
+        // Re-rendered clouds, and the flow features and batches made from them, as recorded.
+        ["model-00000002.safetensors", "optimizer-00000002.safetensors"]
+            .map(|f| fs::read(out.join(f)).unwrap())
+    };
+    assert!(train("compact") == train("full"), "the model and optimizer files differ");
 }
