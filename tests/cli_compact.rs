@@ -12,6 +12,27 @@ use std::process::Command;
 
 use common::{crosscheck_available, fails, json};
 
+/// `h2r train` for two iterations of `batch` samples on the episodes of `query` in `data`,
+/// into `out`: its JSON report.
+fn train(data: &str, out: &Path, query: &str, batch: &str) -> serde_json::Value {
+    let out = out.to_str().unwrap();
+    json(&[
+        "train",
+        "--data",
+        data,
+        "--out",
+        out,
+        "--query",
+        query,
+        "--iterations",
+        "2",
+        "--batch",
+        batch,
+        "--format",
+        "json",
+    ])
+}
+
 /// What the official reader (tests/python/read_shard.py) finds in a shard, if it is installed.
 fn official(path: &Path) -> Option<serde_json::Value> {
     if !crosscheck_available("mcap_protobuf", "pip install mcap mcap-protobuf-support") {
@@ -104,21 +125,7 @@ fn a_shard_of_the_previous_format_still_reads_verifies_and_trains() {
     let v = json(&["index", "verify", "--data", d, "--format", "json"]);
     assert_eq!(v["problems"].as_array().unwrap().len(), 0, "{v}");
     let model = tmp.path().join("model");
-    let t = json(&[
-        "train",
-        "--data",
-        d,
-        "--out",
-        model.to_str().unwrap(),
-        "--query",
-        "split=train",
-        "--iterations",
-        "2",
-        "--batch",
-        "4",
-        "--format",
-        "json",
-    ]);
+    let t = train(d, &model, "split=train", "4");
     assert_eq!(t["episodes"], 1);
     assert!(t["samples"].as_u64().unwrap() > 4, "{t}");
 }
@@ -173,21 +180,7 @@ fn training_on_compact_shards_gives_the_model_full_shards_give() {
             "--format",
             "json",
         ]);
-        let t = json(&[
-            "train",
-            "--data",
-            d,
-            "--out",
-            out.to_str().unwrap(),
-            "--query",
-            "status=success",
-            "--iterations",
-            "2",
-            "--batch",
-            "8",
-            "--format",
-            "json",
-        ]);
+        let t = train(d, &out, "status=success", "8");
         assert!(t["samples"].as_u64().unwrap() > 8, "{t}");
         // Re-rendered clouds, and the flow features and batches made from them, as recorded.
         ["model-00000002.safetensors", "optimizer-00000002.safetensors"]
