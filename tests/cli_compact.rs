@@ -154,10 +154,17 @@ fn the_intake_bench_streams_both_layouts_through_real_coordinators() {
     // The same episodes: the full layout's clouds make it several times larger.
     let bytes = |i: &serde_json::Value| i["shard_bytes"].as_u64().unwrap();
     assert!(bytes(c) > 0 && 4 * bytes(c) < bytes(f), "{v}");
+    // Rates from real runs; the coordinator's CPU time comes in /proc's clock ticks (10 ms),
+    // so three tiny units may measure none.
     for i in [c, f] {
-        for k in ["coordinator_cpu_ms_per_unit", "units_per_second", "mb_per_cpu_second", "mb_per_second"] {
+        for k in ["units_per_second", "mb_per_second"] {
             assert!(i[k].as_f64().is_some_and(|x| x > 0.0 && x.is_finite()), "{k}: {v}");
         }
+        let cpu = i["coordinator_cpu_ms_per_unit"].as_f64().unwrap();
+        assert!(cpu >= 0.0 && cpu.is_finite(), "{v}");
+        let per_cpu = i["mb_per_cpu_second"].as_f64();
+        assert_eq!(per_cpu.is_some(), cpu > 0.0, "{v}");
+        assert!(per_cpu.is_none_or(|x| x > 0.0 && x.is_finite()), "{v}");
     }
     let err = fails(&["bench", "lease", "--intake", "--store", "s3://b/p"]);
     assert!(err.contains("--store") && err.contains("--intake"), "{err}");

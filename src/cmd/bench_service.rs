@@ -135,12 +135,12 @@ pub fn lease_bench(a: LeaseArgs) -> anyhow::Result<()> {
         );
         for i in [&r.compact, &r.full] {
             println!(
-                "  {:<7} {:>6} KB shards, coordinator CPU {:.2} ms a unit, {:.1} MB per CPU second, \
+                "  {:<7} {:>6} KB shards, coordinator CPU {:.2} ms a unit, {} MB per CPU second, \
                  {:.1} MB/s, {:.0} units/s",
                 i.observations.name(),
                 i.shard_bytes / 1000,
                 i.coordinator_cpu_ms_per_unit,
-                i.mb_per_cpu_second,
+                i.mb_per_cpu_second.map_or("(too little CPU to tell)".into(), |m| format!("{m:.1}")),
                 i.mb_per_second,
                 i.units_per_second
             );

@@ -73,8 +73,9 @@ pub struct Intake {
     pub shard_bytes: u64,
     pub coordinator_cpu_ms_per_unit: f64,
     pub units_per_second: f64,
-    /// Shard bytes taken in per second of the coordinator's CPU time, in MB (10^6 bytes).
-    pub mb_per_cpu_second: f64,
+    /// Shard bytes taken in per second of the coordinator's CPU time, in MB (10^6 bytes);
+    /// `None` when that time was below the resolution of /proc's clock ticks.
+    pub mb_per_cpu_second: Option<f64>,
     /// Shard bytes taken in per second of wall time, in MB.
     pub mb_per_second: f64,
 }
@@ -265,7 +266,8 @@ pub fn intake_bench(units: u64, seeds_per_unit: u64, workers: usize) -> anyhow::
         Ok(Intake {
             observations,
             shard_bytes,
-            mb_per_cpu_second: mb_per_unit * 1e3 / f.coordinator_cpu_ms_per_unit,
+            mb_per_cpu_second: (f.coordinator_cpu_ms_per_unit > 0.0)
+                .then(|| mb_per_unit * 1e3 / f.coordinator_cpu_ms_per_unit),
             mb_per_second: mb_per_unit * f.units_per_second,
             coordinator_cpu_ms_per_unit: f.coordinator_cpu_ms_per_unit,
             units_per_second: f.units_per_second,
